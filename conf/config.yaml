@@ -1,0 +1,26 @@
+# Root of the Hydra config. Defaults come from the typed dataclasses (mgpt/train/config.py);
+# every file under conf/ only changes values. Merge order: dataclasses -> groups below in this
+# order -> experiment -> command line.
+defaults:
+  - base_config
+  - stage: vqvae
+  - model/vq: tiny
+  - model/lm: tiny
+  - model/evaluator: tiny
+  - data: procedural
+  - trainer: cpu
+  - logger: csv
+  - _self_
+  - optional experiment: null
+
+hydra:
+  run:
+    dir: runs/${stage}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: runs/sweeps/${stage}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra:job.num}_${hydra:job.override_dirname}
+  job:
+    chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [trainer.max_steps, data.shards]

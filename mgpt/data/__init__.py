@@ -1,0 +1,1 @@
+"""Readers for raw sources, the procedural generator, the shard schema and the streaming loader."""

@@ -1,0 +1,96 @@
+"""A distributed sampler whose position is one global number, so resume works on any world size.
+
+The stream is endless: epoch e is a permutation of all indices drawn from (seed, e); the global
+stream is the concatenation of those permutations, and global batch b takes positions
+[b * global_batch, (b + 1) * global_batch), of which rank r reads every world_size-th item
+starting at r. The state to save is `consumed` (samples taken from the global stream), identical on
+every rank; a checkpoint written on N ranks resumes on M ranks at the same point of the stream
+(only the assignment of samples to ranks inside later batches changes).
+
+Why our own instead of torchdata's StatefulDistributedSampler: that one keeps a per-rank position
+and a per-epoch length, so a run cannot change its world size on resume, and step-based training
+(no epochs) would need the epoch-end special case noted in ENVIRONMENT.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+from torch.utils.data import Sampler
+
+
+class ResumableDistributedSampler(Sampler[int]):
+    def __init__(self, num_samples: int, rank: int = 0, world_size: int = 1, seed: int = 0, shuffle: bool = True) -> None:
+        if num_samples <= 0:
+            raise ValueError("ResumableDistributedSampler needs at least one sample")
+        if not 0 <= rank < world_size:
+            raise ValueError(f"rank {rank} is outside world size {world_size}")
+        self.num_samples = num_samples
+        self.rank = rank
+        self.world_size = world_size
+        self.seed = seed
+        self.shuffle = shuffle
+        self.consumed = 0  # samples of the global stream already handed out, all ranks together
+
+    def _epoch_order(self, epoch: int) -> np.ndarray:
+        if not self.shuffle:
+            return np.arange(self.num_samples)
+        return np.random.default_rng((self.seed, epoch)).permutation(self.num_samples)
+
+    def __iter__(self) -> Iterator[int]:
+        # Positions rank, rank + W, rank + 2W, ... of the global stream, starting after `consumed`.
+        first = self.consumed + ((self.rank - self.consumed) % self.world_size)
+        epoch, offset = divmod(first, self.num_samples)
+        order = self._epoch_order(epoch)
+        while True:
+            while offset < self.num_samples:
+                yield int(order[offset])
+                offset += self.world_size
+            epoch += 1
+            offset -= self.num_samples
+            order = self._epoch_order(epoch)
+
+    def advance(self, samples: int) -> None:
+        """Record that `samples` more samples of the global stream were consumed (all ranks)."""
+        self.consumed += samples
+
+    def state_dict(self) -> dict[str, int]:
+        return {"consumed": self.consumed, "seed": self.seed, "num_samples": self.num_samples}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        if state["num_samples"] != self.num_samples or state["seed"] != self.seed:
+            raise ValueError(
+                "the checkpoint's data stream was made for a different dataset or seed "
+                f"({state['num_samples']} samples, seed {state['seed']}; now {self.num_samples}, seed {self.seed})"
+            )
+        self.consumed = int(state["consumed"])
+
+
+class ResumableDataModule:
+    """Mixin for a LightningDataModule: its train sampler's position goes into the checkpoint.
+
+    Lightning saves `datamodule.state_dict()` and calls `load_state_dict` on resume before it
+    builds the train loader, so `train_sampler()` can start the stream where the run stopped.
+    """
+
+    _restored_position: dict[str, int] | None = None
+    _train_sampler: ResumableDistributedSampler | None = None
+
+    def train_sampler(self, num_samples: int, seed: int) -> ResumableDistributedSampler:
+        trainer = getattr(self, "trainer", None)
+        rank = trainer.global_rank if trainer is not None else 0
+        world = trainer.world_size if trainer is not None else 1
+        sampler = ResumableDistributedSampler(num_samples, rank=rank, world_size=world, seed=seed)
+        if self._restored_position is not None:
+            sampler.load_state_dict(self._restored_position)
+        self._train_sampler = sampler
+        return sampler
+
+    def state_dict(self) -> dict[str, int]:
+        if self._train_sampler is not None:
+            return self._train_sampler.state_dict()
+        return dict(self._restored_position or {})
+
+    def load_state_dict(self, state_dict: dict[str, int]) -> None:
+        self._restored_position = dict(state_dict) if state_dict else None

@@ -1,0 +1,40 @@
+"""`mgpt-train`: the Hydra training application. `mgpt-train stage=vqvae model/vq=tiny ...`.
+
+Structured-config defaults (mgpt.train.config.RunConfig) are registered as `base_config`; the YAML
+files under conf/ only change values.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig
+
+from mgpt.train.config import RunConfig
+
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+
+ConfigStore.instance().store(name="base_config", node=RunConfig)
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+def _hydra_main(cfg: DictConfig) -> None:
+    # Imported here so `mgpt-train --help` and config composition stay fast (Lightning takes ~5 s).
+    from mgpt.train.run import run
+
+    run(cfg)
+
+
+def main() -> None:
+    if not CONF_DIR.is_dir():
+        raise SystemExit(
+            f"mgpt-train: config folder {CONF_DIR} not found; install the project from its source "
+            "tree with `pip install -e .`"
+        )
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,96 @@
+"""Callbacks that make a run resumable exactly: periodic sharded saves, the data position, and
+step-derived random state.
+
+Exact resume = same weights, optimizer and scheduler (the checkpoint), the same next batches
+(`DataPosition`: the sampler's global position), and the same random numbers (`StepSeeding`:
+each step reseeds torch from (seed, step, rank), so the step *is* the RNG state and nothing
+world-size dependent has to be stored).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+
+from mgpt.train.checkpoint import prune, step_dir_name
+
+
+def _train_sampler(trainer: L.Trainer):
+    loader = trainer.train_dataloader
+    sampler = getattr(loader, "sampler", None)
+    batch_sampler = getattr(loader, "batch_sampler", None)
+    for s in (sampler, getattr(batch_sampler, "sampler", None)):
+        if hasattr(s, "advance") and hasattr(s, "state_dict"):
+            return s
+    return None
+
+
+class DataPosition(L.Callback):
+    """Advances the train sampler's global position after every batch.
+
+    The position itself is saved and restored by the DataModule (`ResumableDataModule` in
+    mgpt.data.sampler), because Lightning builds and starts iterating the train loader before any
+    callback hook runs on resume. Comes before PeriodicCheckpoint in the callback list, so a save
+    sees the batch counted.
+    """
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        sampler = _train_sampler(trainer)
+        if sampler is not None:
+            sampler.advance(_batch_size(batch) * trainer.world_size)
+
+
+def _batch_size(batch: Any) -> int:
+    if isinstance(batch, dict):
+        for v in batch.values():
+            if isinstance(v, torch.Tensor):
+                return int(v.shape[0])
+            if isinstance(v, list):
+                return len(v)
+    if isinstance(batch, (list, tuple)) and batch:
+        return _batch_size(batch[0]) if not isinstance(batch[0], torch.Tensor) else int(batch[0].shape[0])
+    if isinstance(batch, torch.Tensor):
+        return int(batch.shape[0])
+    raise TypeError(f"cannot tell the batch size of a {type(batch).__name__}")
+
+
+class StepSeeding(L.Callback):
+    """Reseed torch before every training batch from (seed, global step, rank)."""
+
+    def __init__(self, seed: int) -> None:
+        self.seed = seed
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        key = f"{self.seed}:{trainer.global_step}:{batch_idx % max(1, trainer.accumulate_grad_batches)}:{trainer.global_rank}"
+        torch.manual_seed(int.from_bytes(hashlib.blake2b(key.encode(), digest_size=8).digest(), "little") >> 1)
+
+
+class PeriodicCheckpoint(L.Callback):
+    """Save a sharded checkpoint every `every_n_steps` optimizer steps and at the end; keep the last k."""
+
+    def __init__(self, folder: Path, every_n_steps: int, keep_last: int = 3) -> None:
+        self.folder = Path(folder)
+        self.every_n_steps = every_n_steps
+        self.keep_last = keep_last
+        self._last_saved = -1
+
+    def save(self, trainer: L.Trainer) -> Path:
+        path = self.folder / step_dir_name(trainer.global_step)
+        trainer.save_checkpoint(str(path))
+        self._last_saved = trainer.global_step
+        if trainer.is_global_zero:
+            prune(self.folder, self.keep_last)
+        return path
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        step = trainer.global_step
+        if self.every_n_steps > 0 and step > 0 and step % self.every_n_steps == 0 and step != self._last_saved:
+            self.save(trainer)
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        if trainer.global_step != self._last_saved:
+            self.save(trainer)
