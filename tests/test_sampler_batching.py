@@ -1,0 +1,56 @@
+"""The resumable sampler's global stream and the global-batch rule."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+from mgpt.data.sampler import ResumableDistributedSampler
+from mgpt.train.batching import BatchSizeError, resolve_batching
+
+
+def _take(sampler, n):
+    return list(itertools.islice(iter(sampler), n))
+
+
+def test_ranks_partition_each_epoch_exactly_once():
+    world, n = 4, 24
+    seen = [i for r in range(world) for i in _take(ResumableDistributedSampler(n, r, world, seed=3), n // world)]
+    assert sorted(seen) == list(range(n))
+
+
+def test_epochs_reshuffle_and_seed_fixes_order():
+    a = _take(ResumableDistributedSampler(10, seed=1), 20)
+    assert sorted(a[:10]) == sorted(a[10:]) == list(range(10))
+    assert a[:10] != a[10:]
+    assert a == _take(ResumableDistributedSampler(10, seed=1), 20)
+    assert a != _take(ResumableDistributedSampler(10, seed=2), 20)
+
+
+def test_resume_on_another_world_size_continues_the_global_stream():
+    n, consumed = 30, 12
+    stream = _take(ResumableDistributedSampler(n, 0, 1, seed=5), 60)
+    # 2 ranks after 12 consumed samples: rank r reads global positions 12 + r, 14 + r, ...
+    for rank in range(2):
+        s = ResumableDistributedSampler(n, rank, 2, seed=5)
+        s.load_state_dict({"consumed": consumed, "seed": 5, "num_samples": n})
+        assert _take(s, 10) == stream[consumed + rank: consumed + rank + 20: 2]
+
+
+def test_state_from_other_dataset_is_refused():
+    s = ResumableDistributedSampler(10, seed=0)
+    with pytest.raises(ValueError, match="different dataset"):
+        s.load_state_dict({"consumed": 3, "seed": 0, "num_samples": 11})
+
+
+@pytest.mark.parametrize("world,cap,micro,accum", [(8, None, 32, 1), (64, None, 4, 1), (8, 16, 16, 2), (1, 64, 64, 4)])
+def test_global_batch_stays_fixed(world, cap, micro, accum):
+    b = resolve_batching(256, world, cap)
+    assert (b.micro_batch, b.accumulate) == (micro, accum)
+    assert b.micro_batch * b.world_size * b.accumulate == 256
+
+
+def test_indivisible_global_batch_is_a_clear_error():
+    with pytest.raises(BatchSizeError, match="multiple of 3"):
+        resolve_batching(256, 3)
