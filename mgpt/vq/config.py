@@ -1,22 +1,134 @@
-"""Motion tokenizer (VQ-VAE) settings. Presets in conf/model/vq/ only change these values."""
+"""Motion tokenizer (VQ-VAE) settings. Presets in conf/model/vq/ only change these values.
+
+`VQ_PRESETS` is the single table of preset values; conf/model/vq/{base,tiny}.yaml carry the same
+numbers for Hydra (tests/test_vq_model.py checks that the two agree).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from mgpt.vq.errors import VQConfigError
+
+ACTIVATIONS = ("relu", "gelu", "silu")
+NORMS = ("none", "layer")
+CODEBOOK_INITS = ("kmeans++", "random")
+RESET_POLICIES = ("random_latent", "none")
 
 
 @dataclass
 class VQConfig:
     preset: str = "base"
+    # Per-frame feature size of the data: 263 for HumanML3D, 251 for KIT-ML (set by the data).
     feature_dim: int = 263
     width: int = 512
     depth: int = 3  # residual blocks per level
-    dilation_growth: int = 3
+    dilation_growth: int = 3  # dilations 1, 3, 9, ... inside a level
     down_t: int = 2  # stride-2 levels: temporal downsampling 2**down_t = 4
     codebook_size: int = 512
     code_dim: int = 512
+    # relu | gelu | silu; all map 0 to 0, which keeps padded frames at zero between layers.
+    activation: str = "relu"
+    # none | layer (LayerNorm over channels of each frame; per frame so padding cannot leak in).
+    norm: str = "none"
     ema_decay: float = 0.99
+    # Laplace smoothing of the EMA cluster sizes, so an empty cluster never divides by zero.
+    ema_eps: float = 1e-5
+    # kmeans++ (D^2 seeding on the first training batch's latents) | random (uniform pick).
+    codebook_init: str = "kmeans++"
+    # At most this many latents of the first batch take part in the k-means++ seeding (cost
+    # grows as codebook_size * rows * code_dim).
+    init_max_rows: int = 16384
+    # random_latent: after each training update, codes whose EMA usage is below the threshold
+    # are replaced by random latents of the current batch; none: never reset.
+    reset_policy: str = "random_latent"
+    dead_code_threshold: float = 1.0
     # Loss weights: smooth-L1 on features, root-relative joint positions, commitment.
     w_features: float = 1.0
     w_joints: float = 0.5
     w_commit: float = 0.02
+
+    @property
+    def frames_per_code(self) -> int:
+        return 2**self.down_t
+
+
+VQ_PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's tokenizer: width 512, 3 dilated residual blocks per level, x4 downsampling,
+    # K = 512 codes of dimension 512.
+    "base": {
+        "width": 512,
+        "depth": 3,
+        "dilation_growth": 3,
+        "down_t": 2,
+        "codebook_size": 512,
+        "code_dim": 512,
+    },
+    # CPU-sized twin for tests and the quickstart: same structure, far fewer channels and codes.
+    "tiny": {
+        "width": 64,
+        "depth": 2,
+        "dilation_growth": 3,
+        "down_t": 2,
+        "codebook_size": 128,
+        "code_dim": 64,
+    },
+}
+
+
+def vq_config_from_preset(name: str, **overrides: Any) -> VQConfig:
+    """A VQConfig with the preset's values, then `overrides` (any VQConfig field) on top."""
+    if name not in VQ_PRESETS:
+        raise VQConfigError(f"unknown VQ preset {name!r}; known presets: {sorted(VQ_PRESETS)}")
+    known = {f.name for f in fields(VQConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise VQConfigError(f"unknown VQConfig fields {unknown}; known fields: {sorted(known)}")
+    cfg = VQConfig(**{**VQ_PRESETS[name], "preset": name, **overrides})
+    validate_vq_config(cfg)
+    return cfg
+
+
+def as_vq_config(cfg: VQConfig | Mapping[str, Any]) -> VQConfig:
+    """Accept a VQConfig or a mapping (e.g. a Hydra DictConfig section) and validate it."""
+    if not isinstance(cfg, VQConfig):
+        known = {f.name for f in fields(VQConfig)}
+        values = {str(k): v for k, v in dict(cfg).items()}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise VQConfigError(f"unknown VQConfig fields {unknown}; known: {sorted(known)}")
+        cfg = VQConfig(**values)
+    validate_vq_config(cfg)
+    return cfg
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise VQConfigError(message)
+
+
+def validate_vq_config(cfg: VQConfig) -> None:
+    """Raise VQConfigError with a readable message for values the model cannot be built from.
+
+    Checked here rather than in __post_init__ because Hydra merges YAML values into the
+    structured config without calling __post_init__ again.
+    """
+    values = asdict(cfg)
+    for name in ("feature_dim", "width", "depth", "codebook_size", "code_dim", "init_max_rows"):
+        _require(values[name] >= 1, f"VQConfig.{name} must be >= 1, got {values[name]}")
+    _require(cfg.down_t >= 0, f"VQConfig.down_t must be >= 0, got {cfg.down_t}")
+    _require(cfg.dilation_growth >= 1, f"dilation_growth must be >= 1, got {cfg.dilation_growth}")
+    _require(0.0 <= cfg.ema_decay < 1.0, f"ema_decay must be in [0, 1), got {cfg.ema_decay}")
+    _require(cfg.ema_eps > 0.0, f"ema_eps must be > 0, got {cfg.ema_eps}")
+    _require(cfg.dead_code_threshold >= 0.0, "dead_code_threshold must be >= 0")
+    for name, allowed in (
+        ("activation", ACTIVATIONS),
+        ("norm", NORMS),
+        ("codebook_init", CODEBOOK_INITS),
+        ("reset_policy", RESET_POLICIES),
+    ):
+        _require(values[name] in allowed, f"VQConfig.{name}={values[name]!r}; use one of {allowed}")
+    for name in ("w_features", "w_joints", "w_commit"):
+        _require(values[name] >= 0.0, f"VQConfig.{name} must be >= 0, got {values[name]}")
