@@ -1,4 +1,9 @@
-"""Text-motion evaluator settings (Guo et al. architecture)."""
+"""Text-motion evaluator settings (Guo et al. architecture).
+
+The defaults are the sizes of the official HumanML3D evaluator, so that its checkpoint loads into
+a model built from `EvaluatorConfig()` with `word_dim=300`. `EvaluatorConfig.tiny()` is the CPU
+test size.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,50 @@ from dataclasses import dataclass
 @dataclass
 class EvaluatorConfig:
     preset: str = "base"
+    # Joint embedding space of text and motion.
     embed_dim: int = 512
-    # File of word vectors (.npy rows + word list) or None to learn word embeddings.
+    # Pickled word list (e.g. our_vab_words.pkl, read with a restricted unpickler) and the .npy
+    # of its vectors, one row per word in that order (frozen). word_vectors None: learn
+    # embeddings of `word_dim` over the word list.
+    word_list: str | None = None
     word_vectors: str | None = None
+    word_dim: int = 300
+    # One-hot part-of-speech classes (`mgpt.eval.words.POS_CATEGORIES`).
+    pos_dim: int = 15
+    text_hidden: int = 512
+    # Captions keep at most this many words (plus the start/end markers).
     max_words: int = 20
+    # Motion side: features of `feature_dim`, of which the last `foot_contact_dims` are dropped
+    # before the movement encoder (contacts are binary and dominate small conv filters).
+    feature_dim: int = 263
+    foot_contact_dims: int = 4
+    movement_hidden: int = 512
+    movement_latent: int = 512
+    motion_hidden: int = 1024
+    # Frames per movement step: two stride-2 convolutions downsample time by 4.
+    unit_length: int = 4
+    dropout: float = 0.2
+    # The original recipe pretrains the movement encoder as a motion autoencoder and keeps it
+    # frozen while training the matching; True detaches it (load its weights first). False
+    # trains everything end to end, which needs no pretraining stage.
+    freeze_movement_encoder: bool = False
+    # Contrastive loss: mismatched pairs are pushed at least `margin` apart.
+    margin: float = 10.0
+
+    @classmethod
+    def tiny(cls, **overrides: object) -> "EvaluatorConfig":
+        """A few thousand parameters: the size tests build."""
+        sizes: dict[str, object] = dict(
+            preset="tiny",
+            embed_dim=16,
+            word_dim=8,
+            text_hidden=16,
+            movement_hidden=16,
+            movement_latent=16,
+            motion_hidden=24,
+            # In a 16-d space a margin of 10 lets training settle on "every pair 5 apart";
+            # 2 keeps a tiny evaluator learning.
+            margin=2.0,
+        )
+        sizes.update(overrides)
+        return cls(**sizes)  # type: ignore[arg-type]

@@ -1,0 +1,2 @@
+# The official Guo et al. sizes (the EvaluatorConfig defaults).
+preset: base

@@ -1,0 +1,245 @@
+"""Embedding, completion and reconstruction metrics: hand values, invariants, and DDP gathering."""
+
+from __future__ import annotations
+
+import math
+import socket
+
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+
+from mgpt.eval.metrics import (
+    MPJPE,
+    PAMPJPE,
+    AccelerationError,
+    AverageDisplacementError,
+    CIDErD,
+    Diversity,
+    FinalDisplacementError,
+    FrechetDistance,
+    MetricInputError,
+    MultimodalDistance,
+    MultiModality,
+    RPrecision,
+    bleu_score,
+    rouge_l,
+)
+
+
+def test_r_precision_hand_computed_group() -> None:
+    # 1-D embeddings; caption i vs motions: t0=0 is nearest m2 (0.5) then m0 (1) -> rank 1;
+    # t1=10 nearest m1 (10) -> rank 0; t2=4 nearest m2 (0.5)? no: |4-0.5|=3.5, |4-1|=3 -> m0 first,
+    # m2 second -> rank 1.
+    text = torch.tensor([[0.0], [10.0], [4.0]])
+    motion = torch.tensor([[1.0], [10.0], [0.5]])
+    metric = RPrecision(top_k=3, group_size=3)
+    metric.update(text, motion)
+    assert metric.compute().tolist() == pytest.approx([1 / 3, 1.0, 1.0])
+    # Ranking captions for each motion instead: m0=1 nearest t0 (rank 0); m1 rank 0;
+    # m2=0.5 nearest t0 (0.5), then t2 (3.5) -> rank 1.
+    by_motion = RPrecision(top_k=2, group_size=3, query="motion")
+    by_motion.update(text, motion)
+    assert by_motion.compute().tolist() == pytest.approx([2 / 3, 1.0])
+
+
+def test_r_precision_perfect_and_random() -> None:
+    gen = torch.Generator().manual_seed(0)
+    emb = torch.randn(320, 8, generator=gen)
+    perfect = RPrecision()
+    perfect.update(emb, emb + 1e-3)
+    assert perfect.compute().tolist() == [1.0, 1.0, 1.0]
+    chance = RPrecision()
+    chance.update(torch.randn(6400, 8, generator=gen), torch.randn(6400, 8, generator=gen))
+    top = chance.compute()
+    assert abs(top[2].item() - 3 / 32) < 0.015 and abs(top[0].item() - 1 / 32) < 0.01
+    too_few = RPrecision()
+    too_few.update(emb[:31], emb[:31])
+    with pytest.raises(MetricInputError, match="at least 32"):
+        too_few.compute()
+
+
+def test_mm_dist_hand_value() -> None:
+    metric = MultimodalDistance()
+    metric.update(torch.tensor([[0.0, 0.0], [1.0, 1.0]]), torch.tensor([[3.0, 4.0], [1.0, 2.0]]))
+    assert metric.compute().item() == pytest.approx(3.0)  # (5 + 1) / 2
+
+
+def test_fid_zero_for_same_set_grows_with_shift_and_hand_1d() -> None:
+    gen = torch.Generator().manual_seed(0)
+    real = torch.randn(500, 6, generator=gen)
+    values = []
+    for shift in (0.0, 0.5, 1.0):
+        fid = FrechetDistance()
+        fid.update(real=real, generated=real + shift)
+        values.append(fid.compute().item())
+    assert abs(values[0]) < 1e-6
+    # Same covariance: FID is exactly the squared mean shift, 6 * shift^2.
+    assert values[1] == pytest.approx(6 * 0.25, rel=1e-4) and values[2] == pytest.approx(6.0, rel=1e-4)
+    # 1-D: (mu_a - mu_b)^2 + (sigma_a - sigma_b)^2 with sample standard deviations.
+    a, b = torch.tensor([[0.0], [2.0]]), torch.tensor([[1.0], [5.0], [9.0]])
+    fid = FrechetDistance()
+    fid.update(real=a)
+    fid.update(generated=b)
+    expected = (1.0 - 5.0) ** 2 + (math.sqrt(2.0) - 4.0) ** 2
+    assert fid.compute().item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_diversity_and_multimodality() -> None:
+    gen = torch.Generator().manual_seed(0)
+    same = Diversity(num_pairs=300)
+    same.update(torch.ones(400, 4))
+    assert same.compute().item() == 0.0
+    # Vertices of a simplex: distinct pairs are sqrt(2) apart, so the value is sqrt(2) times the
+    # share of drawn pairs that are distinct (almost all).
+    simplex = Diversity(num_pairs=300, seed=1)
+    simplex.update(torch.eye(400))
+    distinct_pairs = simplex.compute().item() / math.sqrt(2) * 300
+    assert distinct_pairs == pytest.approx(round(distinct_pairs), abs=1e-3) and 294 <= round(distinct_pairs) <= 300
+    spread = torch.randn(400, 4, generator=gen)
+    values = []
+    for seed in (0, 0, 1):
+        d = Diversity(num_pairs=300, seed=seed)
+        d.update(spread)
+        values.append(d.compute().item())
+    assert values[0] == values[1] != values[2]
+    short = Diversity(num_pairs=300)
+    short.update(spread[:100])
+    with pytest.raises(MetricInputError, match="only 100"):
+        short.compute()
+
+    # 3 captions x 30 generations; each caption's generations lie on a simplex scaled by s_c.
+    scales = torch.tensor([1.0, 2.0, 3.0])
+    mm = MultiModality(num_pairs=10)
+    mm.update(scales[:, None, None] * torch.eye(30).expand(3, 30, 30))
+    distinct_pairs = mm.compute().item() / (2.0 * math.sqrt(2)) * 10  # mean scale is 2
+    assert distinct_pairs == pytest.approx(round(distinct_pairs), abs=1e-4) and 8 <= round(distinct_pairs) <= 10
+    collapsed = MultiModality(num_pairs=10)
+    collapsed.update(torch.randn(3, 1, 4, generator=gen).expand(3, 30, 4))
+    assert collapsed.compute().item() == 0.0
+
+
+def test_ade_fde_hand_values() -> None:
+    target = torch.zeros(2, 5, 3, 3)
+    pred = target.clone()
+    pred[..., 0] = torch.arange(5.0).view(1, 5, 1)  # error t at frame t, on every joint
+    ade, fde = AverageDisplacementError(scale=10.0), FinalDisplacementError()
+    ade.update(pred, target, lengths=torch.tensor([5, 3]))
+    fde.update(pred, target, lengths=torch.tensor([5, 3]))
+    assert ade.compute().item() == pytest.approx(10.0 * (2.0 + 1.0) / 2)  # means 0..4 -> 2, 0..2 -> 1
+    assert fde.compute().item() == pytest.approx((4.0 + 2.0) / 2)
+    with pytest.raises(MetricInputError, match="lengths"):
+        ade.update(pred, target, lengths=torch.tensor([6, 3]))
+
+
+def _random_rotation(gen: torch.Generator) -> torch.Tensor:
+    q, r = torch.linalg.qr(torch.randn(3, 3, generator=gen, dtype=torch.float64))
+    q = q * torch.sign(torch.diagonal(r))
+    return q if torch.linalg.det(q) > 0 else -q
+
+
+def test_mpjpe_pa_mpjpe_accl() -> None:
+    gen = torch.Generator().manual_seed(0)
+    target = torch.randn(2, 4, 5, 3, generator=gen, dtype=torch.float64)
+    pred = target.clone()
+    pred[..., 2, :] += torch.tensor([3.0, 4.0, 0.0], dtype=torch.float64)  # joint 2 off by 5
+    mpjpe = MPJPE(scale=1000.0)
+    mpjpe.update(pred + 7.0, target)  # a global offset is removed by root alignment
+    assert mpjpe.compute().item() == pytest.approx(1000.0 * 5.0 / 5)
+
+    similar = 1.7 * target @ _random_rotation(gen).T + torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
+    pa = PAMPJPE()
+    pa.update(similar, target)
+    assert pa.compute().item() < 1e-6
+    plain = MPJPE(align_root=False)
+    plain.update(similar, target)
+    assert plain.compute().item() > 0.5
+    mirrored = target * torch.tensor([-1.0, 1.0, 1.0], dtype=torch.float64)  # a reflection is not allowed
+    pa_mirror = PAMPJPE()
+    pa_mirror.update(mirrored, target)
+    assert pa_mirror.compute().item() > 1e-2
+
+    still = torch.zeros(1, 6, 2, 3)
+    moving = still.clone()
+    moving[..., 0] = (torch.arange(6.0) ** 2).view(1, 6, 1)  # second difference 2 everywhere
+    accl = AccelerationError()
+    accl.update(moving, still, lengths=torch.tensor([5]))
+    assert accl.compute().item() == pytest.approx(2.0)
+
+
+# ---- DDP: list states must be gathered (the reference implementation's bug) ----
+
+def _data() -> dict[str, torch.Tensor]:
+    gen = torch.Generator().manual_seed(0)
+    # Odd counts: the ranks hold different numbers of samples (uneven all-gather).
+    text = torch.randn(97, 6, generator=gen)
+    return {
+        "text": text,
+        "motion": text + 0.8 * torch.randn(97, 6, generator=gen),
+        "generated": torch.randn(97, 6, generator=gen) + 0.3,
+        "mm": torch.randn(9, 12, 6, generator=gen),
+        "joints_pred": torch.randn(11, 6, 4, 3, generator=gen),
+        "joints_gt": torch.randn(11, 6, 4, 3, generator=gen),
+    }
+
+
+_CAPTIONS = [f"a person walks {w} slowly" for w in ("forward", "left", "in circles", "back", "up the stairs")]
+_REFS = [["a person walks forward", "someone walks"], ["a man walks left"], ["a person walks in a circle"],
+         ["walking back slowly"], ["a person climbs stairs", "someone walks up stairs"]]
+
+
+def _metric_values(rank: int, world: int) -> dict[str, list[float]]:
+    """Every rank takes an interleaved share (samples rank, rank + world, ...) with global indices."""
+    data = _data()
+    metrics = {
+        "r_precision": RPrecision(seed=3), "mm_dist": MultimodalDistance(), "fid": FrechetDistance(),
+        "diversity": Diversity(num_pairs=90, seed=5), "multimodality": MultiModality(num_pairs=10),
+        "ade": AverageDisplacementError(), "pa_mpjpe": PAMPJPE(), "cider": CIDErD(),
+        "bleu4": bleu_score(4), "rouge_l": rouge_l(),
+    }
+    rows = torch.arange(rank, 97, world)
+    for chunk in rows.split(16):
+        metrics["r_precision"].update(data["text"][chunk], data["motion"][chunk], index=chunk)
+        metrics["mm_dist"].update(data["text"][chunk], data["motion"][chunk])
+        metrics["fid"].update(real=data["motion"][chunk], generated=data["generated"][chunk])
+        metrics["diversity"].update(data["generated"][chunk], index=chunk)
+    mm_rows = torch.arange(rank, 9, world)
+    metrics["multimodality"].update(data["mm"][mm_rows], index=mm_rows)
+    joint_rows = torch.arange(rank, 11, world)
+    metrics["ade"].update(data["joints_pred"][joint_rows], data["joints_gt"][joint_rows])
+    metrics["pa_mpjpe"].update(data["joints_pred"][joint_rows], data["joints_gt"][joint_rows])
+    caption_rows = list(range(rank, 5, world))
+    for name in ("cider", "bleu4", "rouge_l"):
+        metrics[name].update([_CAPTIONS[i] for i in caption_rows], [_REFS[i] for i in caption_rows])
+    values = {name: m.compute() for name, m in metrics.items()}
+    values["rouge_l"] = values["rouge_l"]["rougeL_fmeasure"]
+    return {name: v.reshape(-1).tolist() for name, v in values.items()}
+
+
+def _ddp_worker(rank: int, world: int, port: int, queue) -> None:  # noqa: ANN001 - mp queue
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
+    try:
+        queue.put((rank, _metric_values(rank, world)))
+    finally:
+        dist.destroy_process_group()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_rank_ddp_matches_one_process() -> None:
+    single = _metric_values(0, 1)
+    # fork: the ranks inherit the imported modules (a spawned rank re-imports torchmetrics, ~10 s
+    # on a busy 2-core machine); gloo works the same either way.
+    ctx = mp.get_context("fork")
+    queue = ctx.SimpleQueue()
+    mp.start_processes(_ddp_worker, args=(2, _free_port(), queue), nprocs=2, join=True, start_method="fork")
+    results = dict(queue.get() for _ in range(2))
+    for rank in (0, 1):
+        for name, value in single.items():
+            assert results[rank][name] == pytest.approx(value, rel=1e-5, abs=1e-6), (rank, name)
