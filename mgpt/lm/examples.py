@@ -1,0 +1,107 @@
+"""Training examples for the LM stages: token ids in, token ids out, and their collation.
+
+The pre-training stage mixes `span_corruption_example` (over motion, text, or both) with
+supervised translation (`instruction_example` of t2m / m2t); the instruction stage draws every
+task with `random_instruction_example`. Sequences longer than the configured limits raise
+ExampleTooLongError (the caller counts or filters them); nothing is truncated silently.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from mgpt.lm.config import LMConfig, SpanCorruptionConfig
+from mgpt.lm.span_corruption import corrupt
+from mgpt.lm.templates import TemplateError, TemplateSample, fill, load_templates
+from mgpt.lm.vocab import MotionVocab
+
+SPAN_SOURCES = ("motion", "text", "mixed")
+# Label value ignored by the loss (torch's cross-entropy default, used by transformers' T5).
+IGNORE_INDEX = -100
+
+
+class ExampleTooLongError(ValueError):
+    """An example longer than max_source_len / max_target_len."""
+
+
+@dataclass
+class Seq2SeqExample:
+    input_ids: list[int]  # ends with eos
+    labels: list[int]  # ends with eos
+    task: str
+
+
+def _checked(example: Seq2SeqExample, cfg: LMConfig) -> Seq2SeqExample:
+    if len(example.input_ids) > cfg.max_source_len or len(example.labels) > cfg.max_target_len:
+        raise ExampleTooLongError(
+            f"{example.task}: {len(example.input_ids)} input / {len(example.labels)} target tokens exceed "
+            f"max_source_len={cfg.max_source_len} / max_target_len={cfg.max_target_len}"
+        )
+    return example
+
+
+def instruction_example(
+    task: str, template_id: int, sample: TemplateSample, vocab: MotionVocab, cfg: LMConfig, split: str = "train"
+) -> Seq2SeqExample:
+    source, target = fill(task, template_id, sample, vocab, split)
+    return _checked(Seq2SeqExample(vocab.encode(source), vocab.encode(target), task), cfg)
+
+
+def random_instruction_example(
+    sample: TemplateSample,
+    vocab: MotionVocab,
+    cfg: LMConfig,
+    rng: np.random.Generator,
+    tasks: Sequence[str] | None = None,
+) -> Seq2SeqExample:
+    """A random task (among `tasks`, default all) and train template that the sample can fill;
+    tasks the sample cannot serve (no caption, too few codes for in-between) are skipped."""
+    templates = load_templates("train")
+    names = list(tasks) if tasks is not None else list(templates)
+    for task in rng.permutation(names):
+        template_id = int(rng.integers(len(templates[task])))
+        try:
+            return instruction_example(str(task), template_id, sample, vocab, cfg)
+        except TemplateError:
+            continue
+    raise TemplateError(f"the sample fills no template of the tasks {names}")
+
+
+def span_corruption_example(
+    sample: TemplateSample,
+    vocab: MotionVocab,
+    cfg: LMConfig,
+    rng: np.random.Generator,
+    source: str = "motion",
+    span_cfg: SpanCorruptionConfig | None = None,
+) -> Seq2SeqExample:
+    """Span corruption of the motion string, the caption, or the caption followed by the motion."""
+    if source not in SPAN_SOURCES:
+        raise ValueError(f"source must be one of {SPAN_SOURCES}, got {source!r}")
+    parts = []
+    if source in ("text", "mixed"):
+        parts.append(sample.caption.strip())
+    if source in ("motion", "mixed"):
+        parts.append(vocab.motion_to_string(sample.codes))
+    ids = vocab.encode(" ".join(parts), add_eos=False)
+    pair = corrupt(ids, vocab.sentinel_ids, span_cfg or cfg.span_corruption, rng)
+    example = Seq2SeqExample(pair.inputs + [vocab.eos_id], pair.targets + [vocab.eos_id], f"span_{source}")
+    return _checked(example, cfg)
+
+
+def collate(examples: Sequence[Seq2SeqExample], pad_id: int) -> dict[str, torch.Tensor]:
+    """Right-padded input_ids / attention_mask, and labels with IGNORE_INDEX on padding."""
+    width_in = max(len(e.input_ids) for e in examples)
+    width_out = max(len(e.labels) for e in examples)
+    input_ids = torch.full((len(examples), width_in), pad_id, dtype=torch.long)
+    attention_mask = torch.zeros((len(examples), width_in), dtype=torch.long)
+    labels = torch.full((len(examples), width_out), IGNORE_INDEX, dtype=torch.long)
+    for row, e in enumerate(examples):
+        input_ids[row, : len(e.input_ids)] = torch.tensor(e.input_ids)
+        attention_mask[row, : len(e.input_ids)] = 1
+        labels[row, : len(e.labels)] = torch.tensor(e.labels)
+    return {"input_ids": input_ids, "attention_mask": attention_mask, "labels": labels}

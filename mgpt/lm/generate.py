@@ -1,0 +1,205 @@
+"""One generation API for every task: prompts from the templates, batched transformers
+`generate()` (KV cache) in greedy, sampling or beam mode, the task constraints of
+`constraints.py`, and results that always parse.
+
+Motion answers can be turned into features and joints: pass `decode_codes`, a callable taking a
+list of 1-D LongTensors of codes and returning un-normalised (T, D) feature arrays (the VQ-VAE
+decoder followed by de-normalisation), and `skeleton` ("humanml3d" | "kit") for joints.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from transformers import GenerationConfig, LogitsProcessorList, T5ForConditionalGeneration
+
+from mgpt.lm.config import DecodingConfig
+from mgpt.lm.constraints import TaskConstraintProcessor
+from mgpt.lm.templates import TemplateSample, answer_kind, fill_input, split_for_task
+from mgpt.lm.vocab import MASKED_CODE, MotionVocab
+
+DecodeCodes = Callable[[list[torch.LongTensor]], list[np.ndarray]]
+# Tasks whose motion answer has the requested duration (the sample's num_frames).
+LENGTH_TASKS = frozenset({"t2m_frames", "t2m_seconds", "length2m"})
+MODES = ("greedy", "sample", "beam")
+
+
+class GenerationError(ValueError):
+    """A request that cannot be served: unknown mode, missing input, prompt too long, ..."""
+
+
+@dataclass
+class GenerationRequest:
+    """One query. `codes`: the input motion (m2t, m2length, prediction: the whole motion, of
+    which the first 20% is shown; in-between: the whole motion, whose middle is masked).
+    `num_frames`: the requested (or, for motion inputs, the true) length in frames at `fps`;
+    a length in seconds is num_frames = seconds * fps. `prompt` replaces the template's text."""
+
+    task: str
+    caption: str = ""
+    codes: Sequence[int] = ()
+    num_frames: int = 0
+    fps: float = 20.0
+    template_id: int = 0
+    split: str = "train"
+    prompt: str | None = None
+
+
+@dataclass
+class GenerationResult:
+    task: str
+    prompt: str
+    text: str
+    codes: torch.LongTensor  # (N,) motion codes; empty for a text answer
+    token_ids: list[int]
+    issues: list[str] = field(default_factory=list)  # parser repairs; empty when well formed
+    features: np.ndarray | None = None  # (T, D) from decode_codes
+    joints: np.ndarray | None = None  # (T, J, 3) from features_to_joints
+
+
+class MotionGenerator:
+    """Serves GenerationRequests with one model and one vocabulary."""
+
+    def __init__(
+        self,
+        model: T5ForConditionalGeneration,
+        vocab: MotionVocab,
+        decode_codes: DecodeCodes | None = None,
+        skeleton: str | None = None,
+        frames_per_code: int = 4,
+        max_source_len: int = 256,
+    ):
+        self.model, self.vocab = model, vocab
+        self.decode_codes, self.skeleton = decode_codes, skeleton
+        self.frames_per_code, self.max_source_len = frames_per_code, max_source_len
+        if skeleton is not None and decode_codes is None:
+            raise GenerationError("joints need features: give decode_codes together with skeleton")
+
+    # ---- prompts and bounds ----------------------------------------------------------------
+
+    def prompt_for(self, request: GenerationRequest) -> str:
+        if request.prompt is not None:
+            return request.prompt
+        sample = TemplateSample(request.caption, request.codes, request.num_frames, request.fps)
+        return fill_input(request.task, request.template_id, sample, self.vocab, request.split)
+
+    def code_bounds(self, request: GenerationRequest, cfg: DecodingConfig) -> tuple[int, int]:
+        """[min, max] codes of a motion answer."""
+        if request.task == "inbetween":
+            n = len(split_for_task("inbetween", request.codes)[1])
+            return n, n
+        frames = request.num_frames
+        if request.task == "prediction":
+            if frames <= 0:
+                return cfg.min_motion_codes, cfg.max_motion_codes
+            given = len(split_for_task("prediction", request.codes)[0])
+            frames -= given * self.frames_per_code
+        elif request.task not in LENGTH_TASKS or frames <= 0:
+            return cfg.min_motion_codes, cfg.max_motion_codes
+        exact = frames / self.frames_per_code
+        low = max(1, math.floor(exact) - cfg.length_slack_codes)
+        return low, max(low, math.ceil(exact) + cfg.length_slack_codes)
+
+    # ---- decoding ----------------------------------------------------------------------------
+
+    def generation_config(self, cfg: DecodingConfig, max_new_tokens: int) -> GenerationConfig:
+        if cfg.mode not in MODES:
+            raise GenerationError(f"decoding mode must be one of {MODES}, got {cfg.mode!r}")
+        common = dict(
+            max_new_tokens=max_new_tokens,
+            pad_token_id=self.vocab.pad_id,
+            eos_token_id=self.vocab.eos_id,
+            decoder_start_token_id=self.model.config.decoder_start_token_id,
+            use_cache=True,
+        )
+        if cfg.mode == "greedy":
+            return GenerationConfig(do_sample=False, num_beams=1, **common)
+        if cfg.mode == "beam":
+            if cfg.num_beams < 2:
+                raise GenerationError(f"beam search needs num_beams >= 2, got {cfg.num_beams}")
+            return GenerationConfig(do_sample=False, num_beams=cfg.num_beams, early_stopping=True, **common)
+        if cfg.temperature <= 0 or not 0 < cfg.top_p <= 1 or cfg.top_k < 0:
+            raise GenerationError(f"sampling needs temperature > 0, 0 < top_p <= 1, top_k >= 0; got {cfg}")
+        return GenerationConfig(do_sample=True, temperature=cfg.temperature, top_k=cfg.top_k, top_p=cfg.top_p, **common)
+
+    @torch.no_grad()
+    def generate(
+        self, requests: Sequence[GenerationRequest], cfg: DecodingConfig | None = None, batch_size: int = 32
+    ) -> list[GenerationResult]:
+        cfg = cfg or DecodingConfig()
+        if cfg.seed is not None:
+            torch.manual_seed(cfg.seed)
+        results: list[GenerationResult] = []
+        for start in range(0, len(requests), batch_size):
+            results.extend(self._generate_batch(list(requests[start : start + batch_size]), cfg))
+        self._decode_motion(results)
+        return results
+
+    def _generate_batch(self, requests: list[GenerationRequest], cfg: DecodingConfig) -> list[GenerationResult]:
+        prompts = [self.prompt_for(r) for r in requests]
+        is_motion = [answer_kind(r.task) == "motion" for r in requests]
+        bounds = [self.code_bounds(r, cfg) if m else (0, 1) for r, m in zip(requests, is_motion)]
+        # som + codes + eom + eos; text answers get the configured budget.
+        budget = max(max_c + 3 if m else cfg.max_new_tokens for (_, max_c), m in zip(bounds, is_motion))
+        batch = self.vocab.tokenizer(prompts, padding=True, return_tensors="pt")
+        if batch.input_ids.shape[1] > self.max_source_len:
+            raise GenerationError(
+                f"a prompt has {batch.input_ids.shape[1]} tokens, more than max_source_len={self.max_source_len}"
+            )
+        device = next(self.model.parameters()).device
+        processor = TaskConstraintProcessor(
+            self.vocab,
+            self.model.config.vocab_size,
+            torch.tensor(is_motion),
+            torch.tensor([b[0] for b in bounds]),
+            torch.tensor([b[1] for b in bounds]),
+        )
+        out = self.model.generate(
+            input_ids=batch.input_ids.to(device),
+            attention_mask=batch.attention_mask.to(device),
+            generation_config=self.generation_config(cfg, budget),
+            logits_processor=LogitsProcessorList([processor]),
+        )
+        results = []
+        for request, prompt, ids, motion in zip(requests, prompts, out.cpu().tolist(), is_motion):
+            parsed = self.vocab.parse(ids)
+            issues = list(parsed.issues)
+            codes = [c for c in parsed.codes if c != MASKED_CODE]
+            if len(codes) != len(parsed.codes):
+                issues.append("mask tokens in the answer left out of the codes")
+            if motion and not parsed.has_motion:
+                issues.append("no motion in a motion answer")
+            if not motion and parsed.has_motion:
+                issues.append("motion in a text answer")
+            results.append(
+                GenerationResult(
+                    task=request.task,
+                    prompt=prompt,
+                    text=parsed.text,
+                    codes=torch.tensor(codes if motion else [], dtype=torch.long),
+                    token_ids=ids,
+                    issues=issues,
+                )
+            )
+        return results
+
+    def _decode_motion(self, results: list[GenerationResult]) -> None:
+        if self.decode_codes is None:
+            return
+        with_motion = [r for r in results if len(r.codes) > 0]
+        if not with_motion:
+            return
+        features = self.decode_codes([r.codes for r in with_motion])
+        if len(features) != len(with_motion):
+            raise GenerationError(f"decode_codes returned {len(features)} arrays for {len(with_motion)} motions")
+        for result, feats in zip(with_motion, features):
+            result.features = np.asarray(feats)
+        if self.skeleton is not None:
+            from mgpt.motion import features_to_joints
+
+            for result in with_motion:
+                result.joints = np.asarray(features_to_joints(result.features, skeleton=self.skeleton))
