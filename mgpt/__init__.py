@@ -1,3 +1,12 @@
 """mgpt: MotionGPT-style motion-language models (motion tokenizer + T5), trained at cluster scale."""
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    # `from mgpt import MotionGPT` without importing torch for every `import mgpt` (PEP 562).
+    if name == "MotionGPT":
+        from mgpt.bundle.pipeline import MotionGPT
+
+        return MotionGPT
+    raise AttributeError(f"module 'mgpt' has no attribute {name!r}")

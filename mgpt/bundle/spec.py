@@ -1,0 +1,234 @@
+"""What a bundle folder holds and how its description (`bundle.json`) and its `manifest.json`
+are written, read and checked.
+
+Layout of a bundle folder:
+  bundle.json      format version, skeleton, fps, sizes, the VQ and LM configs, served tasks
+  vq.safetensors   the motion tokenizer's state_dict (codebook and EMA buffers included)
+  lm/              transformers `save_pretrained` of the T5 model + the MotionVocab files
+  stats.npz        feature mean / std (mgpt.motion.Normalizer) the tokenizer was trained with
+  manifest.json    producer, sources (with hashes) and the sha256 of every file above
+
+Only JSON, safetensors, npz (allow_pickle=False) and the tokenizer's own files are read: loading
+a bundle executes no code from it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from mgpt.bundle.errors import BundleError, RequestError
+from mgpt.lm.config import DecodingConfig, LMConfig, SpanCorruptionConfig
+from mgpt.vq.config import VQConfig, as_vq_config
+
+BUNDLE_FORMAT_VERSION = 1
+BUNDLE_FILE = "bundle.json"
+VQ_FILE = "vq.safetensors"
+LM_DIR = "lm"
+STATS_FILE = "stats.npz"
+MANIFEST_FILE = "manifest.json"
+BUNDLE_KIND = "mgpt-bundle"
+# The benchmark splits hold motions of 40..196 frames; the models never see longer ones.
+DEFAULT_MAX_FRAMES = 196
+
+
+@dataclass
+class BundleSpec:
+    """The description of a bundle (the content of bundle.json)."""
+
+    skeleton: str = "humanml3d"
+    fps: float = 20.0
+    feature_dim: int = 263
+    frames_per_code: int = 4
+    codebook_size: int = 512
+    # Longest motion (frames) the model is asked to produce or read: 196 = 9.8 s at 20 fps.
+    max_frames: int = DEFAULT_MAX_FRAMES
+    # Tasks the language model was trained on (names of mgpt.lm.templates).
+    tasks: list[str] = field(default_factory=list)
+    # Training stage of the language model: pretrain | instruct (None when unknown).
+    stage: str | None = None
+    vq: VQConfig = field(default_factory=VQConfig)
+    lm: LMConfig = field(default_factory=LMConfig)
+    format_version: int = BUNDLE_FORMAT_VERSION
+
+    @property
+    def max_seconds(self) -> float:
+        return self.max_frames / self.fps
+
+    @property
+    def min_seconds(self) -> float:
+        """One motion code: the shortest motion the tokenizer can produce."""
+        return self.frames_per_code / self.fps
+
+    def frames_for(self, seconds: Any, what: str = "seconds") -> int:
+        """Seconds -> frames at `fps`; RequestError outside [one code, max_seconds] or not a number."""
+        try:
+            value = float(seconds)
+        except (TypeError, ValueError):
+            raise RequestError(f"{what} must be a number of seconds, got {seconds!r}") from None
+        if not math.isfinite(value) or value <= 0:
+            raise RequestError(f"{what} must be a positive number of seconds, got {seconds!r}")
+        if value > self.max_seconds + 1e-9:
+            raise RequestError(f"{what}={value:g} is longer than the longest motion this model makes: "
+                               f"{self.max_seconds:g} s ({self.max_frames} frames at {self.fps:g} fps)")  # fmt: skip
+        frames = round(value * self.fps)
+        if frames < self.frames_per_code:
+            raise RequestError(f"{what}={value:g} is shorter than one motion code ({self.min_seconds:g} s)")
+        return frames
+
+    def check(self) -> None:
+        """Raise BundleError when the sizes recorded in different places disagree."""
+        from mgpt.motion.skeleton import get_skeleton
+
+        try:
+            skel = get_skeleton(self.skeleton)
+        except KeyError as err:
+            raise BundleError(f"bundle skeleton {self.skeleton!r} is unknown: {err}") from None
+        pairs = [
+            ("feature_dim", self.feature_dim, "skeleton feature size", skel.feature_dim),
+            ("feature_dim", self.feature_dim, "vq.feature_dim", self.vq.feature_dim),
+            ("codebook_size", self.codebook_size, "vq.codebook_size", self.vq.codebook_size),
+            ("frames_per_code", self.frames_per_code, "vq frames per code", self.vq.frames_per_code),
+            ("frames_per_code", self.frames_per_code, "lm.frames_per_code", self.lm.frames_per_code),
+        ]
+        for name, value, other_name, other in pairs:
+            if value != other:
+                raise BundleError(f"bundle {name}={value} disagrees with {other_name}={other}")
+        if abs(self.fps - self.lm.fps) > 1e-6:
+            raise BundleError(f"bundle fps={self.fps} disagrees with lm.fps={self.lm.fps}")
+        if self.max_frames < self.frames_per_code:
+            raise BundleError(f"max_frames={self.max_frames} is shorter than one motion code")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": BUNDLE_KIND, **asdict(self)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = BUNDLE_FILE) -> BundleSpec:
+        if data.get("kind") != BUNDLE_KIND:
+            raise BundleError(f"{where} is not an mgpt bundle description (kind={data.get('kind')!r})")
+        version = data.get("format_version")
+        if version != BUNDLE_FORMAT_VERSION:
+            raise BundleError(
+                f"{where} has format_version {version}; this mgpt reads version {BUNDLE_FORMAT_VERSION} "
+                "(export the checkpoint again with this version of mgpt)"
+            )
+        values = {k: v for k, v in data.items() if k != "kind"}
+        _refuse_unknown(values, {f.name for f in fields(cls)}, where)
+        try:
+            values["vq"] = as_vq_config(values.get("vq", {}))
+            values["lm"] = lm_config_from_dict(values.get("lm", {}), where)
+            spec = cls(**values)
+        except (TypeError, ValueError) as err:
+            raise BundleError(f"{where}: {err}") from None
+        spec.check()
+        return spec
+
+    def save(self, folder: Path) -> Path:
+        path = Path(folder) / BUNDLE_FILE
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+        return path
+
+    @classmethod
+    def load(cls, folder: Path) -> BundleSpec:
+        path = Path(folder) / BUNDLE_FILE
+        return cls.from_dict(read_json(path), str(path))
+
+
+def _refuse_unknown(values: dict[str, Any], known: set[str], where: str) -> None:
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise BundleError(f"{where}: unknown fields {unknown}")
+
+
+def lm_config_from_dict(data: dict[str, Any], where: str = "lm config") -> LMConfig:
+    """An LMConfig from plain nested dicts (bundle.json or a checkpoint's config.yaml)."""
+    values = dict(data)
+    _refuse_unknown(values, {f.name for f in fields(LMConfig)}, where)
+    nested = {"span_corruption": SpanCorruptionConfig, "decoding": DecodingConfig}
+    for name, kind in nested.items():
+        part = dict(values.get(name) or {})
+        _refuse_unknown(part, {f.name for f in fields(kind)}, f"{where} ({name})")
+        values[name] = kind(**part)
+    return LMConfig(**values)
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise BundleError(f"{path} is missing")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise BundleError(f"cannot read {path}: {err}") from None
+    if not isinstance(data, dict):
+        raise BundleError(f"{path} must hold a JSON object")
+    return data
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        while block := handle.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def hash_tree(folder: Path, skip: frozenset[str] = frozenset()) -> dict[str, str]:
+    """sha256 of every file under `folder` by POSIX relative path (names in `skip` left out)."""
+    folder = Path(folder)
+    files = sorted(p for p in folder.rglob("*") if p.is_file() and p.relative_to(folder).as_posix() not in skip)
+    return {p.relative_to(folder).as_posix(): sha256_file(p) for p in files}
+
+
+def tree_digest(hashes: dict[str, str]) -> str:
+    """One sha256 for a folder: over the sorted `path<TAB>sha256` lines of its files."""
+    lines = "".join(f"{path}\t{digest}\n" for path, digest in sorted(hashes.items()))
+    return hashlib.sha256(lines.encode()).hexdigest()
+
+
+def write_manifest(folder: Path, producer: str, sources: list[dict[str, Any]]) -> Path:
+    """manifest.json: who made the bundle, from what, and the sha256 of each of its files."""
+    folder = Path(folder)
+    files = hash_tree(folder, skip=frozenset({MANIFEST_FILE}))
+    manifest = {
+        "kind": "mgpt-bundle-manifest",
+        "format_version": BUNDLE_FORMAT_VERSION,
+        "producer": producer,
+        "mgpt_version": _mgpt_version(),
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "sources": sources,
+        "files": files,
+        "digest": tree_digest(files),
+    }
+    path = folder / MANIFEST_FILE
+    path.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    return path
+
+
+def _mgpt_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mgpt")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def verify_manifest(folder: Path) -> dict[str, Any]:
+    """Check that every file the manifest lists is present and unchanged; return the manifest."""
+    folder = Path(folder)
+    manifest = read_json(folder / MANIFEST_FILE)
+    listed = manifest.get("files")
+    if not isinstance(listed, dict) or not listed:
+        raise BundleError(f"{folder / MANIFEST_FILE} lists no files")
+    for rel, expected in sorted(listed.items()):
+        path = folder / rel
+        if not path.is_file():
+            raise BundleError(f"bundle file {rel} listed in {MANIFEST_FILE} is missing from {folder}")
+        if sha256_file(path) != expected:
+            raise BundleError(f"bundle file {rel} does not match its sha256 in {MANIFEST_FILE} (corrupted or edited)")
+    return manifest

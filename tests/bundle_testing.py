@@ -1,0 +1,113 @@
+"""A tiny MotionGPT (random tokenizer and T5 weights) for the bundle and CLI tests."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from lm_testing import CODEBOOK, tiny_model, tiny_vocab
+
+from mgpt.bundle.pipeline import MotionGPT
+from mgpt.bundle.spec import BundleSpec
+from mgpt.lm.config import DecodingConfig, LMConfig
+from mgpt.lm.templates import task_names
+from mgpt.motion.normalizer import Normalizer
+from mgpt.vq import MotionVQVAE, vq_config_from_preset
+
+FEATURE_DIM = 263
+
+
+def tiny_vq_config():
+    return vq_config_from_preset("tiny", width=16, depth=1, code_dim=8, codebook_size=CODEBOOK, feature_dim=FEATURE_DIM)
+
+
+def tiny_vq(seed: int = 0) -> MotionVQVAE:
+    """Random weights; one training-mode pass seeds the codebook so that encode() works."""
+    torch.manual_seed(seed)
+    vq = MotionVQVAE(tiny_vq_config())
+    vq.train()
+    with torch.no_grad():
+        vq(torch.randn(4, 32, FEATURE_DIM))
+    return vq.eval()
+
+
+def tiny_normalizer() -> Normalizer:
+    rng = np.random.default_rng(0)
+    return Normalizer(rng.normal(0.0, 0.1, FEATURE_DIM), rng.uniform(0.05, 0.2, FEATURE_DIM))
+
+
+def tiny_spec(vq_cfg=None) -> BundleSpec:
+    # Short answers keep the random model's generations fast.
+    decoding = DecodingConfig(max_new_tokens=8, max_motion_codes=12)
+    lm = LMConfig(preset="tiny", dropout_rate=0.0, decoding=decoding)
+    return BundleSpec(feature_dim=FEATURE_DIM, codebook_size=CODEBOOK, tasks=task_names(), stage="instruct",
+                      vq=vq_cfg or tiny_vq_config(), lm=lm)
+
+
+def tiny_motiongpt(vocab=None) -> MotionGPT:
+    vocab = vocab or tiny_vocab()
+    return MotionGPT(tiny_vq(), tiny_model(vocab), vocab, tiny_normalizer(), tiny_spec()).to("cpu")
+
+
+class TrainingModule(torch.nn.Module):
+    """Stands in for the Lightning task modules, which hold their model as `self.model`."""
+
+    def __init__(self, model: torch.nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+
+def run_config(stage: str, shards: Path, vq_cfg, **overrides) -> str:
+    """The resolved config.yaml a training run writes into its checkpoints."""
+    from omegaconf import OmegaConf
+
+    from mgpt.train.config import RunConfig
+
+    cfg = OmegaConf.structured(RunConfig(stage=stage))
+    cfg.data.shards = str(shards)
+    cfg.model.vq = OmegaConf.structured(vq_cfg)
+    cfg.model.lm = OmegaConf.structured(LMConfig(preset="tiny", dropout_rate=0.0))
+    for key, value in overrides.items():
+        OmegaConf.update(cfg, key, value)
+    return OmegaConf.to_yaml(cfg, resolve=True)
+
+
+def write_training_checkpoints(root: Path, model: MotionGPT, tokenizer_json: bool = True) -> tuple[Path, Path]:
+    """Sharded checkpoints of a tokenizer run and an instruct run holding `model`'s weights, as
+    mgpt.train writes them: (lm_run_folder, vq_run_folder). The statistics go into the
+    tokenizer's tokenizer.json, or (tokenizer_json=False) only into <root>/shards."""
+    from dataclasses import asdict
+
+    from mgpt.lm.stage_vocab import vocab_files
+    from mgpt.train.checkpoint import save_sharded
+
+    shards = root / "shards"
+    model.normalizer.save(shards)
+    vq_run, lm_run = root / "vq_run", root / "lm_run"
+    vq_files = {"config.yaml": run_config("vqvae", shards, model.vq.cfg)}
+    if tokenizer_json:
+        n = model.normalizer
+        vq_files["tokenizer.json"] = json.dumps({
+            "format": "mgpt-vq-tokenizer/1", "vq": asdict(model.vq.cfg), "skeleton": model.spec.skeleton,
+            "frames_per_code": model.spec.frames_per_code, "weights_prefix": "model.",
+            "normalizer": {"mean": n.mean.tolist(), "std": n.std.tolist(), "eps": n.eps}})  # fmt: skip
+    for run, module, step, files in (
+        (vq_run, TrainingModule(model.vq), 30, vq_files),
+        (lm_run, TrainingModule(model.lm), 50,
+         {"config.yaml": run_config("instruct", root / "tokens", model.vq.cfg, tokenizer_ckpt=str(vq_run),
+                                    **{"model.lm.decoding": asdict(model.spec.lm.decoding)}),
+          **vocab_files(model.vocab)}),
+    ):  # fmt: skip
+        optimizer = torch.optim.AdamW(module.parameters())
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="torch.distributed is disabled")
+            save_sharded(run / "checkpoints" / f"step-{step:08d}", module, [optimizer], {"global_step": step}, files)
+    return lm_run, vq_run
+
+
+def random_features(frames: int = 40, seed: int = 1) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return rng.normal(0.0, 0.1, (frames, FEATURE_DIM)).astype(np.float32)
