@@ -12,12 +12,20 @@ class DataConfig:
     train_split: str = "train"
     val_split: str = "val"
     test_split: str = "test"
-    batch_size: int = 32  # per device; see mgpt/train for the global-batch rule
+    # GLOBAL batch size (all devices and accumulation steps together): it stays the same when the
+    # number of GPUs changes; mgpt.train.batching derives the per-device micro-batch from it.
+    batch_size: int = 32
+    # Set by mgpt.train at run time from batch_size and the world size; leave unset.
+    micro_batch_size: int | None = None
     num_workers: int = 2
     # Random windows of this many frames (tokenizer stage); None = whole motions.
     window: int | None = None
     min_frames: int = 40
     max_frames: int = 196
     shuffle_buffer: int = 1000
+    # Seed of shard order, shuffle buffer, window starts and caption picks (with the epoch).
+    seed: int = 0
+    drop_last: bool = False  # train loader only; val/test always keep the last partial batch
+    pin_memory: bool = False
     # Restrict instruction data to these tasks (None = all of the protocol).
     tasks: list[str] | None = None

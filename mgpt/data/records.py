@@ -24,6 +24,7 @@ REJECT_REASONS = (
     "empty_caption",  # caption file present but without a usable caption
     "bad_encoding",  # caption file is not UTF-8
     "no_pose_data",  # AMASS file without poses (shape-only files)
+    "duplicate_id",  # a second input with an id (or shard key) already written
 )
 
 

@@ -1,0 +1,107 @@
+"""From a decoded motion sample to a training example, and from examples to a padded batch.
+
+Shared by the streaming loader (mgpt/data/loader.py) and the random-access view
+(mgpt/data/random_access.py), so both give the same examples for the same (seed, epoch, sample).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from mgpt.data.schema import MotionSample
+from mgpt.motion.normalizer import Normalizer
+
+
+@dataclass
+class ExampleSpec:
+    """How an example is cut from a motion.
+
+    window: random windows of this many frames (tokenizer stage); motions shorter than the window
+        come whole and are padded (the mask says so). Captions are left empty in this mode.
+    window None: whole motions with one caption picked at random; a caption that covers a
+        sub-clip [start*fps, end*fps) crops the motion to it; longer than max_frames -> a random
+        crop of max_frames.
+    """
+
+    window: int | None = None
+    max_frames: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.window is not None and self.window < 1:
+            raise ValueError(f"window must be a positive number of frames, got {self.window}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise ValueError(f"max_frames must be positive, got {self.max_frames}")
+
+
+def below(rng: np.random.Generator, n: int) -> int:
+    """A uniform integer in [0, n): Generator.random() is ~3x cheaper per call than integers()."""
+    return min(int(rng.random() * n), n - 1)
+
+
+def make_example(sample: MotionSample, spec: ExampleSpec, rng: np.random.Generator, repeat: bool = False) -> dict[str, Any]:
+    """{'id', 'features' (t, D) un-normalised view, 'caption', 'tokens', 'repeat'}.
+
+    Features stay a view of the decoded sample; `collate_examples` normalises them straight into
+    the batch tensor (one pass, no temporary array per sample).
+    """
+    feats = sample.features
+    frames = feats.shape[0]
+    caption, tokens = "", []
+    if spec.window is not None:
+        if frames > spec.window:
+            start = below(rng, frames - spec.window + 1)
+            feats = feats[start : start + spec.window]
+    else:
+        if sample.captions:
+            cap = sample.captions[below(rng, len(sample.captions))]
+            caption, tokens = cap.text, list(cap.tokens)
+            if not cap.whole:
+                first = min(int(cap.start * sample.meta.fps), frames - 1)
+                stop = max(first + 1, min(int(cap.end * sample.meta.fps), frames))
+                feats = feats[first:stop]
+        if spec.max_frames is not None and feats.shape[0] > spec.max_frames:
+            start = below(rng, feats.shape[0] - spec.max_frames + 1)
+            feats = feats[start : start + spec.max_frames]
+    return {"id": sample.meta.id, "features": feats, "caption": caption, "tokens": tokens, "repeat": repeat}
+
+
+def float32_stats(normalizer: Normalizer) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, scale) in float32 exactly as Normalizer.normalize uses them on float32 input."""
+    return normalizer.mean.astype(np.float32), np.maximum(normalizer.std, normalizer.eps).astype(np.float32)
+
+
+def collate_examples(examples: list[dict[str, Any]], pad_to: int | None = None,
+                     stats: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
+    """Pad to the longest example (or `pad_to`) and normalise with `stats` (from float32_stats;
+    None = leave as is): features (B,T,D) float32 (zeros on padding), lengths (B,) int64, mask
+    (B,T) bool (True on real frames), captions, tokens, ids, repeat (B,) bool (True where a rank
+    re-reads a sample to even out counts; metrics can leave those out)."""
+    if not examples:
+        raise ValueError("cannot collate an empty batch")
+    lengths = torch.tensor([e["features"].shape[0] for e in examples], dtype=torch.int64)
+    width = max(int(lengths.max()), pad_to or 0)
+    features = torch.empty(len(examples), width, examples[0]["features"].shape[1], dtype=torch.float32)
+    out = features.numpy()
+    for i, e in enumerate(examples):
+        frames = e["features"].shape[0]
+        row = out[i, :frames]
+        if stats is None:
+            row[...] = e["features"]
+        else:
+            np.subtract(e["features"], stats[0], out=row)
+            np.divide(row, stats[1], out=row)
+        out[i, frames:] = 0.0
+    mask = torch.arange(width)[None, :] < lengths[:, None]
+    return {
+        "features": features,
+        "lengths": lengths,
+        "mask": mask,
+        "captions": [e["caption"] for e in examples],
+        "tokens": [e["tokens"] for e in examples],
+        "ids": [e["id"] for e in examples],
+        "repeat": torch.tensor([e["repeat"] for e in examples], dtype=torch.bool),
+    }

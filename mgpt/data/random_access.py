@@ -1,0 +1,73 @@
+"""Map-style view of the same motion shards, for samplers that save their position (exact resume).
+
+The shard writer stores, next to each tar, an index of member offsets
+(``shard-XXXXXX.index.json``: ``[[key, {member: [offset, size]}], ...]``). Item i is found by a
+binary search over cumulative shard sizes and read with one ranged read (a sample's members are
+contiguous in the tar). The example for item i in epoch e is cut with a generator seeded by
+(seed, e, i), so a resumed run reproduces it regardless of worker count or world size.
+
+Use with ``mgpt.data.sampler.ResumableDistributedSampler`` or torchdata's
+``StatefulDistributedSampler`` + ``StatefulDataLoader``, and ``collate_fn=dataset.collate_fn()``.
+Items hold un-normalised features; the collate function normalises them into the batch.
+"""
+
+from __future__ import annotations
+
+import bisect
+import functools
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from torch.utils.data import Dataset
+
+from mgpt.data.loader import ShardSet, ShardSetError
+from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats, make_example
+from mgpt.data.schema import decode_motion_sample
+from mgpt.data.tario import index_samples, read_range
+
+
+class ShardIndexDataset(Dataset):
+    def __init__(self, shard_set: ShardSet, split: str, spec: ExampleSpec, *, seed: int = 0, normalize: bool = True) -> None:
+        self.spec, self.seed, self.epoch = spec, seed, 0
+        self.normalizer = shard_set.normalizer() if normalize else None
+        self.urls: list[str] = []
+        self.index: list[list[Any]] = []  # per shard: [[key, {member: [offset, size]}], ...]
+        for entry in shard_set.shards(split):
+            rows = json.loads(Path(entry.index_url).read_text()) if entry.index_url else index_samples(entry.url)
+            if len(rows) != entry.samples:
+                raise ShardSetError(f"{entry.url}: index lists {len(rows)} samples, manifest says {entry.samples}")
+            self.urls.append(entry.url)
+            self.index.append(rows)
+        self.starts = np.cumsum([0] + [len(rows) for rows in self.index]).tolist()
+
+    def collate_fn(self) -> Callable[[list[dict[str, Any]]], dict[str, Any]]:
+        """Batches like the streaming loader's: padded, masked and normalised (items are raw)."""
+        stats = float32_stats(self.normalizer) if self.normalizer is not None else None
+        return functools.partial(collate_examples, pad_to=self.spec.window, stats=stats)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.starts[-1]
+
+    def raw(self, i: int) -> dict[str, Any]:
+        """{'__key__': key, member: bytes} of item i, read with one ranged read."""
+        if not 0 <= i < len(self):
+            raise IndexError(f"item {i} is outside 0..{len(self) - 1}")
+        shard = bisect.bisect_right(self.starts, i) - 1
+        key, members = self.index[shard][i - self.starts[shard]]
+        first = min(off for off, _ in members.values())
+        last = max(off + size for off, size in members.values())
+        blob = memoryview(read_range(self.urls[shard], first, last - first))
+        out: dict[str, Any] = {"__key__": key}
+        for name, (off, size) in members.items():
+            out[name] = blob[off - first : off - first + size]
+        return out
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        rng = np.random.default_rng([self.seed, self.epoch, int(i)])
+        return make_example(decode_motion_sample(self.raw(int(i))), self.spec, rng)

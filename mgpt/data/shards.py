@@ -1,0 +1,327 @@
+"""Write motion shards: validated MotionRecords -> webdataset tar shards per split + manifest.
+
+Layout of the output folder::
+
+    <out>/manifest.json            what made it, counts, shard list with sha256 and sample counts
+    <out>/Mean.npy  <out>/Std.npy  normalisation statistics over the train split (float32, (D,))
+    <out>/quarantine.jsonl         one line per rejected input: {id, reason, source, detail}
+    <out>/<split>/shard-000000.tar            samples as in mgpt/data/schema.py
+    <out>/<split>/shard-000000.index.json     member offsets, for random access (map-style view)
+
+Shard-count rule (ShardRule). A run reads a split with R ranks x W loader workers = R*W slots; the
+loader hands whole shards to slots, so the shard count should be a multiple of R*W and shards
+should be equal in size. For a split of n samples:
+
+* big split (n >= base * min_samples_per_shard, base = world_size * workers_per_rank, 64*4 = 256
+  by default): base * ceil(n / (base * max_samples_per_shard)) shards, a multiple of base;
+* small split: the largest power of two p with p * min_samples_per_shard <= n (at least 1). A power
+  of two divides, or is divided by, every power-of-two slot count, so the loader can split the
+  shards (or the samples of a shard) evenly.
+
+Samples are sorted by key, permuted with a generator seeded by (seed, split) and cut into
+contiguous runs whose sizes differ by at most 1. ``shards_per_split`` overrides the rule. The same
+input and seed give byte-identical tar files (see mgpt/data/tario.py for the fixed header fields).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+import shutil
+import zlib
+from collections import Counter, defaultdict
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mgpt.data.records import REJECT_REASONS, MotionRecord, Rejected
+from mgpt.data.schema import SCHEMA_VERSION, MotionMeta, decode_npy, encode_json, encode_npy, shard_key
+from mgpt.data.shard_checks import CheckedRecord, CheckLimits, check_record, feature_dim_of, mirror_id, mirrored
+from mgpt.data.tario import index_samples, write_tar
+from mgpt.motion.normalizer import Normalizer, feature_groups
+
+MANIFEST = "manifest.json"
+QUARANTINE = "quarantine.jsonl"
+MEAN_FILE, STD_FILE = "Mean.npy", "Std.npy"
+_SPLIT_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+class ShardBuildError(RuntimeError):
+    """The shard set cannot be built (bad options, unusable input); the message says why."""
+
+
+class TooManyBadInputs(ShardBuildError):
+    """More inputs were rejected than max_bad_fraction allows."""
+
+
+@dataclass
+class ShardRule:
+    world_size: int = 64
+    workers_per_rank: int = 4
+    min_samples_per_shard: int = 16
+    max_samples_per_shard: int = 2000
+
+    def num_shards(self, num_samples: int) -> int:
+        if num_samples <= 0:
+            return 0
+        base = self.world_size * self.workers_per_rank
+        if num_samples >= base * self.min_samples_per_shard:
+            return base * math.ceil(num_samples / (base * self.max_samples_per_shard))
+        fit = max(1, num_samples // self.min_samples_per_shard)
+        return 1 << (fit.bit_length() - 1)
+
+
+@dataclass
+class ShardBuildOptions:
+    seed: int = 0
+    min_frames: int = 40
+    max_frames: int = 199
+    require_captions: bool = False
+    mirror: bool = False  # add M<id> copies for motions whose mirror the source lacks
+    max_bad_fraction: float = 0.05
+    shards_per_split: int | None = None  # overrides the rule
+    rule: ShardRule = field(default_factory=ShardRule)
+    default_split: str = "train"  # for records whose source gives no split
+    stats_split: str = "train"
+    # Pool the std inside each feature group (root, ric, rotations, velocities, contacts) the way
+    # HumanML3D's Mean/Std were made; off = plain per-dimension std.
+    pool_std_groups: bool = True
+    overwrite: bool = False
+
+
+@dataclass
+class _Staged:
+    key: str
+    meta: MotionMeta
+    offset: int  # into the split's staging file: features.npy bytes then captions.json bytes
+    sizes: tuple[int, int]
+
+
+class _Staging:
+    """Encoded samples spilled to disk per split, so memory holds only small metadata."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        shutil.rmtree(root, ignore_errors=True)  # left over by a run that was killed
+        root.mkdir(parents=True)
+        self.files: dict[str, Any] = {}
+        self.entries: dict[str, list[_Staged]] = defaultdict(list)
+
+    def add(self, split: str, checked: CheckedRecord) -> _Staged:
+        rec = checked.record
+        feats = encode_npy(checked.features)
+        caps = encode_json([c.to_dict() for c in checked.captions])
+        f = self.files.get(split)
+        if f is None:
+            f = self.files[split] = open(self.root / f"{split}.bin", "w+b")
+        offset = f.seek(0, 2)
+        f.write(feats)
+        f.write(caps)
+        meta = MotionMeta(id=rec.id, source=rec.source, fps=float(rec.fps), skeleton=rec.skeleton,
+                          num_frames=int(checked.features.shape[0]), split=split, mirror_of=rec.meta.get("mirror_of"))
+        entry = _Staged(shard_key(rec.id), meta, offset, (len(feats), len(caps)))
+        self.entries[split].append(entry)
+        return entry
+
+    def features(self, split: str, entry: _Staged) -> np.ndarray:
+        f = self.files[split]
+        f.seek(entry.offset)
+        return decode_npy(f.read(entry.sizes[0]))
+
+    def drop(self, split: str, dropped: set[int]) -> None:
+        """Forget the entries with these id()s (their bytes stay in the staging file, unused)."""
+        self.entries[split] = [e for e in self.entries[split] if id(e) not in dropped]
+
+    def members(self, split: str, entry: _Staged) -> dict[str, Any]:
+        f = self.files[split]
+        f.seek(entry.offset)
+        blob = f.read(sum(entry.sizes))
+        n_feat = entry.sizes[0]
+        return {"__key__": entry.key, "features.npy": blob[:n_feat], "captions.json": blob[n_feat:],
+                "meta.json": encode_json(asdict(entry.meta))}
+
+    def close(self) -> None:
+        for f in self.files.values():
+            f.close()
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _new_counts() -> dict[str, Any]:
+    return {"read": 0, "written": 0, "quarantined": dict.fromkeys(REJECT_REASONS, 0), "mirrors_added": 0}
+
+
+def _prepare_out(out: Path, overwrite: bool) -> None:
+    if (out / MANIFEST).exists() and not overwrite:
+        raise ShardBuildError(f"{out} already holds a shard set (manifest.json); pass overwrite to replace it")
+    out.mkdir(parents=True, exist_ok=True)
+    if overwrite:
+        old = json.loads((out / MANIFEST).read_text()) if (out / MANIFEST).exists() else {}
+        for split in old.get("splits", {}):
+            shutil.rmtree(out / split, ignore_errors=True)
+
+
+def build_motion_shards(
+    items: Iterable[MotionRecord | Rejected],
+    out: str | Path,
+    options: ShardBuildOptions | None = None,
+    source: dict[str, Any] | None = None,
+    command: list[str] | None = None,
+) -> dict[str, Any]:
+    """Validate, stage and write every item; returns the manifest (also written to <out>)."""
+    opts = options or ShardBuildOptions()
+    out = Path(out)
+    _prepare_out(out, opts.overwrite)
+    limits = CheckLimits(opts.min_frames, opts.max_frames, opts.require_captions)
+    counts: dict[str, dict[str, Any]] = defaultdict(_new_counts)
+    quarantine: list[dict[str, Any]] = []
+    dropped: Counter = Counter()
+    staging = _Staging(out / ".staging")
+    skeleton: str | None = None
+    seen: set[str] = set()
+    # Mirrors are staged at once (memory holds no features) and dropped at the end when the
+    # source turns out to hold that mirror itself, or the record is itself a mirror.
+    mirrors: list[tuple[str, str, _Staged]] = []
+    try:
+        for item in items:
+            split = getattr(item, "split", None) or opts.default_split
+            if not _SPLIT_NAME.match(split):
+                raise ShardBuildError(f"split name {split!r} of {item.id!r} is not a plain folder name")
+            counts[split]["read"] += 1
+            if isinstance(item, MotionRecord):
+                skeleton = skeleton or item.skeleton
+                result = check_record(item, limits, skeleton, dropped)
+                key = shard_key(item.id)
+                if not isinstance(result, Rejected) and key in seen:
+                    result = Rejected(item.id, "duplicate_id", item.source, f"key {key!r} was already written")
+            else:
+                result = item
+            if isinstance(result, Rejected):
+                counts[split]["quarantined"][result.reason] += 1
+                quarantine.append({**result.to_dict(), "split": split})
+                continue
+            seen.add(key)
+            staging.add(split, result)
+            counts[split]["written"] += 1
+            if opts.mirror and not item.meta.get("mirror_of"):
+                mirrors.append((split, item.id, staging.add(split, mirrored(result))))
+        _check_bad_fraction(counts, opts.max_bad_fraction, out, quarantine)
+        unwanted: dict[str, set[int]] = defaultdict(set)
+        for split, rid, entry in mirrors:
+            is_mirror_itself = rid.startswith("M") and shard_key(rid[1:]) in seen
+            if is_mirror_itself or shard_key(mirror_id(rid)) in seen:
+                unwanted[split].add(id(entry))
+            else:
+                counts[split]["mirrors_added"] += 1
+        for split, ids in unwanted.items():
+            staging.drop(split, ids)
+        _resolve_mirror_of(staging)
+        splits = {split: _write_split(out, split, staging, opts) for split in sorted(staging.entries)}
+        stats = _write_stats(out, staging, opts.stats_split, skeleton, opts.pool_std_groups)
+    finally:
+        staging.close()
+        _write_quarantine(out, quarantine)
+
+    manifest = {
+        "kind": "motion_shards",
+        "schema_version": SCHEMA_VERSION,
+        "source": source or {},
+        "command": command or [],
+        "options": asdict(opts),
+        "skeleton": skeleton,
+        "feature_dim": stats["feature_dim"],
+        "fps": _common_fps(staging),
+        "stats": stats,
+        "counts": {"splits": dict(sorted(counts.items())), "total": _total(counts.values())},
+        "captions_dropped": dict(sorted(dropped.items())),
+        "quarantine": QUARANTINE,
+        "splits": splits,
+    }
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    return manifest
+
+
+def _total(per_split: Iterable[dict[str, Any]]) -> dict[str, Any]:
+    total = _new_counts()
+    for c in per_split:
+        for name in ("read", "written", "mirrors_added"):
+            total[name] += c[name]
+        for reason, n in c["quarantined"].items():
+            total["quarantined"][reason] += n
+    return total
+
+
+def _check_bad_fraction(counts: dict[str, dict[str, Any]], limit: float, out: Path, quarantine: list) -> None:
+    total = _total(counts.values())
+    if total["read"] == 0:
+        raise ShardBuildError("the source yielded no inputs at all")
+    bad = sum(total["quarantined"].values())
+    if bad > limit * total["read"]:
+        reasons = ", ".join(f"{r}={n}" for r, n in total["quarantined"].items() if n)
+        raise TooManyBadInputs(
+            f"{bad} of {total['read']} inputs ({bad / total['read']:.1%}) were rejected, more than "
+            f"max_bad_fraction={limit:.1%} ({reasons}); see {out / QUARANTINE}. No shards were written."
+        )
+
+
+def _resolve_mirror_of(staging: _Staging) -> None:
+    """A source record named M<id> next to <id> is that motion's mirror, unless the source said."""
+    for entries in staging.entries.values():
+        ids = {e.meta.id for e in entries}
+        for e in entries:
+            if e.meta.mirror_of is None and e.meta.id.startswith("M") and e.meta.id[1:] in ids:
+                e.meta.mirror_of = e.meta.id[1:]
+
+
+def _write_split(out: Path, split: str, staging: _Staging, opts: ShardBuildOptions) -> dict[str, Any]:
+    entries = sorted(staging.entries[split], key=lambda e: e.key)
+    rng = np.random.default_rng([opts.seed, zlib.crc32(split.encode())])
+    order = [entries[i] for i in rng.permutation(len(entries))]
+    n_shards = min(opts.shards_per_split or opts.rule.num_shards(len(order)), len(order))
+    (out / split).mkdir(exist_ok=True)
+    shards = []
+    for s in range(n_shards):
+        chunk = order[s * len(order) // n_shards : (s + 1) * len(order) // n_shards]
+        rel = f"{split}/shard-{s:06d}.tar"
+        write_tar(out / rel, (staging.members(split, e) for e in chunk))
+        index_rel = rel[: -len(".tar")] + ".index.json"
+        (out / index_rel).write_text(json.dumps(index_samples(out / rel), separators=(",", ":")))
+        shards.append({"path": rel, "samples": len(chunk), "sha256": _sha256(out / rel),
+                       "bytes": (out / rel).stat().st_size, "index": index_rel})
+    return {"samples": len(order), "shards": shards}
+
+
+def _write_stats(out: Path, staging: _Staging, stats_split: str, skeleton: str | None, pool_groups: bool) -> dict[str, Any]:
+    """Mean.npy / Std.npy over the stats split (every split when it is empty), via Normalizer.fit."""
+    use = stats_split if staging.entries.get(stats_split) else None
+    splits = [use] if use else sorted(staging.entries)
+    frames = sum(e.meta.num_frames for split in splits for e in staging.entries[split])
+    clips = (staging.features(split, e) for split in splits for e in staging.entries[split])
+    groups = feature_groups(skeleton) if pool_groups and skeleton and feature_dim_of(skeleton) is not None else None
+    normalizer = Normalizer.fit(clips, groups=groups)
+    normalizer.save(out)
+    return {"mean": MEAN_FILE, "std": STD_FILE, "split": use or "all", "frames": frames,
+            "feature_dim": normalizer.dim, "pooled_std_groups": groups is not None}
+
+
+def _common_fps(staging: _Staging) -> float | list[float]:
+    values = sorted({e.meta.fps for entries in staging.entries.values() for e in entries})
+    return values[0] if len(values) == 1 else values
+
+
+def _write_quarantine(out: Path, quarantine: list[dict[str, Any]]) -> None:
+    with open(out / QUARANTINE, "w", encoding="utf-8") as f:
+        for entry in quarantine:
+            f.write(json.dumps(entry, sort_keys=True, ensure_ascii=False) + "\n")
