@@ -12,6 +12,7 @@ from typing import Any
 from mgpt.data.config import DataConfig
 from mgpt.eval.config import EvaluatorConfig
 from mgpt.lm.config import LMConfig
+from mgpt.lm.stage_config import InstructConfig, PretrainConfig
 from mgpt.vq.config import VQConfig
 
 
@@ -83,3 +84,6 @@ class RunConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
+    # LM stages: the pre-training mixture and the instruction-tuning data (mgpt/lm/stage_config.py).
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    instruct: InstructConfig = field(default_factory=InstructConfig)

@@ -1,0 +1,107 @@
+"""Instruction-pair shards: templates filled from token shards once, offline, deterministically.
+
+For every motion (in id order) and draw d < draws_per_motion, a generator seeded by
+(seed, crc32(motion id), d) picks a task among those the motion can serve, a train template and
+a caption; the pair stores the rendered prompt and answer (motion tokens inline as text), the
+task and the template id. The same token shards, seed and draws give byte-identical shards.
+
+Layout (like every shard folder): <out>/manifest.json and <out>/<split>/shard-XXXXXX.tar with an
+index of member offsets next to each tar.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import zlib
+from collections import Counter
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mgpt.data.schema import SCHEMA_VERSION, PairSample, encode_pair_sample
+from mgpt.data.shards import ShardRule
+from mgpt.data.tario import index_samples, write_tar
+from mgpt.lm.templates import fill
+from mgpt.lm.token_data import PAIR_KIND, TokenDataError, TokenItem, can_serve, check_tasks, draw_template_sample
+from mgpt.lm.vocab import MASKED_CODE, MOTION_END, MOTION_MASK, MOTION_START, VocabError, motion_token
+
+
+class MotionStringer:
+    """Renders motion strings exactly as MotionVocab.motion_to_string, without a text tokenizer
+    (pair shards are built before any vocabulary exists)."""
+
+    def __init__(self, codebook_size: int) -> None:
+        self.codebook_size = int(codebook_size)
+
+    def motion_to_string(self, codes: Sequence[int]) -> str:
+        parts = []
+        for c in (int(c) for c in codes):
+            if c == MASKED_CODE:
+                parts.append(MOTION_MASK)
+            elif 0 <= c < self.codebook_size:
+                parts.append(motion_token(c))
+            else:
+                raise VocabError(f"motion code {c} outside 0..{self.codebook_size - 1}")
+        return MOTION_START + "".join(parts) + MOTION_END
+
+
+def build_pairs(items: Sequence[TokenItem], codebook_size: int, seed: int, draws_per_motion: int,
+                tasks: Sequence[str] | None = None) -> list[PairSample]:
+    """`draws_per_motion` pairs of every motion that can serve one of `tasks` (all when None)."""
+    if draws_per_motion < 1:
+        raise TokenDataError(f"draws_per_motion must be at least 1, got {draws_per_motion}")
+    wanted = check_tasks(tasks)
+    stringer = MotionStringer(codebook_size)
+    pairs = []
+    for item in sorted(items, key=lambda it: it.id):
+        served = [t for t in wanted if can_serve(item, t)]
+        if not served:
+            continue
+        for draw in range(draws_per_motion):
+            rng = np.random.default_rng([seed, zlib.crc32(item.id.encode()), draw])
+            task = served[int(rng.integers(len(served)))]
+            template_id, sample = draw_template_sample(item, task, rng)
+            source, target = fill(task, template_id, sample, stringer)
+            pairs.append(PairSample(id=f"{item.id}#{draw}", task=task, template_id=str(template_id), input=source,
+                                    target=target, motion_id=item.id))
+    return pairs
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def write_pair_shards(pairs_by_split: dict[str, list[PairSample]], out: str | Path, *, seed: int,
+                      rule: ShardRule | None = None, shards_per_split: int | None = None,
+                      provenance: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write every split's pairs (shuffled with (seed, split) across shards) and the manifest."""
+    out = Path(out)
+    if (out / "manifest.json").exists():
+        raise TokenDataError(f"{out} already holds a shard set (manifest.json); choose a new folder")
+    rule = rule or ShardRule()
+    splits: dict[str, Any] = {}
+    for split, pairs in sorted(pairs_by_split.items()):
+        if not pairs:
+            continue
+        order = np.random.default_rng([seed, zlib.crc32(split.encode())]).permutation(len(pairs))
+        n_shards = min(shards_per_split or rule.num_shards(len(pairs)), len(pairs))
+        (out / split).mkdir(parents=True, exist_ok=True)
+        shards = []
+        for s in range(n_shards):
+            chunk = [pairs[i] for i in order[s * len(pairs) // n_shards : (s + 1) * len(pairs) // n_shards]]
+            rel = f"{split}/shard-{s:06d}.tar"
+            write_tar(out / rel, (encode_pair_sample(p) for p in chunk))
+            index_rel = rel[: -len(".tar")] + ".index.json"
+            (out / index_rel).write_text(json.dumps(index_samples(out / rel), separators=(",", ":")))
+            shards.append({"path": rel, "samples": len(chunk), "sha256": _sha256(out / rel), "index": index_rel})
+        splits[split] = {"samples": len(pairs), "tasks": dict(sorted(Counter(p.task for p in pairs).items())),
+                         "shards": shards}
+    if not splits:
+        raise TokenDataError("no instruction pair to write (no motion could serve the tasks)")
+    manifest = {"kind": PAIR_KIND, "schema_version": SCHEMA_VERSION, "seed": seed, "splits": splits,
+                **(provenance or {})}
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    return manifest

@@ -1,0 +1,111 @@
+"""The pre-training mixture over token shards.
+
+Objectives (names recorded on every example, see PRETRAIN_OBJECTIVES):
+  span_motion  T5 span corruption of the motion string (boundary tokens and codes)
+  span_text    span corruption of a caption
+  span_mixed   span corruption of a caption followed by its motion
+  t2m, m2t     supervised translation text -> motion and motion -> text (a random train template)
+
+Span corruption follows `model.lm.span_corruption` (15% noise, mean span 3, sentinels). Each
+example draws its objective from `pretrain.mixture` among the objectives its motion can serve
+(text objectives need a caption), so the mixture is exact on captioned data and leans to the
+motion objective where captions are missing. A caption too short to corrupt (one token) is
+corrupted together with its motion instead, and the example is recorded as span_mixed.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from torch.utils.data import Dataset
+
+from mgpt.lm.config import LMConfig
+from mgpt.lm.examples import Seq2SeqExample, instruction_example, span_corruption_example
+from mgpt.lm.span_corruption import SpanCorruptionError
+from mgpt.lm.stage_config import PRETRAIN_OBJECTIVES
+from mgpt.lm.stage_data import FixedExamples, example_rng, split_key
+from mgpt.lm.token_data import TokenItem, can_serve, draw_template_sample
+from mgpt.lm.vocab import MotionVocab
+
+_SPAN_SOURCE = {"span_motion": "motion", "span_text": "text", "span_mixed": "mixed"}
+_NEEDS_CAPTION = {"span_text", "span_mixed", "t2m", "m2t"}
+
+
+class MixtureError(ValueError):
+    """A pre-training mixture that names unknown objectives or gives them no weight."""
+
+
+def check_mixture(mixture: Mapping[str, float]) -> dict[str, float]:
+    unknown = sorted(set(mixture) - set(PRETRAIN_OBJECTIVES))
+    if unknown:
+        raise MixtureError(f"pretrain.mixture: unknown objective(s) {unknown}; known: {', '.join(PRETRAIN_OBJECTIVES)}")
+    weights = {name: float(mixture.get(name, 0.0)) for name in PRETRAIN_OBJECTIVES}
+    bad = {k: w for k, w in weights.items() if not np.isfinite(w) or w < 0}
+    if bad:
+        raise MixtureError(f"pretrain.mixture: weights must be finite and >= 0, got {bad}")
+    if sum(weights.values()) <= 0:
+        raise MixtureError("pretrain.mixture: every objective has weight 0")
+    return {k: w for k, w in weights.items() if w > 0}
+
+
+def _can_serve(item: TokenItem, objective: str) -> bool:
+    if len(item.codes) == 0:
+        return False
+    if objective in ("t2m", "m2t"):
+        return can_serve(item, objective)
+    return objective not in _NEEDS_CAPTION or any(c.text.strip() for c in item.captions)
+
+
+class PretrainMixture(Dataset):
+    """Map-style: key (index, epoch) -> one example of a drawn objective for motion `index`."""
+
+    def __init__(self, items: Sequence[TokenItem], vocab: MotionVocab, lm: LMConfig, mixture: Mapping[str, float],
+                 seed: int = 0) -> None:
+        self.items, self.vocab, self.lm, self.seed = list(items), vocab, lm, seed
+        self.weights = check_mixture(mixture)
+        self.objectives = list(self.weights)
+        # Per motion, the objectives it can serve (a boolean row per motion).
+        self.serves = np.array([[_can_serve(item, o) for o in self.objectives] for item in self.items], dtype=bool)
+        if not self.serves.any():
+            raise MixtureError("no motion can serve any objective of the mixture (no codes, or no captions "
+                               f"for the text objectives {sorted(_NEEDS_CAPTION & set(self.objectives))})")
+        self.unusable = int((~self.serves.any(axis=1)).sum())
+        self.pool = np.flatnonzero(self.serves.any(axis=1))
+
+    def __len__(self) -> int:
+        return len(self.pool)
+
+    def __getitem__(self, key) -> Seq2SeqExample:
+        index, epoch = split_key(key)
+        rng = example_rng(self.seed, epoch, index)
+        row = int(self.pool[index])
+        w = np.array([self.weights[o] for o in self.objectives]) * self.serves[row]
+        objective = self.objectives[int(rng.choice(len(w), p=w / w.sum()))]
+        return self.example(row, objective, rng)
+
+    def example(self, row: int, objective: str, rng: np.random.Generator) -> Seq2SeqExample:
+        item = self.items[row]
+        if objective in ("t2m", "m2t"):
+            template_id, sample = draw_template_sample(item, objective, rng)
+            return instruction_example(objective, template_id, sample, self.vocab, self.lm)
+        views = [v for v in item.views() if v.caption.strip()] if objective != "span_motion" else [item.whole()]
+        sample = views[int(rng.integers(len(views)))]
+        if objective == "span_mixed" and len(sample.codes) == 0:
+            sample = item.whole(sample.caption)
+        try:
+            return span_corruption_example(sample, self.vocab, self.lm, rng, source=_SPAN_SOURCE[objective])
+        except SpanCorruptionError:
+            if objective != "span_text":
+                raise
+            return span_corruption_example(item.whole(sample.caption), self.vocab, self.lm, rng, source="mixed")
+
+    def validation_set(self, seed: int) -> FixedExamples:
+        """Every (motion, objective) it can serve once, with fixed draws: a per-objective val loss."""
+        keys = [(row, o) for row in range(len(self.items)) for j, o in enumerate(self.objectives) if self.serves[row, j]]
+        return FixedExamples(keys, functools.partial(self._fixed_example, seed))
+
+    def _fixed_example(self, seed: int, key: tuple[int, str]) -> Seq2SeqExample:
+        row, objective = key
+        return self.example(row, objective, example_rng(seed, 0, row, salt=1 + self.objectives.index(objective)))

@@ -1,0 +1,45 @@
+"""Settings of the two LM training stages (pre-training mixture, instruction tuning).
+
+They sit in RunConfig as `pretrain` and `instruct` (mgpt/train/config.py); the model itself is
+configured by `model.lm` (mgpt/lm/config.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+# Objectives of the pre-training mixture: T5 span corruption over the motion string, the caption
+# or the caption followed by the motion, and supervised translation text->motion / motion->text.
+PRETRAIN_OBJECTIVES = ("span_motion", "span_text", "span_mixed", "t2m", "m2t")
+# How the instruction stage picks the task of an example.
+#   balanced: every allowed task equally likely (times instruct.task_weights, when given);
+#   natural:  the task mix of the data (pair shards: their pair counts; token shards: a random
+#             task among those the drawn motion can serve).
+TASK_SAMPLING = ("balanced", "natural")
+
+
+def _default_mixture() -> dict[str, float]:
+    return {name: 1.0 for name in PRETRAIN_OBJECTIVES}
+
+
+@dataclass
+class PretrainConfig:
+    # Relative weight of each objective (0 switches it off). An example whose motion cannot serve
+    # the drawn objective (text objectives need a caption) is drawn again among those it can serve.
+    mixture: dict[str, float] = field(default_factory=_default_mixture)
+    # A saved MotionVocab folder to use instead of training one on the train captions (pin the
+    # vocabulary across runs, or reuse the one of an earlier run).
+    vocab: str | None = None
+
+
+@dataclass
+class InstructConfig:
+    # Folder of instruction-pair shards (data_pipelines/build_instruction_pairs.py); None = fill
+    # templates on the fly from the token shards in data.shards.
+    pairs: str | None = None
+    # balanced | natural (see TASK_SAMPLING)
+    sampling: str = "balanced"
+    # Relative task weights under balanced sampling; tasks not named keep weight 1, 0 drops a task.
+    task_weights: dict[str, float] = field(default_factory=dict)
+    # Validation examples per task and val motion (token mode): templates drawn with a fixed seed.
+    val_draws_per_motion: int = 1

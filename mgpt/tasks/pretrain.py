@@ -1,0 +1,37 @@
+"""Stage `pretrain`: the LM on the pre-training mixture (span corruption + translation).
+
+    mgpt-train stage=pretrain model/lm=small data.shards=data/humanml3d/tokens
+
+The vocabulary is pretrain.vocab (a saved one), the tokenizer of model.lm.pretrained, or
+SentencePiece trained on the train captions and the template texts; it is written into every
+checkpoint folder, which instruction tuning then starts from (`init_from=<checkpoint folder>`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from omegaconf import OmegaConf
+
+from mgpt.lm.model import build_model, check_precision
+from mgpt.lm.pretrain_data import PretrainMixture
+from mgpt.lm.stage_vocab import build_stage_vocab
+from mgpt.tasks.lm_module import LMTask
+from mgpt.tasks.lm_setup import datamodule, lm_config, load_items, report_unused, token_codebook_size
+
+
+def build(cfg: Any):
+    check_precision(cfg.trainer.precision)
+    lm = lm_config(cfg)
+    codebook_size = token_codebook_size(cfg)
+    train_items = load_items(cfg, cfg.data.train_split, codebook_size)
+    val_items = load_items(cfg, cfg.data.val_split, codebook_size, required=False)
+    captions = [c.text for item in train_items for c in item.captions]
+    vocab = build_stage_vocab(lm, codebook_size, captions, cfg.pretrain.vocab)
+    mixture = OmegaConf.to_container(cfg.pretrain.mixture) if OmegaConf.is_config(cfg.pretrain.mixture) else dict(cfg.pretrain.mixture)
+    seed = int(cfg.data.seed)
+    train_set = PretrainMixture(train_items, vocab, lm, mixture, seed=seed)
+    report_unused("pretrain", train_set.unusable, len(train_items))
+    val_set = PretrainMixture(val_items, vocab, lm, mixture, seed=seed).validation_set(seed) if val_items else None
+    module = LMTask(build_model(lm, vocab), vocab, train_set.objectives, cfg.optim, int(cfg.trainer.max_steps))
+    return module, datamodule(cfg, train_set, val_set, vocab.pad_id)
