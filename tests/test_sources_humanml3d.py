@@ -72,7 +72,7 @@ def test_real_folder_with_official_splits(shared_data):
 
 
 def test_no_split_reads_folder(shared_data):
-    items = list(open_source("humanml3d", path=str(shared_data / "humanml3d_mini"), read="joints"))
+    items = list(open_source("humanml3d", path=str(shared_data / "humanml3d_mini"), read="joints", split=None))
     assert [r.id for r in items] == ["000000", "012314"]
     assert all(r.features is None and r.joints.shape[1:] == (22, 3) and r.split is None for r in items)
 
@@ -170,3 +170,12 @@ def test_config_errors(folder):
         list(open_source("humanml3d", path=str(folder), read="poses"))
     with pytest.raises(SourceConfigError, match="needs a path"):
         open_source("bvh")
+
+
+def test_default_reads_the_benchmark_splits_when_their_files_exist(folder):
+    _add(folder, "other")
+    assert {r.split for r in open_source("humanml3d", path=str(folder))} == {None}
+    (folder / "train.txt").write_text("good\n")
+    (folder / "test.txt").write_text("other\n")
+    items = {r.id: r.split for r in open_source("humanml3d", path=str(folder))}
+    assert items == {"good": "train", "other": "test"}

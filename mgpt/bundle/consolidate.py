@@ -25,7 +25,7 @@ import torch
 
 from mgpt.bundle.errors import BundleError
 from mgpt.bundle.spec import DEFAULT_MAX_FRAMES, BundleSpec, hash_tree, lm_config_from_dict, sha256_file, tree_digest
-from mgpt.train.checkpoint import COMPLETE_MARKER, is_complete, latest_checkpoint
+from mgpt.train.checkpoint import COMPLETE_MARKER, find_checkpoint, is_complete
 
 LM_STAGES = ("pretrain", "instruct")
 VQ_STAGE = "vqvae"
@@ -47,10 +47,9 @@ def resolve_checkpoint(path: str | Path, what: str) -> Path:
         return path
     if (path / ".metadata").is_file():
         raise BundleError(f"{what} {path} is an interrupted checkpoint (no {COMPLETE_MARKER} marker)")
-    for folder in (path, path / "checkpoints"):
-        latest = latest_checkpoint(folder)
-        if latest is not None:
-            return latest
+    latest = find_checkpoint(path)
+    if latest is not None:
+        return latest
     raise BundleError(f"{what} {path}: no complete checkpoint there (expected a step-XXXXXXXX folder with a "
                       f"{COMPLETE_MARKER} marker, or a run folder holding checkpoints/)")  # fmt: skip
 

@@ -17,10 +17,15 @@ class EvaluatorConfig:
     embed_dim: int = 512
     # Pickled word list (e.g. our_vab_words.pkl, read with a restricted unpickler) and the .npy
     # of its vectors, one row per word in that order (frozen). word_vectors None: learn
-    # embeddings of `word_dim` over the word list.
+    # embeddings of `word_dim` over the word list. The evaluator stage also takes a folder as
+    # word_vectors (glove_vocab/: the word list + one .npy; word_dim then follows the vectors)
+    # and, with neither set, learns vectors over the lemmas of the training captions.
     word_list: str | None = None
     word_vectors: str | None = None
     word_dim: int = 300
+    # Fitted caption tagger (CaptionTagger JSON) for captions that come without "word/POS"
+    # tokens; None: the evaluator stage fits one on the training captions that have tokens.
+    tagger: str | None = None
     # One-hot part-of-speech classes (`mgpt.eval.words.POS_CATEGORIES`).
     pos_dim: int = 15
     text_hidden: int = 512

@@ -17,7 +17,7 @@ from mgpt.lm.stage_data import LMDataModule
 from mgpt.lm.stage_vocab import has_vocab
 from mgpt.lm.token_data import TOKEN_KIND, TokenDataError, TokenItem, codebook_size_of, load_token_split, read_manifest
 from mgpt.lm.vocab import MotionVocab
-from mgpt.train.checkpoint import is_complete, load_model_weights
+from mgpt.train.checkpoint import find_checkpoint, is_complete, load_model_weights
 
 
 def lm_config(cfg: Any) -> LMConfig:
@@ -83,7 +83,7 @@ def _transformers_folder(path: Path) -> Path | None:
 
 def init_vocab(init_from: str) -> MotionVocab:
     """The vocabulary stored with a pre-trained LM (checkpoint folder or exported bundle)."""
-    path = Path(init_from)
+    path = find_checkpoint(init_from) or Path(init_from)
     folder = path if is_complete(path) and has_vocab(path) else _transformers_folder(path)
     if folder is None:
         raise InitFromError(f"init_from={init_from}: neither a complete checkpoint folder of an LM stage (COMPLETE "
@@ -94,7 +94,7 @@ def init_vocab(init_from: str) -> MotionVocab:
 def init_model(init_from: str, module: Any, lm: LMConfig, vocab: MotionVocab) -> None:
     """Load the pre-trained weights into `module.model` (an LMTask): from a sharded checkpoint
     folder of an LM stage, or from an exported bundle's transformers folder."""
-    path = Path(init_from)
+    path = find_checkpoint(init_from) or Path(init_from)
     if is_complete(path):
         saved = path / "config.yaml"
         if saved.is_file():

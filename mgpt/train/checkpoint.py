@@ -122,3 +122,16 @@ def load_model_weights(path: Path, model: torch.nn.Module, strict: bool = True) 
 def prune(folder: Path, keep_last: int) -> None:
     for old in list_checkpoints(folder)[:-keep_last] if keep_last > 0 else []:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def find_checkpoint(path: str | Path) -> Path | None:
+    """The complete checkpoint `path` names: itself, or the newest one inside it or inside its
+    `checkpoints/` folder (so a run folder works wherever a checkpoint is asked for)."""
+    path = Path(path)
+    if is_complete(path):
+        return path
+    for folder in (path, path / "checkpoints"):
+        newest = latest_checkpoint(folder)
+        if newest is not None:
+            return newest
+    return None

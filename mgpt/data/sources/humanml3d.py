@@ -35,8 +35,10 @@ READ_CHOICES = ("features", "joints", "both")
 class HumanML3DOptions:
     path: str = ""  # the dataset root (holding new_joint_vecs/, texts/ ...)
     skeleton: str = "humanml3d"  # "kit" for the KIT-ML folder
-    # Split names to read, each from <splits_dir>/<name>.txt; None = every motion in the folder.
-    split: str | list[str] | None = None
+    # Split names to read, each from <splits_dir>/<name>.txt; None = every motion in the folder;
+    # "auto" = the benchmark splits train/val/test when their files exist (as in a download), else
+    # every motion.
+    split: str | list[str] | None = "auto"
     splits_dir: str | None = None  # default: the root
     read: str = "features"  # "features", "joints" or "both"
     min_frames: int | None = None
@@ -61,13 +63,20 @@ def read_split_ids(splits_dir: Path, name: str) -> list[str]:
     return [line.strip() for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
 
 
+AUTO_SPLITS = ("train", "val", "test")
+
+
 def _listed_ids(opts: HumanML3DOptions, root: Path) -> list[tuple[str, str | None]]:
     """(id, split) pairs in reading order; an id in several splits keeps the first given."""
-    if opts.split is None:
+    splits_dir = Path(opts.splits_dir) if opts.splits_dir else root
+    split = opts.split
+    if split == "auto":
+        standard = [name for name in AUTO_SPLITS if (splits_dir / f"{name}.txt").is_file()]
+        split = standard or None
+    if split is None:
         folder = root / ("new_joint_vecs" if opts.read != "joints" else "new_joints")
         return [(p.stem, None) for p in sorted(folder.glob("*.npy"))]
-    names = [opts.split] if isinstance(opts.split, str) else list(opts.split)
-    splits_dir = Path(opts.splits_dir) if opts.splits_dir else root
+    names = [split] if isinstance(split, str) else list(split)
     seen: dict[str, str] = {}
     for name in names:
         for motion_id in read_split_ids(splits_dir, name):

@@ -1,0 +1,217 @@
+"""`mgpt-eval`: a model (bundle and/or tokenizer) + a motion shard set + an evaluator -> metrics.
+
+    mgpt-eval --shards data/humanml3d/shards --evaluator runs/evaluator/2026-.../ \\
+        --bundle bundles/motiongpt-base --replications 20 --length gt --out results/base
+
+Writes `<out>/metrics.json` (every metric of every replication, with mean and 95% interval) and
+`<out>/tables.md` (Table 2 of the paper: text-to-motion, motion-to-text, prediction, in-between
+with the Real row first; one table per task; Table 8 for the tokenizer). The same inputs and
+`--seed` give the same files. Without --bundle only the Real rows are computed (a check of the
+evaluator on the data); --tokenizer (a stage=vqvae checkpoint) or the bundle's tokenizer gives
+Table 8. Exit code 2 with a one-line reason for unusable inputs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+TASK_CHOICES = ("t2m", "m2t", "prediction", "inbetween", "reconstruction")
+
+
+class EvalInputError(ValueError):
+    """A command-line input that cannot be used (missing file, wrong combination)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mgpt-eval", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--shards", required=True, help="motion shard set (folder with manifest.json)")
+    p.add_argument("--evaluator", help="evaluator folder, stage=evaluator checkpoint or run folder")
+    p.add_argument("--official-evaluator", help="the official T2M evaluator (text_mot_match/model/finest.tar)")
+    p.add_argument("--glove", help="GloVe word folder of the official evaluator (our_vab_words.pkl + vectors)")
+    p.add_argument("--glove-vectors", default="our_vab_data.npy", help="vector file name inside --glove")
+    p.add_argument("--eval-meta", help="folder with the official evaluator's mean.npy / std.npy")
+    p.add_argument("--bundle", help="MotionGPT bundle folder (mgpt export): rows for the generation tasks")
+    p.add_argument("--tokenizer", help="stage=vqvae checkpoint or run folder: Table 8")
+    p.add_argument("--name", default="MotionGPT", help="row label of the model (default: MotionGPT)")
+    p.add_argument("--tasks", default=None, help=f"comma-separated subset of {','.join(TASK_CHOICES)} "
+                   "(default: the generation tasks, plus reconstruction when a tokenizer is available)")
+    p.add_argument("--replications", type=int, default=20)
+    p.add_argument("--length", choices=("gt", "predicted"), default="gt",
+                   help="text-to-motion: ground-truth length or the model's own (default gt)")
+    p.add_argument("--split", default="test")
+    p.add_argument("--batch-size", type=int, default=32, help="generation and embedding batch")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="eval-results", help="output folder (metrics.json, tables.md)")
+    p.add_argument("--tagger", help="caption tagger JSON (default: the evaluator's, else fitted on the train split)")
+    p.add_argument("--bertscore-model", help="local transformers model folder for BERTScore (skipped without)")
+    p.add_argument("--group-size", type=int, default=32, help="R-Precision group (default 32)")
+    p.add_argument("--diversity-pairs", type=int, default=300)
+    p.add_argument("--mm-captions", type=int, default=100, help="MultiModality captions (0 disables)")
+    p.add_argument("--mm-generations", type=int, default=30)
+    p.add_argument("--mm-pairs", type=int, default=10, help="MultiModality pairs per caption")
+    p.add_argument("--decoding", choices=("greedy", "sample", "beam"), default=None,
+                   help="decoding mode of the bundle (default: the bundle's own; MultiModality needs sampling)")
+    p.add_argument("--max-frames", type=int, default=196)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def _existing(path: str | None, what: str) -> Path | None:
+    if path is None:
+        return None
+    p = Path(path)
+    if not p.exists():
+        raise EvalInputError(f"{what} {p} does not exist")
+    return p
+
+
+def _tasks(args: argparse.Namespace, has_tokenizer: bool) -> list[str]:
+    if args.tasks is None:
+        tasks = ["t2m", "m2t", "prediction", "inbetween"]
+        return tasks + ["reconstruction"] if has_tokenizer else tasks
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    unknown = sorted(set(tasks) - set(TASK_CHOICES))
+    if unknown or not tasks:
+        raise EvalInputError(f"--tasks: unknown or no tasks {unknown or tasks}; choose from {', '.join(TASK_CHOICES)}")
+    if "reconstruction" in tasks and not has_tokenizer:
+        raise EvalInputError("--tasks reconstruction needs a tokenizer: pass --tokenizer or --bundle")
+    return list(dict.fromkeys(tasks))
+
+
+def _load_evaluator(args: argparse.Namespace):
+    from mgpt.eval.evaluator_io import load_evaluator, load_official_bundle
+
+    if args.official_evaluator:
+        official = _existing(args.official_evaluator, "--official-evaluator")
+        if not args.glove or not args.eval_meta:
+            raise EvalInputError("--official-evaluator also needs --glove (word files) and --eval-meta (its mean/std)")
+        return load_official_bundle(official, _existing(args.glove, "--glove"), _existing(args.eval_meta, "--eval-meta"),
+                                    args.glove_vectors)
+    if not args.evaluator:
+        raise EvalInputError("give --evaluator (trained with `mgpt-train stage=evaluator`) or --official-evaluator")
+    return load_evaluator(_existing(args.evaluator, "--evaluator"))
+
+
+def _tagger(args: argparse.Namespace, evaluator: Any, shards: Path, needs_tagger: bool):
+    from mgpt.eval.pos_tagger import CaptionTagger
+    from mgpt.eval.protocol_data import load_split
+
+    if args.tagger:
+        return CaptionTagger.load(_existing(args.tagger, "--tagger"))
+    if evaluator.tagger is not None or not needs_tagger:
+        return evaluator.tagger
+    entries, _ = load_split(shards, "train", keep_features=False)
+    tagged = [(c.text, c.tokens) for e in entries for c in e.captions if c.tokens]
+    if not tagged:
+        raise EvalInputError("motion-to-text needs a caption tagger: the evaluator has none, the train split's captions "
+                             "carry no word/POS tokens; pass --tagger")
+    return CaptionTagger.fit(tagged, seed=args.seed)[0]
+
+
+def evaluate(args: argparse.Namespace) -> dict[str, Any]:
+    """Everything the command does, returning the report (also written to --out)."""
+    shards = _existing(args.shards, "--shards")
+    bundle_path, tokenizer_path = _existing(args.bundle, "--bundle"), _existing(args.tokenizer, "--tokenizer")
+    if args.bertscore_model:
+        _existing(args.bertscore_model, "--bertscore-model")
+    tasks = _tasks(args, bundle_path is not None or tokenizer_path is not None)
+
+    import torch
+
+    from mgpt.data.loader import ShardSet
+    from mgpt.eval.embedding import Embedder
+    from mgpt.eval.generators import BundleGenerator
+    from mgpt.eval.protocol import ProtocolConfig, run_protocol
+    from mgpt.eval.protocol_data import load_split
+    from mgpt.eval.reconstruction import Reconstructor
+    from mgpt.eval.tables import render_report
+
+    torch.manual_seed(args.seed)
+    shard_set = ShardSet(shards)
+    evaluator = _load_evaluator(args)
+    needs_tagger = "m2t" in tasks
+    evaluator.tagger = _tagger(args, evaluator, shards, needs_tagger)
+    embedder = Embedder(evaluator, batch_size=args.batch_size, device=args.device)
+    entries, uncaptioned = load_split(shard_set, args.split)
+    generators, tokenizers = {}, {}
+    if bundle_path is not None:
+        from mgpt.bundle import MotionGPT
+
+        bundle = MotionGPT.from_pretrained(bundle_path, device=args.device)
+        decoding = {"mode": args.decoding} if args.decoding else {}
+        generators[args.name] = BundleGenerator(bundle, batch_size=args.batch_size,
+                                                show_progress=not args.no_progress, **decoding)
+        if tokenizer_path is None:
+            tokenizers[args.name] = Reconstructor.from_bundle(bundle)
+    if tokenizer_path is not None and "reconstruction" in tasks:
+        from mgpt.tasks.tokenizer_io import load_tokenizer
+
+        tokenizers[args.name] = Reconstructor.from_tokenizer(load_tokenizer(tokenizer_path, args.device))
+    bertscore = None
+    if args.bertscore_model and needs_tagger:
+        from mgpt.eval.metrics import BERTScore
+
+        bertscore = BERTScore(args.bertscore_model)
+    cfg = ProtocolConfig(replications=args.replications, seed=args.seed, length=args.length, tasks=tasks,
+                         group_size=args.group_size, diversity_pairs=args.diversity_pairs, mm_captions=args.mm_captions,
+                         mm_generations=args.mm_generations, mm_pairs=args.mm_pairs, max_frames=args.max_frames,
+                         show_progress=not args.no_progress)
+    info = {"split": args.split, "shards": str(shards), "evaluator": evaluator.source, "bundle": args.bundle,
+            "tokenizer": args.tokenizer, "uncaptioned_motions": uncaptioned,
+            "bertscore_model": args.bertscore_model}
+    report = run_protocol(cfg, embedder, entries, generators=generators, tokenizers=tokenizers,
+                          skeleton=str(shard_set.manifest.get("skeleton") or "humanml3d"), bertscore=bertscore, info=info)
+    report["protocol"]["empty_motion_answers"] = {name: g.empty_motion_answers for name, g in generators.items()}
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(report, indent=1) + "\n")
+    (out / "tables.md").write_text(render_report(report))
+    return report
+
+
+def _input_errors() -> tuple[type[BaseException], ...]:
+    """Every error type that means "bad input" (reported in one line, exit code 2)."""
+    from mgpt.bundle.errors import BundleError
+    from mgpt.data.loader import ShardSetError
+    from mgpt.data.schema import SchemaError
+    from mgpt.eval.embedding import EmbeddingError
+    from mgpt.eval.evaluator_io import EvaluatorLoadError
+    from mgpt.eval.generators import GeneratorError
+    from mgpt.eval.official import OfficialCheckpointError
+    from mgpt.eval.pos_tagger import TaggerError
+    from mgpt.eval.protocol_data import ProtocolInputError
+    from mgpt.eval.words import WordFileError
+    from mgpt.motion.errors import MotionError
+    from mgpt.tasks.tokenizer_io import TokenizerLoadError
+
+    return (EvalInputError, BundleError, ShardSetError, SchemaError, EmbeddingError, EvaluatorLoadError,
+            GeneratorError, OfficialCheckpointError, TaggerError, ProtocolInputError, WordFileError, MotionError,
+            TokenizerLoadError, FileNotFoundError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        report = evaluate(args)
+    except _input_errors() as err:
+        print(f"mgpt-eval: error: {err}", file=sys.stderr)
+        return 2
+    from mgpt.eval.tables import table2, table8
+
+    results = report["results"]
+    if any(t in results for t in ("t2m", "m2t", "prediction", "inbetween")):
+        print(table2(report))
+    if "reconstruction" in results:
+        print(table8(report))
+    print(f"wrote {Path(args.out) / 'metrics.json'} and {Path(args.out) / 'tables.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

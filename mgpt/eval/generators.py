@@ -1,0 +1,211 @@
+"""What the protocol evaluates: anything that implements `Generator`.
+
+Motions cross this interface as un-normalised (T, D) feature arrays, as the shards store them.
+
+- `t2m(captions, lengths)`: one motion per caption; `lengths` holds the ground-truth frame
+  counts, or is None when the model is to choose the length itself.
+- `m2t(features)`: one caption per motion.
+- `predict(features, keep)`: each motion continued from its first `keep` fraction; returns the
+  whole motion (the given frames followed by the generated ones).
+- `inbetween(features, keep)`: the first and last `keep` of each motion kept, the middle
+  generated; returns the whole motion.
+
+Optional hooks: `set_seed(seed)` (called at the start of every replication, so sampling models
+are reproducible) and `observe(samples)` (called before every request with the `EvalSample`s the
+request is about: oracles use it; a real model must not). `GroundTruthGenerator` is the oracle
+that gives the Real row; `NoiseGenerator` is a floor; `BundleGenerator` serves a `MotionGPT`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import torch
+
+from mgpt.eval.protocol_data import EvalSample, ProtocolInputError
+from mgpt.motion.normalizer import Normalizer
+
+
+@runtime_checkable
+class Generator(Protocol):
+    def t2m(self, captions: list[str], lengths: list[int] | None) -> list[np.ndarray]: ...
+
+    def m2t(self, features: list[np.ndarray]) -> list[str]: ...
+
+    def predict(self, features: list[np.ndarray], keep: float) -> list[np.ndarray]: ...
+
+    def inbetween(self, features: list[np.ndarray], keep: float) -> list[np.ndarray]: ...
+
+
+class GeneratorError(RuntimeError):
+    """A generator returned something the protocol cannot score (wrong count, shape, ...)."""
+
+
+class GroundTruthGenerator:
+    """Answers every request with the ground truth of the observed samples (the Real row)."""
+
+    def __init__(self) -> None:
+        self._samples: list[EvalSample] = []
+
+    def observe(self, samples: Sequence[EvalSample]) -> None:
+        self._samples = list(samples)
+
+    def _check(self, count: int) -> list[EvalSample]:
+        if count != len(self._samples):
+            raise GeneratorError(f"GroundTruthGenerator observed {len(self._samples)} samples but got {count} requests")
+        return self._samples
+
+    def t2m(self, captions: list[str], lengths: list[int] | None) -> list[np.ndarray]:
+        samples = self._check(len(captions))
+        if any(s.caption != c for s, c in zip(samples, captions)):
+            raise GeneratorError("GroundTruthGenerator got captions other than those it observed")
+        return [s.features for s in samples]
+
+    def m2t(self, features: list[np.ndarray]) -> list[str]:
+        return [s.caption for s in self._check(len(features))]
+
+    def predict(self, features: list[np.ndarray], keep: float) -> list[np.ndarray]:
+        return [np.asarray(f) for f in features]
+
+    def inbetween(self, features: list[np.ndarray], keep: float) -> list[np.ndarray]:
+        return [np.asarray(f) for f in features]
+
+
+class NoiseGenerator:
+    """Gaussian noise in normalised space (de-normalised with `normalizer`), random-word captions."""
+
+    WORDS = ("a", "person", "the", "walks", "moves", "arm", "left", "right", "jumps", "slowly", "turns", "and")
+
+    def __init__(self, normalizer: Normalizer, seed: int = 0, default_frames: int = 60, scale: float = 1.0) -> None:
+        self.normalizer, self.default_frames, self.scale = normalizer, default_frames, scale
+        self.rng = np.random.default_rng(seed)
+
+    def set_seed(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def _noise(self, frames: int) -> np.ndarray:
+        z = self.rng.normal(0.0, self.scale, (frames, self.normalizer.dim))
+        return np.asarray(self.normalizer.denormalize(z), dtype=np.float32)
+
+    def t2m(self, captions: list[str], lengths: list[int] | None) -> list[np.ndarray]:
+        frames = lengths if lengths is not None else [self.default_frames] * len(captions)
+        return [self._noise(int(n)) for n in frames]
+
+    def m2t(self, features: list[np.ndarray]) -> list[str]:
+        return [" ".join(self.rng.choice(self.WORDS, size=6)) for _ in features]
+
+    def _replace(self, features: list[np.ndarray], task: str, keep: float) -> list[np.ndarray]:
+        from mgpt.eval.protocol_data import completion_window
+
+        out = []
+        for f in features:
+            first, stop = completion_window(len(f), task, keep)
+            g = np.array(f, dtype=np.float32)
+            g[first:stop] = self._noise(stop - first)
+            out.append(g)
+        return out
+
+    def predict(self, features: list[np.ndarray], keep: float) -> list[np.ndarray]:
+        return self._replace(features, "prediction", keep)
+
+    def inbetween(self, features: list[np.ndarray], keep: float) -> list[np.ndarray]:
+        return self._replace(features, "inbetween", keep)
+
+
+class BundleGenerator:
+    """A `MotionGPT` bundle through the one generation API (`mgpt.lm.generate`), batched.
+
+    Lengths given to t2m use the "t2m_frames" task (the true length stated in frames); without
+    lengths the plain "t2m" task lets the model choose. Prediction and in-between use the task
+    templates, which fix the given fractions (20% / 25%); other `keep` values are refused.
+    """
+
+    def __init__(self, bundle: Any, batch_size: int = 32, show_progress: bool = False, **decoding: Any) -> None:
+        self.bundle, self.batch_size, self.show_progress = bundle, batch_size, show_progress
+        self.decoding = replace(bundle.spec.lm.decoding, **decoding)
+        self.set_seed(self.decoding.seed or 0)
+        # Motion answers that held no motion and were scored as a still pose (reported by mgpt-eval).
+        self.empty_motion_answers = 0
+
+    def set_seed(self, seed: int) -> None:
+        # `generate` reseeds torch with the decoding seed on every call: each call draws a new seed
+        # from this stream, so repeated requests (MultiModality) get different samples, reproducibly.
+        self._seeds = np.random.default_rng(int(seed))
+
+    def _generate(self, requests: list[Any]) -> list[Any]:
+        from tqdm.auto import tqdm
+
+        results: list[Any] = []
+        starts = range(0, len(requests), self.batch_size)
+        task = requests[0].task if requests else ""
+        for start in tqdm(starts, desc=f"generating ({task})", leave=False, disable=not self.show_progress):
+            chunk = requests[start : start + self.batch_size]
+            decoding = replace(self.decoding, seed=int(self._seeds.integers(0, 2**31 - 1)))
+            results.extend(self.bundle.generator.generate(chunk, decoding, batch_size=self.batch_size))
+        return results
+
+    def _features(self, results: list[Any], frames_if_empty: list[int]) -> list[np.ndarray]:
+        out = []
+        for result, frames in zip(results, frames_if_empty):
+            if result.features is None:  # no motion in the answer: a still pose keeps the batch scorable
+                self.empty_motion_answers += 1
+                out.append(np.repeat(self.bundle.normalizer.mean[None].astype(np.float32), max(4, frames), 0))
+            else:
+                out.append(np.asarray(result.features, dtype=np.float32))
+        return out
+
+    def t2m(self, captions: list[str], lengths: list[int] | None) -> list[np.ndarray]:
+        from mgpt.lm.generate import GenerationRequest
+
+        fps = self.bundle.spec.fps
+        if lengths is None:
+            requests = [GenerationRequest("t2m", caption=c, fps=fps) for c in captions]
+        else:
+            requests = [GenerationRequest("t2m_frames", caption=c, num_frames=int(n), fps=fps)
+                        for c, n in zip(captions, lengths)]
+        return self._features(self._generate(requests), list(lengths or [4] * len(captions)))
+
+    def m2t(self, features: list[np.ndarray]) -> list[str]:
+        from mgpt.lm.generate import GenerationRequest
+
+        fpc, fps = self.bundle.spec.frames_per_code, self.bundle.spec.fps
+        requests = []
+        for f in features:
+            codes = self.bundle.encode_motion(f)
+            requests.append(GenerationRequest("m2t", codes=codes, num_frames=len(codes) * fpc, fps=fps))
+        return [r.text for r in self._generate(requests)]
+
+    def _complete(self, task: str, features: list[np.ndarray], keep: float, expected: float) -> list[np.ndarray]:
+        from mgpt.lm.generate import GenerationRequest
+        from mgpt.lm.templates import split_for_task
+        from mgpt.lm.vocab import MASKED_CODE
+
+        if abs(keep - expected) > 1e-9:
+            raise ProtocolInputError(f"the LM's {task} templates keep {expected:g} of the motion; got keep={keep:g}")
+        fpc, fps = self.bundle.spec.frames_per_code, self.bundle.spec.fps
+        all_codes = [self.bundle.encode_motion(f) for f in features]
+        requests = [GenerationRequest(task, codes=c, num_frames=len(c) * fpc, fps=fps) for c in all_codes]
+        results = self._generate(requests)
+        full = []
+        for codes, result in zip(all_codes, results):
+            source, _ = split_for_task(task, codes)
+            generated = result.codes.tolist()
+            if task == "prediction":
+                full.append(list(source) + generated)
+            else:
+                kept = source.index(MASKED_CODE)
+                full.append(codes[:kept] + generated + codes[len(codes) - kept:])
+        return self.bundle.decode_codes([torch.tensor(c, dtype=torch.long) for c in full])
+
+    def predict(self, features: list[np.ndarray], keep: float) -> list[np.ndarray]:
+        from mgpt.lm.templates import PREDICTION_GIVEN
+
+        return self._complete("prediction", features, keep, PREDICTION_GIVEN)
+
+    def inbetween(self, features: list[np.ndarray], keep: float) -> list[np.ndarray]:
+        from mgpt.lm.templates import INBETWEEN_KEPT
+
+        return self._complete("inbetween", features, keep, INBETWEEN_KEPT)

@@ -1,0 +1,92 @@
+"""Tokenizer reconstruction (the paper's Table 8): encode -> decode every test motion, then score.
+
+MPJPE, PA-MPJPE and ACCL in millimetres on the joints recovered from the features, FID and
+Diversity of the reconstructions in the evaluator's space, codebook perplexity and used codes
+over the split. Reconstruction is deterministic; replications differ only in the clips the
+caption draw selects and in the Diversity pairs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from mgpt.eval.metrics import MPJPE, PAMPJPE, AccelerationError
+from mgpt.eval.protocol_data import EvalSample
+from mgpt.eval.protocol_tasks import TaskContext, Values, _distribution
+from mgpt.motion import features_to_joints
+from mgpt.motion.normalizer import Normalizer
+from mgpt.tasks.vqvae_eval import CodeUsage, joints_scale_to_mm
+
+
+@dataclass
+class Reconstructor:
+    """A motion tokenizer (MotionVQVAE) with the statistics it was trained with."""
+
+    model: torch.nn.Module
+    normalizer: Normalizer
+    skeleton: str = "humanml3d"
+    batch_size: int = 32
+
+    @classmethod
+    def from_tokenizer(cls, loaded) -> "Reconstructor":
+        """From `mgpt.tasks.tokenizer_io.load_tokenizer(...)`."""
+        return cls(loaded.model, loaded.normalizer, loaded.skeleton)
+
+    @classmethod
+    def from_bundle(cls, bundle) -> "Reconstructor":
+        """From a `MotionGPT` bundle (its tokenizer)."""
+        return cls(bundle.vq, bundle.normalizer, bundle.spec.skeleton)
+
+    @property
+    def codebook_size(self) -> int:
+        return int(self.model.codebook_size)
+
+    @torch.no_grad()
+    def __call__(self, samples: list[EvalSample]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(reconstructed un-normalised features, codes) of each sample's motion."""
+        motions = [s.features for s in samples]
+        device = next(self.model.parameters()).device
+        out = []
+        for start in range(0, len(motions), self.batch_size):
+            chunk = motions[start : start + self.batch_size]
+            lengths = torch.tensor([len(m) for m in chunk], dtype=torch.long)
+            batch = torch.zeros(len(chunk), int(lengths.max()), chunk[0].shape[1])
+            for i, m in enumerate(chunk):
+                batch[i, : len(m)] = torch.as_tensor(np.asarray(self.normalizer.normalize(m), dtype=np.float32))
+            codes, code_lengths = self.model.encode(batch.to(device), lengths.to(device))
+            decoded = self.model.decode(codes, code_lengths).float().cpu().numpy()
+            fpc = self.model.frames_per_code
+            for i, n in enumerate(code_lengths.tolist()):
+                recon = np.asarray(self.normalizer.denormalize(decoded[i, : n * fpc]), dtype=np.float32)
+                out.append((recon, codes[i, :n].cpu().numpy()))
+        return out
+
+
+def reconstruction(ctx: TaskContext, tokenizer: Reconstructor | None, samples: list[EvalSample]) -> Values:
+    """Table 8 row of `tokenizer`; None scores the real motions themselves (the Real row)."""
+    emb = ctx.embedder
+    real = emb.motions([s.features for s in samples])
+    if tokenizer is None:
+        return {"mpjpe": None, "pa_mpjpe": None, "accl": None, **_distribution(ctx, real, real),
+                "perplexity": None, "used_codes": None}
+    results = tokenizer(samples)
+    scale = joints_scale_to_mm(ctx.skeleton)
+    mpjpe, pa, accl = MPJPE(scale=scale), PAMPJPE(scale=scale), AccelerationError(scale=scale)
+    usage = CodeUsage(tokenizer.codebook_size)
+    for sample, (recon, codes) in zip(samples, results):
+        frames = recon.shape[0]
+        pred = torch.as_tensor(np.asarray(features_to_joints(recon, skeleton=ctx.skeleton)))[None]
+        target = torch.as_tensor(np.asarray(features_to_joints(sample.features[:frames], skeleton=ctx.skeleton)))[None]
+        mpjpe.update(pred, target)
+        pa.update(pred, target)
+        if frames >= 3:
+            accl.update(pred, target)
+        usage.update(torch.as_tensor(codes, dtype=torch.long))
+    perplexity, used = usage.compute()[:2]
+    out: Values = {"mpjpe": float(mpjpe.compute()), "pa_mpjpe": float(pa.compute()), "accl": float(accl.compute())}
+    out.update(_distribution(ctx, real, emb.motions([r for r, _ in results])))
+    out.update({"perplexity": float(perplexity), "used_codes": float(used)})
+    return out

@@ -1,0 +1,208 @@
+"""Data of the evaluator stage: whole captioned motions with one caption each, as evaluator batches.
+
+Every motion of a split comes whole (a timed caption crops it to its sub-clip; longer than
+`data.max_frames` -> a crop of that many frames), normalised with the shard set's statistics, with
+one of its captions picked by a generator seeded by (seed, epoch, index), so a resumed run, any
+worker count and any world size see the same pairs. Validation picks with epoch 0, so every
+validation pass sees the same pairs.
+
+Captions reach the evaluator as "lemma/POS" tokens: the shard's own tokens (HumanML3D carries
+them) or, for captions without tokens, those of a `CaptionTagger` (`model.evaluator.tagger`, or
+one fitted here on the training captions that have tokens). Word vectors come from a file
+(`model.evaluator.word_vectors`: a folder like glove_vocab/ or an .npy next to
+`model.evaluator.word_list`) or are learned over the lemmas of the training captions.
+Motions without any caption cannot be paired and are left out (and counted).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from mgpt.data.config import DataConfig
+from mgpt.data.datamodule import resolve_path
+from mgpt.data.loader import ShardSet
+from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats, make_example
+from mgpt.data.random_access import ShardIndexDataset
+from mgpt.data.records import Caption
+from mgpt.data.sampler import ResumableDataModule
+from mgpt.data.schema import decode_motion_sample
+from mgpt.eval.config import EvaluatorConfig
+from mgpt.eval.pos_tagger import CaptionTagger
+from mgpt.eval.words import END, START, UNKNOWN, WordFileError, WordVocabulary, encode_captions
+from mgpt.lm.stage_data import EpochTaggedSampler, split_key
+from mgpt.tasks.vqvae_data import StridedSampler
+
+WORD_FILES = ("our_vab_words.pkl", "our_vab_idx.pkl")
+
+
+class EvaluatorDataError(ValueError):
+    """The shard set or the word files cannot feed the evaluator stage."""
+
+
+def vocabulary_from_files(cfg: EvaluatorConfig) -> WordVocabulary | None:
+    """Frozen word vectors named by the config, or None when they are to be learned.
+
+    `word_vectors` may be a folder holding a word list (our_vab_words.pkl or our_vab_idx.pkl) and
+    exactly one .npy of vectors, or an .npy file with `word_list` naming the pickled words.
+    """
+    if cfg.word_vectors is None:
+        if cfg.word_list is not None:
+            return WordVocabulary.from_files(cfg.word_list)
+        return None
+    path = Path(cfg.word_vectors)
+    if path.is_dir():
+        words = next((path / n for n in WORD_FILES if (path / n).is_file()), None)
+        arrays = sorted(path.glob("*.npy"))
+        if words is None or len(arrays) != 1:
+            raise WordFileError(f"word-vector folder {path} needs one of {', '.join(WORD_FILES)} and exactly one "
+                                f".npy of vectors (found {[a.name for a in arrays]})")
+        return WordVocabulary.from_files(words, arrays[0])
+    if cfg.word_list is None:
+        raise WordFileError(f"model.evaluator.word_vectors={path} is a file: also set model.evaluator.word_list "
+                            "(the pickled word list of its rows), or point word_vectors at the folder")
+    return WordVocabulary.from_files(cfg.word_list, path)
+
+
+def learned_vocabulary(token_lists: list[list[str]]) -> WordVocabulary:
+    """The markers plus every lemma of the given captions, most frequent first (ties by spelling)."""
+    counts = Counter(token.rpartition("/")[0].lower() if "/" in token else token.lower()
+                     for tokens in token_lists for token in tokens)
+    counts.pop("", None)
+    markers = (START, END, UNKNOWN)
+    words = [w for w, _ in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])) if w not in markers]
+    return WordVocabulary(list(markers) + words)
+
+
+@dataclass
+class CaptionEncoder:
+    """Caption text + tokens -> the evaluator's word ids / POS one-hots (tags untokenised captions)."""
+
+    vocab: WordVocabulary
+    tagger: CaptionTagger | None
+    max_words: int
+
+    def tokens(self, text: str, tokens: list[str]) -> list[str]:
+        if tokens:
+            return list(tokens)
+        if self.tagger is None:
+            raise EvaluatorDataError(f"caption {text!r} has no word/POS tokens and no caption tagger is available")
+        return self.tagger.tag(text)
+
+    def __call__(self, texts: list[str], token_lists: list[list[str]]) -> dict[str, torch.Tensor]:
+        encoded = encode_captions([self.tokens(t, k) for t, k in zip(texts, token_lists)], self.vocab, self.max_words)
+        return {"word_ids": encoded.word_ids, "pos_onehot": encoded.pos_onehot, "text_lengths": encoded.lengths}
+
+
+class PairDataset(Dataset):
+    """Captioned motions of one split; keys are `(index, epoch)` or a bare index (epoch 0)."""
+
+    def __init__(self, shards: ShardIndexDataset, items: list[int], spec: ExampleSpec, seed: int) -> None:
+        self.shards, self.items, self.spec, self.seed = shards, items, spec, seed
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, key: Any) -> dict[str, Any]:
+        index, epoch = split_key(key)
+        sample = decode_motion_sample(self.shards.raw(self.items[index]))
+        example = make_example(sample, self.spec, np.random.default_rng([self.seed, epoch, index]))
+        example["index"] = index
+        return example
+
+
+@dataclass
+class PairCollate:
+    """Pads and normalises motions (collate_examples) and encodes their captions."""
+
+    stats: tuple[np.ndarray, np.ndarray]
+    captions: CaptionEncoder
+
+    def __call__(self, examples: list[dict[str, Any]]) -> dict[str, Any]:
+        batch = collate_examples(examples, stats=self.stats)
+        out = {"motion": batch["features"], "motion_lengths": batch["lengths"], "ids": batch["ids"],
+               "captions": batch["captions"], "index": torch.tensor([e["index"] for e in examples])}
+        out.update(self.captions(batch["captions"], batch["tokens"]))
+        return out
+
+
+def _captioned(shards: ShardIndexDataset) -> tuple[list[int], list[Caption]]:
+    """Indices of the motions that have captions, and all their captions (one ranged read each)."""
+    items, captions = [], []
+    for i in range(len(shards)):
+        sample = decode_motion_sample(shards.raw(i))
+        if sample.captions:
+            items.append(i)
+            captions.extend(sample.captions)
+    return items, captions
+
+
+class EvaluatorDataModule(ResumableDataModule, L.LightningDataModule):
+    def __init__(self, data: DataConfig, evaluator: EvaluatorConfig) -> None:
+        super().__init__()
+        if data.window:
+            raise EvaluatorDataError("the evaluator trains on whole motions: set data.window=null (stage=evaluator does)")
+        self.cfg, self.evaluator_cfg = data, evaluator
+        self.shard_set = ShardSet(resolve_path(data.shards))
+        self.normalizer = self.shard_set.normalizer()
+        self.spec = ExampleSpec(window=None, max_frames=data.max_frames)
+        self.train_shards = self._index(data.train_split)
+        self.val_shards = self._index(data.val_split)
+        self.train_items, train_captions = _captioned(self.train_shards)
+        self.val_items, _ = _captioned(self.val_shards)
+        self.uncaptioned = {"train": len(self.train_shards) - len(self.train_items),
+                            "val": len(self.val_shards) - len(self.val_items)}
+        for split, items in ((data.train_split, self.train_items), (data.val_split, self.val_items)):
+            if len(items) < 2:
+                raise EvaluatorDataError(f"split {split!r} of {self.shard_set.root} holds {len(items)} captioned "
+                                         "motions; contrastive training and validation need at least 2")
+        self.tagger = self._tagger(train_captions)
+        files_vocab = vocabulary_from_files(evaluator)
+        encoder = CaptionEncoder(files_vocab or WordVocabulary([START, END, UNKNOWN]), self.tagger, evaluator.max_words)
+        self.vocab = files_vocab or learned_vocabulary([encoder.tokens(c.text, c.tokens) for c in train_captions])
+        self.captions = CaptionEncoder(self.vocab, self.tagger, evaluator.max_words)
+        self._collate = PairCollate(float32_stats(self.normalizer), self.captions)
+
+    def _index(self, split: str) -> ShardIndexDataset:
+        return ShardIndexDataset(self.shard_set, split, self.spec, normalize=False)
+
+    def _tagger(self, captions: list[Caption]) -> CaptionTagger | None:
+        if self.evaluator_cfg.tagger is not None:
+            return CaptionTagger.load(self.evaluator_cfg.tagger)
+        tagged = [(c.text, c.tokens) for c in captions if c.tokens]
+        if not tagged:
+            return None  # CaptionEncoder reports the first caption that would need one
+        tagger, _ = CaptionTagger.fit(tagged, seed=self.cfg.seed)
+        return tagger
+
+    @property
+    def feature_dim(self) -> int:
+        return int(self.shard_set.manifest["feature_dim"])
+
+    @property
+    def micro_batch(self) -> int:
+        return int(self.cfg.micro_batch_size or self.cfg.batch_size)
+
+    def _rank_world(self) -> tuple[int, int]:
+        trainer = getattr(self, "trainer", None)
+        return (trainer.global_rank, trainer.world_size) if trainer is not None else (0, 1)
+
+    def train_dataloader(self) -> DataLoader:
+        dataset = PairDataset(self.train_shards, self.train_items, self.spec, self.cfg.seed)
+        sampler = EpochTaggedSampler(self.train_sampler(len(dataset), self.cfg.seed))
+        return DataLoader(dataset, batch_size=self.micro_batch, sampler=sampler, num_workers=self.cfg.num_workers,
+                          collate_fn=self._collate, pin_memory=self.cfg.pin_memory, drop_last=False,
+                          generator=torch.Generator().manual_seed(self.cfg.seed))
+
+    def val_dataloader(self) -> DataLoader:
+        dataset = PairDataset(self.val_shards, self.val_items, self.spec, self.cfg.seed)
+        rank, world = self._rank_world()
+        return DataLoader(dataset, batch_size=self.micro_batch, sampler=StridedSampler(len(dataset), rank, world),
+                          num_workers=self.cfg.num_workers, collate_fn=self._collate, pin_memory=self.cfg.pin_memory)
