@@ -18,7 +18,10 @@ hydra:
     dir: runs/${stage}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: runs/sweeps/${stage}/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra:job.num}_${hydra:job.override_dirname}
+    # The job number only: override_dirname holds '/' for group overrides (model/vq=tiny makes
+    # nested folders) and passes the 255-byte file-name limit with a few overrides. Each run's
+    # overrides stay in <run>/.hydra/overrides.yaml (the sweep report shows the swept ones).
+    subdir: ${hydra:job.num}
   job:
     chdir: false
     config:

@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--partition")
     p.add_argument("--account")
     p.add_argument("--dry-run", action="store_true", help="print the script instead of submitting it")
+    p.add_argument("--wait", action="store_true", help="return when the job ends (sbatch --wait), for pipelines")
     p.add_argument("overrides", nargs="*", help="Hydra overrides for mgpt-train (after --)")
     args = p.parse_args(argv)
     run_dir = args.run_dir or f"runs/{args.job_name}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -68,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     path = Path(run_dir) / "job.sbatch"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(script)
-    return subprocess.run(["sbatch", str(path)]).returncode
+    return subprocess.run(["sbatch", *(["--wait"] if args.wait else []), str(path)]).returncode
 
 
 if __name__ == "__main__":
