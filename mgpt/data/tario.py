@@ -220,7 +220,10 @@ def _map(url: str) -> memoryview:
     with open(url, "rb") as f:
         if os.fstat(f.fileno()).st_size == 0:
             raise ShardFormatError(f"{url} is empty")
-        return memoryview(mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ))
+        # MAP_POPULATE maps every page of the (page-cached) shard in one go: touching pages one by
+        # one later costs a minor fault per 4 KiB, about a quarter of the per-sample read time.
+        flags = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
+        return memoryview(mmap.mmap(f.fileno(), 0, flags=flags, prot=mmap.PROT_READ))
 
 
 def iter_shard(url: str, index: list[list[Any]] | None = None, offset: int = 0, stride: int = 1) -> Iterator[dict[str, Any]]:
