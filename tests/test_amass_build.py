@@ -12,7 +12,7 @@ from amass_synth import write_body_models, write_sequence, write_shape_only
 
 from mgpt.data.amass import BodyModelBank, BuildConfig, build, read_amass_file
 from mgpt.data.amass.checks import check_outputs
-from mgpt.data.amass.engine import sha256_file
+from mgpt.hashing import sha256_file
 from mgpt.data.records import MotionRecord
 from mgpt.motion import joints_to_features, mirror_joints
 

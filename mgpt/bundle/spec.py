@@ -25,6 +25,7 @@ from typing import Any
 from mgpt.bundle.errors import BundleError, RequestError
 from mgpt.lm.config import DecodingConfig, LMConfig, SpanCorruptionConfig
 from mgpt.vq.config import VQConfig, as_vq_config
+from mgpt.hashing import sha256_file
 
 BUNDLE_FORMAT_VERSION = 1
 BUNDLE_FILE = "bundle.json"
@@ -167,14 +168,6 @@ def read_json(path: Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise BundleError(f"{path} must hold a JSON object")
     return data
-
-
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        while block := handle.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def hash_tree(folder: Path, skip: frozenset[str] = frozenset()) -> dict[str, str]:

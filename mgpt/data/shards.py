@@ -25,7 +25,6 @@ input and seed give byte-identical tar files (see mgpt/data/tario.py for the fix
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import re
@@ -44,6 +43,7 @@ from mgpt.data.schema import SCHEMA_VERSION, MotionMeta, decode_npy, encode_json
 from mgpt.data.shard_checks import CheckedRecord, CheckLimits, check_record, feature_dim_of, mirror_id, mirrored
 from mgpt.data.tario import index_samples, write_tar
 from mgpt.motion.normalizer import Normalizer, feature_groups
+from mgpt.hashing import sha256_file
 
 MANIFEST = "manifest.json"
 QUARANTINE = "quarantine.jsonl"
@@ -149,14 +149,6 @@ class _Staging:
         for f in self.files.values():
             f.close()
         shutil.rmtree(self.root, ignore_errors=True)
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _new_counts() -> dict[str, Any]:
@@ -298,7 +290,7 @@ def _write_split(out: Path, split: str, staging: _Staging, opts: ShardBuildOptio
         write_tar(out / rel, (staging.members(split, e) for e in chunk))
         index_rel = rel[: -len(".tar")] + ".index.json"
         (out / index_rel).write_text(json.dumps(index_samples(out / rel), separators=(",", ":")))
-        shards.append({"path": rel, "samples": len(chunk), "sha256": _sha256(out / rel),
+        shards.append({"path": rel, "samples": len(chunk), "sha256": sha256_file(out / rel),
                        "bytes": (out / rel).stat().st_size, "index": index_rel})
     return {"samples": len(order), "shards": shards}
 

@@ -11,7 +11,6 @@ index of member offsets next to each tar.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import zlib
 from collections import Counter
@@ -27,6 +26,7 @@ from mgpt.data.tario import index_samples, write_tar
 from mgpt.lm.templates import fill
 from mgpt.lm.token_data import PAIR_KIND, TokenDataError, TokenItem, can_serve, check_tasks, draw_template_sample
 from mgpt.lm.vocab import MASKED_CODE, MOTION_END, MOTION_MASK, MOTION_START, VocabError, motion_token
+from mgpt.hashing import sha256_file
 
 
 class MotionStringer:
@@ -70,10 +70,6 @@ def build_pairs(items: Sequence[TokenItem], codebook_size: int, seed: int, draws
     return pairs
 
 
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def write_pair_shards(pairs_by_split: dict[str, list[PairSample]], out: str | Path, *, seed: int,
                       rule: ShardRule | None = None, shards_per_split: int | None = None,
                       provenance: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -96,7 +92,7 @@ def write_pair_shards(pairs_by_split: dict[str, list[PairSample]], out: str | Pa
             write_tar(out / rel, (encode_pair_sample(p) for p in chunk))
             index_rel = rel[: -len(".tar")] + ".index.json"
             (out / index_rel).write_text(json.dumps(index_samples(out / rel), separators=(",", ":")))
-            shards.append({"path": rel, "samples": len(chunk), "sha256": _sha256(out / rel), "index": index_rel})
+            shards.append({"path": rel, "samples": len(chunk), "sha256": sha256_file(out / rel), "index": index_rel})
         splits[split] = {"samples": len(pairs), "tasks": dict(sorted(Counter(p.task for p in pairs).items())),
                          "shards": shards}
     if not splits:

@@ -23,6 +23,7 @@ import numpy as np
 from mgpt.data.records import Rejected
 from mgpt.motion import features_to_joints, joints_to_features
 from mgpt.motion.errors import MotionError
+from mgpt.hashing import sha256_file
 
 from .body_model import BodyModelBank
 from .conventions import HUMANACT12, cut_frames, humanml3d_clip, mirror_joints, negate_x
@@ -84,14 +85,6 @@ def unit_key(rel: str) -> str:
     """A file-name-safe, run-stable key for an input path (its sidecar's name)."""
     readable = re.sub(r"[^A-Za-z0-9_.-]+", "__", rel)[-80:]
     return f"{readable}-{hashlib.sha1(rel.encode()).hexdigest()[:10]}"
-
-
-def sha256_file(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _input_fingerprint(unit: BuildUnit) -> dict:

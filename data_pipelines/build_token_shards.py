@@ -1,0 +1,215 @@
+"""Tokenise every motion of a motion-shard set (every split, mirrored copies included) with a
+trained tokenizer, into token shards.
+
+    python -m data_pipelines.build_token_shards --motion-shards data/humanml3d/shards \\
+        --tokenizer runs/vqvae/RUN/checkpoints/step-00150000 --out data/humanml3d/tokens
+    torchrun --nproc-per-node 8 -m data_pipelines.build_token_shards ...   (one shard set, 8 ranks)
+
+Each motion shard gives one token shard with the same samples in the same order (so the shard-count
+rule of the motion shards carries over). Under torchrun rank r encodes shards r, r + W, ... of the
+flat list of all splits' shards, on its own GPU when there is one; rank 0 writes the manifest once
+every rank is done. In one process the motions go through the model in batches of --batch-size.
+The features are normalised with the statistics stored with the tokenizer (those it was trained
+with), not the source's. Outputs depend only on the inputs: a second run gives byte-identical
+shards and manifest (no time stamps; the world size is not recorded).
+
+Exit code 2 with a one-line reason when an input is unusable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+
+from mgpt.data.loader import ShardSet, ShardSetError
+from mgpt.data.schema import SCHEMA_VERSION, MotionSample, TokenMeta, TokenSample, decode_motion_sample, encode_token_sample
+from mgpt.data.tario import index_samples, iter_samples, open_shard, write_tar
+from mgpt.data.token_shards import TOKEN_SHARDS_KIND
+from mgpt.tasks.tokenizer_io import LoadedTokenizer, TokenizerLoadError, checkpoint_sha256, load_tokenizer
+from mgpt.hashing import sha256_file
+
+MANIFEST = "manifest.json"
+
+
+class TokenShardBuildError(RuntimeError):
+    """The inputs cannot be tokenised (mismatched tokenizer, existing output, too-short motion)."""
+
+
+def _check_compatible(source: ShardSet, tokenizer: LoadedTokenizer) -> None:
+    dim, want = int(source.manifest["feature_dim"]), tokenizer.model.cfg.feature_dim
+    if dim != want:
+        raise TokenShardBuildError(f"the motion shards have {dim}-d features, the tokenizer was trained on {want}-d")
+    skeleton = source.manifest.get("skeleton")
+    if skeleton and skeleton != tokenizer.skeleton:
+        raise TokenShardBuildError(f"the motion shards are {skeleton!r} motions, the tokenizer was trained on "
+                                   f"{tokenizer.skeleton!r}")
+
+
+def tokenise_samples(samples: list[MotionSample], tokenizer: LoadedTokenizer, batch_size: int,
+                     device: torch.device) -> list[TokenSample]:
+    """Encode in batches of similar length (less padding; codes do not depend on the batch)."""
+    f = tokenizer.frames_per_code
+    short = [s.id for s in samples if s.features.shape[0] < f]
+    if short:
+        raise TokenShardBuildError(f"motions shorter than {f} frames cannot be tokenised: {short[:5]}")
+    order = sorted(range(len(samples)), key=lambda i: samples[i].features.shape[0])
+    codes: dict[int, Any] = {}
+    for start in range(0, len(order), batch_size):
+        chunk = order[start : start + batch_size]
+        for i, c in zip(chunk, tokenizer.encode_features([samples[i].features for i in chunk], device), strict=True):
+            codes[i] = c
+    out = []
+    for i, s in enumerate(samples):
+        m = s.meta
+        meta = TokenMeta(id=m.id, source=m.source, fps=m.fps, skeleton=m.skeleton, num_frames=m.num_frames,
+                         split=m.split, mirror_of=m.mirror_of, downsample=f)
+        out.append(TokenSample(meta=meta, codes=codes[i], captions=list(s.captions)))
+    return out
+
+
+def _tokenise_shard(url: str, out: Path, rel: str, tokenizer: LoadedTokenizer, batch_size: int,
+                    device: torch.device) -> dict[str, Any]:
+    with open_shard(url) as stream:
+        samples = [decode_motion_sample(members) for members in iter_samples(stream)]
+    tokens = tokenise_samples(samples, tokenizer, batch_size, device)
+    write_tar(out / rel, (encode_token_sample(t) for t in tokens))
+    index_rel = rel[: -len(".tar")] + ".index.json"
+    (out / index_rel).write_text(json.dumps(index_samples(out / rel), separators=(",", ":")))
+    return {"path": rel, "samples": len(tokens), "sha256": sha256_file(out / rel), "bytes": (out / rel).stat().st_size,
+            "index": index_rel, "source_sha256": sha256_file(Path(url)),
+            "mirrors": sum(t.meta.mirror_of is not None for t in tokens),
+            "codes": int(sum(len(t.codes) for t in tokens))}
+
+
+def _prepare_out(out: Path, overwrite: bool) -> None:
+    if (out / MANIFEST).exists() and not overwrite:
+        raise TokenShardBuildError(f"{out} already holds token shards (manifest.json); pass --overwrite to replace them")
+    if overwrite and (out / MANIFEST).exists():
+        for split in json.loads((out / MANIFEST).read_text()).get("splits", {}):
+            shutil.rmtree(out / split, ignore_errors=True)
+        (out / MANIFEST).unlink()
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def _world() -> tuple[int, int]:
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def _barrier() -> None:
+    if dist.is_available() and dist.is_initialized():
+        dist.barrier()
+
+
+def build_token_shards(motion_shards: str | Path, tokenizer: str | Path, out: str | Path, *, batch_size: int = 64,
+                       device: str | torch.device = "cpu", overwrite: bool = False,
+                       command: list[str] | None = None) -> dict[str, Any] | None:
+    """Collective under torch.distributed. Returns the manifest on rank 0 (None on other ranks)."""
+    if batch_size < 1:
+        raise TokenShardBuildError("--batch-size must be at least 1")
+    rank, world = _world()
+    out, device = Path(out), torch.device(device)
+    try:
+        source = ShardSet(motion_shards)
+    except ShardSetError as exc:
+        raise TokenShardBuildError(str(exc)) from None
+    loaded = load_tokenizer(tokenizer, device)
+    _check_compatible(source, loaded)
+    if rank == 0:
+        _prepare_out(out, overwrite)
+    _barrier()
+    jobs = [(split, i, entry) for split in source.splits for i, entry in enumerate(source.shards(split))]
+    done: dict[str, dict[str, Any]] = {}
+    for split, i, entry in jobs[rank::world]:
+        (out / split).mkdir(exist_ok=True)
+        rel = f"{split}/shard-{i:06d}.tar"
+        done[rel] = _tokenise_shard(entry.url, out, rel, loaded, batch_size, device)
+    if world > 1:
+        gathered: list[dict[str, dict[str, Any]] | None] = [None] * world
+        dist.all_gather_object(gathered, done)
+        done = {k: v for part in gathered for k, v in (part or {}).items()}
+    if rank != 0:
+        _barrier()
+        return None
+    manifest = _manifest(source, loaded, jobs, done, command)
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    _barrier()
+    return manifest
+
+
+def _manifest(source: ShardSet, loaded: LoadedTokenizer, jobs: list, done: dict[str, dict[str, Any]],
+              command: list[str] | None) -> dict[str, Any]:
+    splits: dict[str, Any] = {}
+    for split, i, _ in jobs:
+        entry = done[f"{split}/shard-{i:06d}.tar"]
+        info = splits.setdefault(split, {"samples": 0, "mirrors": 0, "codes": 0, "shards": []})
+        info["samples"] += entry["samples"]
+        info["mirrors"] += entry.pop("mirrors")
+        info["codes"] += entry.pop("codes")
+        info["shards"].append(entry)
+    cfg = loaded.model.cfg
+    return {
+        "kind": TOKEN_SHARDS_KIND,
+        "schema_version": SCHEMA_VERSION,
+        "command": command or [],
+        "tokenizer": {"checkpoint": str(loaded.checkpoint.resolve()), "sha256": checkpoint_sha256(loaded.checkpoint),
+                      "codebook_size": cfg.codebook_size, "frames_per_code": loaded.frames_per_code,
+                      "preset": cfg.preset, "code_dim": cfg.code_dim, "skeleton": loaded.skeleton},
+        "source": {"path": str(source.root.resolve()), "manifest_sha256": sha256_file(source.root / MANIFEST),
+                   "kind": source.manifest.get("kind")},
+        "skeleton": loaded.skeleton,
+        "fps": source.manifest.get("fps"),
+        "splits": splits,
+    }
+
+
+def _init_distributed() -> torch.device:
+    """torchrun sets WORLD_SIZE / RANK / LOCAL_RANK; one process otherwise."""
+    local_rank = int(os.environ.get("LOCAL_RANK", 0))
+    cuda = torch.cuda.is_available()
+    if int(os.environ.get("WORLD_SIZE", 1)) > 1 and not dist.is_initialized():
+        if cuda:
+            torch.cuda.set_device(local_rank)
+        dist.init_process_group("nccl" if cuda else "gloo")
+    return torch.device(f"cuda:{local_rank}" if cuda else "cpu")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--motion-shards", required=True, help="folder of a motion-shard set (with manifest.json)")
+    p.add_argument("--tokenizer", required=True, help="stage=vqvae checkpoint folder, or its run folder (newest)")
+    p.add_argument("--out", required=True, help="output folder of the token shards")
+    p.add_argument("--batch-size", type=int, default=64, help="motions per encode batch")
+    p.add_argument("--device", default="auto", help="auto (the rank's GPU when there is one), cpu, cuda:N")
+    p.add_argument("--overwrite", action="store_true", help="replace existing token shards in --out")
+    args = p.parse_args(argv)
+    device = _init_distributed() if args.device == "auto" else torch.device(args.device)
+    try:
+        manifest = build_token_shards(args.motion_shards, args.tokenizer, args.out, batch_size=args.batch_size,
+                                      device=device, overwrite=args.overwrite,
+                                      command=["build_token_shards.py", *argv])
+    except (TokenShardBuildError, TokenizerLoadError) as exc:
+        print(f"build_token_shards: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if dist.is_available() and dist.is_initialized():
+            dist.destroy_process_group()
+    if manifest is not None:
+        per_split = ", ".join(f"{s}={v['samples']} ({v['mirrors']} mirrors) in {len(v['shards'])} shards"
+                              for s, v in manifest["splits"].items())
+        print(f"build_token_shards: {per_split} -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,70 @@
+"""Read token shards (motions tokenised by a trained VQ-VAE; written by
+data_pipelines/build_token_shards.py).
+
+Layout: <root>/manifest.json (kind "token_shards", the tokenizer and the source motion shards
+with their hashes, splits with their shard lists) and <root>/<split>/shard-XXXXXX.tar (+ .index.json),
+one token shard per motion shard, same samples in the same order. Samples follow
+mgpt/data/schema.py (codes int16, captions with timing, meta).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from mgpt.data.schema import SCHEMA_VERSION, TokenSample, decode_token_sample
+from mgpt.data.tario import iter_samples, open_shard
+
+TOKEN_SHARDS_KIND = "token_shards"
+
+
+class TokenShardError(ValueError):
+    """A token shard folder that is missing, of another kind or version, or disagrees with its manifest."""
+
+
+class TokenShardSet:
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        path = self.root / "manifest.json"
+        if not path.is_file():
+            raise TokenShardError(f"no token shards at {self.root}: {path} is missing "
+                                  "(build them with data_pipelines/build_token_shards.py)")
+        self.manifest: dict[str, Any] = json.loads(path.read_text())
+        if self.manifest.get("kind") != TOKEN_SHARDS_KIND:
+            raise TokenShardError(f"{path} describes {self.manifest.get('kind')!r}, not token shards")
+        if self.manifest.get("schema_version") != SCHEMA_VERSION:
+            raise TokenShardError(f"{path} has schema version {self.manifest.get('schema_version')}, this code reads "
+                                  f"{SCHEMA_VERSION}; rebuild the token shards")
+
+    @property
+    def splits(self) -> list[str]:
+        return sorted(self.manifest["splits"])
+
+    @property
+    def codebook_size(self) -> int:
+        return int(self.manifest["tokenizer"]["codebook_size"])
+
+    @property
+    def frames_per_code(self) -> int:
+        return int(self.manifest["tokenizer"]["frames_per_code"])
+
+    def shard_paths(self, split: str) -> list[Path]:
+        if split not in self.manifest["splits"]:
+            raise TokenShardError(f"split {split!r} is not in {self.root} (has {', '.join(self.splits)})")
+        return [self.root / s["path"] for s in self.manifest["splits"][split]["shards"]]
+
+    def iter_split(self, split: str) -> Iterator[TokenSample]:
+        """Every sample of the split in shard order; checks each shard's count against the manifest."""
+        for entry, path in zip(self.manifest["splits"][split]["shards"], self.shard_paths(split), strict=True):
+            count = 0
+            with open_shard(str(path)) as stream:
+                for members in iter_samples(stream):
+                    count += 1
+                    yield decode_token_sample(members)
+            if count != int(entry["samples"]):
+                raise TokenShardError(f"{path} holds {count} samples, the manifest says {entry['samples']}")
+
+    def read_split(self, split: str) -> list[TokenSample]:
+        return list(self.iter_split(split))

@@ -1,0 +1,80 @@
+"""A Hydra multirun over K gives one run folder per value, and the sweep report summarises them."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from data_pipelines.sweep_report import main as sweep_report_main
+from vq_testing import QUIET, SMALL_VQ, procedural_shards
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _train_cli() -> list[str]:
+    script = Path(sys.executable).with_name("mgpt-train")
+    return [str(script)] if script.is_file() else [sys.executable, "-m", "mgpt.train.app"]
+
+
+def test_multirun_over_codebook_sizes_produces_the_report(tmp_path):
+    shards = procedural_shards(tmp_path, num_motions=24)
+    sweep = tmp_path / "sweep"
+    overrides = ["stage=vqvae", *[o for o in SMALL_VQ if "codebook_size" not in o], "model.vq.codebook_size=16,32",
+                 f"data.shards={shards}", "data.batch_size=4", "trainer.max_steps=3", "trainer.val_every_steps=3",
+                 "trainer.log_every_steps=1", *QUIET, f"hydra.sweep.dir={sweep}"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
+    done = subprocess.run([*_train_cli(), "--multirun", *overrides], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    runs = sorted(p for p in sweep.iterdir() if p.is_dir())
+    assert [p.name for p in runs] == ["0", "1"]  # one folder per K (hydra.sweep.subdir = job number)
+
+    report = subprocess.run([sys.executable, "-m", "data_pipelines.sweep_report", str(sweep)], cwd=REPO,
+                            capture_output=True, text=True, timeout=120)
+    assert report.returncode == 0, report.stderr
+    with open(sweep / "sweep_report.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["K"]) for r in rows] == [16, 32]
+    for row, run_dir in zip(rows, runs, strict=True):
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+        assert row["run"] == run_dir.name and row["status"] == "ok" and int(row["steps"]) == 3
+        assert float(row["mpjpe_mm"]) == pytest.approx(metrics["metrics"]["val/mpjpe"])
+        assert float(row["used_codes"]) == metrics["metrics"]["val/used_codes"] <= int(row["K"])
+        assert float(row["wall_time_s"]) == metrics["wall_time_s"]
+        assert row["swept"] == f"model.vq.codebook_size={row['K']}"
+    markdown = (sweep / "sweep_report.md").read_text()
+    assert "| 0 | model.vq.codebook_size=16 | 16 |" in markdown and "Lowest MPJPE" in markdown
+
+
+def _fake_run(folder: Path, k: int, metrics: dict | None) -> None:
+    folder.mkdir(parents=True)
+    (folder / "config.yaml").write_text(f"model:\n  vq:\n    codebook_size: {k}\n")
+    (folder / "run.json").write_text("{}")
+    if metrics is not None:
+        (folder / "metrics.json").write_text(json.dumps({"steps": 10, "wall_time_s": 1.5, "metrics": metrics}))
+
+
+def test_unfinished_runs_are_listed_and_an_empty_folder_is_an_error(tmp_path, capsys):
+    _fake_run(tmp_path / "0", 512, {"val/mpjpe": 50.0, "val/pa_mpjpe": 40.0, "val/accl": 7.0,
+                                    "val/perplexity": 300.0, "val/used_codes": 480.0})
+    _fake_run(tmp_path / "1", 256, None)
+    _fake_run(tmp_path / "2", 1024, {"val/mpjpe": 60.0})
+    (tmp_path / "0" / "checkpoints" / "step-1").mkdir(parents=True)
+    (tmp_path / "0" / "checkpoints" / "step-1" / "config.yaml").write_text("model: {}\n")
+    assert sweep_report_main([str(tmp_path)]) == 0
+    with open(tmp_path / "sweep_report.csv") as f:
+        rows = {r["K"]: r for r in csv.DictReader(f)}
+    assert sorted(rows, key=int) == ["256", "512", "1024"]  # checkpoint folders are not runs
+    assert rows["256"]["status"] == "no metrics.json" and rows["256"]["mpjpe_mm"] == ""
+    assert rows["1024"]["status"].startswith("missing val/pa_mpjpe")
+    assert "K = 512 (50.0 mm" in (tmp_path / "sweep_report.md").read_text()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert sweep_report_main([str(empty)]) == 2
+    assert "no run folders" in capsys.readouterr().err

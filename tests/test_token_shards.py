@@ -1,0 +1,143 @@
+"""Token shards: every motion of every split (mirrors included) tokenised by a trained tokenizer,
+byte-identical on a second run, read back through the token-shard reader."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import socket
+
+import numpy as np
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+
+from data_pipelines.build_token_shards import build_token_shards
+from data_pipelines.build_token_shards import main as build_token_shards_main
+from mgpt.data.loader import ShardSet
+from mgpt.data.schema import decode_motion_sample
+from mgpt.data.tario import iter_samples, open_shard
+from mgpt.data.token_shards import TokenShardError, TokenShardSet
+from mgpt.lm.token_data import load_token_split
+from mgpt.tasks.tokenizer_io import TokenizerLoadError, checkpoint_sha256, load_tokenizer, resolve_checkpoint
+from mgpt.train.run import run
+from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tokens")
+    shards = procedural_shards(root, num_motions=24, mirror=True)
+    cfg = compose_vqvae(shards, [*SMALL_VQ, "data.batch_size=8", "trainer.max_steps=4", "trainer.val_every_steps=4",
+                                 "trainer.log_every_steps=2", "optim.warmup_steps=1"])
+    run(cfg, root / "run")
+    return shards, root / "run"
+
+
+def _motions(shards) -> dict[str, object]:
+    source = ShardSet(shards)
+    out = {}
+    for split in source.splits:
+        for entry in source.shards(split):
+            with open_shard(entry.url) as stream:
+                out.update({s.id: s for s in (decode_motion_sample(m) for m in iter_samples(stream))})
+    return out
+
+
+def _build(shards, run_dir, out, *extra) -> int:
+    return build_token_shards_main(["--motion-shards", str(shards), "--tokenizer", str(run_dir), "--out", str(out),
+                                    "--batch-size", "5", *extra])
+
+
+def test_every_motion_is_tokenised_and_reads_back(trained, tmp_path):
+    shards, run_dir = trained
+    assert _build(shards, run_dir, tmp_path / "tok") == 0
+    tokens = TokenShardSet(tmp_path / "tok")
+    motions = _motions(shards)
+    tokenizer = load_tokenizer(run_dir)
+    assert tokens.splits == ShardSet(shards).splits and tokens.codebook_size == 64
+    seen = {}
+    for split in tokens.splits:
+        for sample in tokens.read_split(split):
+            seen[sample.id] = sample
+            motion = motions[sample.id]
+            assert sample.meta.split == split == motion.meta.split
+            assert sample.codes.dtype == np.int16 and len(sample.codes) == motion.meta.num_frames // 4
+            assert sample.meta.num_frames == motion.meta.num_frames and sample.meta.downsample == 4
+            assert sample.meta.mirror_of == motion.meta.mirror_of
+            assert [c.to_dict() for c in sample.captions] == [c.to_dict() for c in motion.captions]
+    assert set(seen) == set(motions)
+    assert any(s.meta.mirror_of for s in seen.values())  # mirrored copies are tokenised too
+    # The codes are the tokenizer's, one motion at a time (batching must not change them).
+    for sample_id in list(seen)[:6]:
+        feats = torch.from_numpy(np.asarray(tokenizer.normalizer.normalize(motions[sample_id].features), np.float32))
+        codes, _ = tokenizer.model.encode(feats[None])
+        assert np.array_equal(codes[0].numpy(), seen[sample_id].codes.astype(np.int64))
+    all_codes = np.concatenate([s.codes for s in seen.values()])
+    assert len(np.unique(all_codes)) > 1 and all_codes.max() < 64
+    manifest = tokens.manifest
+    checkpoint = resolve_checkpoint(run_dir)
+    assert manifest["tokenizer"]["sha256"] == checkpoint_sha256(checkpoint)
+    assert manifest["tokenizer"]["checkpoint"] == str(checkpoint.resolve())
+    assert manifest["source"]["path"] == str(shards.resolve())
+    assert manifest["source"]["manifest_sha256"] == hashlib.sha256((shards / "manifest.json").read_bytes()).hexdigest()
+    # The LM stages' reader takes the same folder.
+    assert [i.id for i in load_token_split(tmp_path / "tok", "train")] == [s.id for s in tokens.read_split("train")]
+
+
+def test_a_second_run_is_byte_identical(trained, tmp_path):
+    shards, run_dir = trained
+    out = tmp_path / "tok"
+    assert _build(shards, run_dir, out) == 0
+    first = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    assert _build(shards, run_dir, out) == 2  # refuses to overwrite by default
+    shutil.rmtree(out)
+    assert _build(shards, run_dir, out) == 0
+    second = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    assert first.keys() == second.keys()
+    assert [str(k) for k in first if first[k] != second[k]] == []
+    assert any(k.suffix == ".tar" for k in first)
+
+
+def test_bad_inputs_exit_with_a_reason(trained, tmp_path, capsys):
+    shards, run_dir = trained
+    assert _build(shards, tmp_path / "no_run", tmp_path / "tok") == 2
+    assert "neither a complete checkpoint" in capsys.readouterr().err
+    bad = tmp_path / "wrong_dim"
+    shutil.copytree(shards, bad)
+    manifest = json.loads((bad / "manifest.json").read_text())
+    manifest["feature_dim"] = 251
+    (bad / "manifest.json").write_text(json.dumps(manifest))
+    assert _build(bad, run_dir, tmp_path / "tok2") == 2
+    assert "251-d" in capsys.readouterr().err
+    with pytest.raises(TokenShardError, match="missing"):
+        TokenShardSet(tmp_path / "nothing")
+    with pytest.raises(TokenizerLoadError):
+        load_tokenizer(shards)
+
+
+def _rank_worker(rank: int, world: int, port: int, shards: str, run_dir: str, out: str) -> None:
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
+    try:
+        build_token_shards(shards, run_dir, out, batch_size=5)
+    finally:
+        dist.destroy_process_group()
+
+
+def test_two_ranks_write_the_same_shards_as_one_process(trained, tmp_path):
+    shards, run_dir = trained
+    build_token_shards(shards, run_dir, tmp_path / "one", batch_size=5)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    # fork: the ranks inherit the imported modules instead of importing torch again.
+    mp.start_processes(_rank_worker, args=(2, port, str(shards), str(run_dir), str(tmp_path / "two")), nprocs=2,
+                       join=True, start_method="fork")
+    one, two = tmp_path / "one", tmp_path / "two"
+    files = sorted(p.relative_to(one) for p in one.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(two) for p in two.rglob("*") if p.is_file())
+    assert [str(f) for f in files if (one / f).read_bytes() != (two / f).read_bytes()] == []
+    assert len(json.loads((two / "manifest.json").read_text())["splits"]["train"]["shards"]) == 2  # one per rank
