@@ -13,7 +13,7 @@ import torch
 from torch.distributed.checkpoint.format_utils import dcp_to_torch_save
 
 from mgpt.train import checkpoint as ckpt_mod
-from mgpt.train.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints, load_sharded, save_sharded
+from mgpt.train.checkpoint import CheckpointError, latest_checkpoint, load_sharded, save_sharded
 
 SCRIPT = Path(__file__).parent / "scripts" / "toy_train.py"
 
@@ -46,21 +46,8 @@ def uninterrupted(tmp_path_factory) -> Path:
     return out
 
 
-def test_sigkill_then_resume_is_bitwise_exact_on_two_ranks(uninterrupted, tmp_path):
-    killed = _train(tmp_path, 2, "ddp", "--kill-at", "10", "--workers", "2", check=False)
-    assert killed.returncode != 0
-    assert [p.name for p in list_checkpoints(tmp_path / "ckpt")] == ["step-00000004", "step-00000008"]
-    _train(tmp_path, 2, "ddp", "--workers", "2")
-    _assert_equal_weights(uninterrupted / "ckpt" / "step-00000024", tmp_path / "ckpt" / "step-00000024", tmp_path)
-    # keep-last-2 pruned the rest
-    assert [p.name for p in list_checkpoints(tmp_path / "ckpt")] == ["step-00000020", "step-00000024"]
-
-
-def test_two_rank_checkpoint_resumes_on_one_rank_and_under_fsdp(uninterrupted, tmp_path):
-    (tmp_path / "ckpt").mkdir()
-    shutil.copytree(uninterrupted / "ckpt" / "step-00000020", tmp_path / "ckpt" / "step-00000020")
-    _train(tmp_path, 1, "single", "--steps", "22")
-    assert latest_checkpoint(tmp_path / "ckpt").name == "step-00000022"
+def test_ddp_checkpoint_resumes_under_fsdp_exactly(uninterrupted, tmp_path):
+    # SIGKILL + resume and N -> M ranks on the real tokenizer and LM are in test_scaleout.py.
     fsdp = tmp_path / "fsdp"
     (fsdp / "ckpt").mkdir(parents=True)
     shutil.copytree(uninterrupted / "ckpt" / "step-00000020", fsdp / "ckpt" / "step-00000020")

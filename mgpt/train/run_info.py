@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 
@@ -27,12 +29,30 @@ def git_revision(cwd: Path | None = None) -> str | None:
         return None
 
 
+def launch_command() -> list[str]:
+    """The command that reproduces this run.
+
+    Normally the process's own argv. A Hydra sweep job is the exception (found by the multirun
+    scale-out test): under the submitit launchers argv is submitit's `_submit.py <job folder>`,
+    and under the basic launcher it names the whole sweep; there the job is recorded as the app
+    with its own overrides and run folder.
+    """
+    argv = [Path(sys.argv[0]).name, *sys.argv[1:]]
+    try:
+        hydra_cfg = HydraConfig.get()
+    except ValueError:  # not inside a Hydra app (tests, notebooks)
+        return argv
+    if hydra_cfg.mode != RunMode.MULTIRUN:
+        return argv
+    return ["mgpt-train", *hydra_cfg.overrides.task, f"hydra.run.dir={hydra_cfg.runtime.output_dir}"]
+
+
 def write_run_info(run_dir: Path, cfg: DictConfig, extra: dict[str, Any] | None = None) -> None:
     """Write `config.yaml` (resolved) and `run.json` (git revision, command, host, start time)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     info = {
-        "command": [Path(sys.argv[0]).name, *sys.argv[1:]],
+        "command": launch_command(),
         "git_revision": git_revision(),
         "host": socket.gethostname(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

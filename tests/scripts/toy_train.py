@@ -1,14 +1,13 @@
 """A tiny Lightning run on the project's strategies and callbacks, for the scale-out tests.
 
-    python toy_train.py OUT DEVICES STRATEGY [--kill-at STEP] [--workers N] [--resume PATH|auto]
+    python toy_train.py OUT DEVICES STRATEGY [--steps N]
 
-Writes the final weights to OUT/final.pt (rank 0). Kept tiny so multi-process tests stay fast.
+Checkpoints go to OUT/ckpt (resumed from the newest). Kept tiny so multi-process tests stay fast.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import lightning as L
@@ -30,14 +29,11 @@ class Numbers(Dataset):
 
 
 class Regressor(L.LightningModule):
-    def __init__(self, kill_at: int) -> None:
+    def __init__(self) -> None:
         super().__init__()
         self.net = torch.nn.Sequential(torch.nn.Linear(8, 16), torch.nn.Dropout(0.3), torch.nn.Linear(16, 1))
-        self.kill_at = kill_at
 
     def training_step(self, batch, batch_idx):
-        if self.global_step == self.kill_at:
-            os.kill(os.getpid(), 9)
         x, y = batch
         return ((self.net(x).squeeze(-1) - y) ** 2).mean()
 
@@ -48,13 +44,8 @@ class Regressor(L.LightningModule):
 
 
 class NumbersData(ResumableDataModule, L.LightningDataModule):
-    def __init__(self, workers: int) -> None:
-        super().__init__()
-        self.workers = workers
-
     def train_dataloader(self):
-        return DataLoader(Numbers(), batch_size=3, sampler=self.train_sampler(len(Numbers()), seed=1),
-                          num_workers=self.workers)
+        return DataLoader(Numbers(), batch_size=3, sampler=self.train_sampler(len(Numbers()), seed=1))
 
 
 def main() -> None:
@@ -62,9 +53,6 @@ def main() -> None:
     p.add_argument("out", type=Path)
     p.add_argument("devices", type=int)
     p.add_argument("strategy")
-    p.add_argument("--kill-at", type=int, default=-1)
-    p.add_argument("--workers", type=int, default=0)
-    p.add_argument("--resume", default="auto")
     p.add_argument("--steps", type=int, default=24)
     args = p.parse_args()
     torch.set_num_threads(1)
@@ -75,9 +63,8 @@ def main() -> None:
         use_distributed_sampler=False,
         callbacks=[DataPosition(), StepSeeding(0), PeriodicCheckpoint(args.out / "ckpt", 4, keep_last=2)],
     )
-    model = Regressor(args.kill_at)
-    ckpt = latest_checkpoint(args.out / "ckpt") if args.resume == "auto" else Path(args.resume)
-    trainer.fit(model, datamodule=NumbersData(args.workers), ckpt_path=str(ckpt) if ckpt else None)
+    ckpt = latest_checkpoint(args.out / "ckpt")
+    trainer.fit(Regressor(), datamodule=NumbersData(), ckpt_path=str(ckpt) if ckpt else None)
 
 
 if __name__ == "__main__":
