@@ -54,3 +54,11 @@ def test_global_batch_stays_fixed(world, cap, micro, accum):
 def test_indivisible_global_batch_is_a_clear_error():
     with pytest.raises(BatchSizeError, match="multiple of 3"):
         resolve_batching(256, 3)
+
+
+def test_validation_split_smaller_than_the_world_is_a_clear_error():
+    from mgpt.data.sampler import StridedSampler
+
+    assert [list(StridedSampler(5, r, 2)) for r in range(2)] == [[0, 2, 4], [1, 3]]
+    with pytest.raises(ValueError, match="fewer than the 2 ranks"):
+        StridedSampler(1, 1, 2)

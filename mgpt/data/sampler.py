@@ -67,6 +67,25 @@ class ResumableDistributedSampler(Sampler[int]):
         self.consumed = int(state["consumed"])
 
 
+class StridedSampler(Sampler[int]):
+    """Validation split over ranks: indices rank, rank + world, ... of range(n), each item on
+    exactly one rank, in order (metrics are summed or gathered across ranks, so shares may differ)."""
+
+    def __init__(self, n: int, rank: int, world: int) -> None:
+        if n < world:
+            # Lightning refuses a rank without validation batches (and the other ranks then die in
+            # a collective); say what to change instead.
+            raise ValueError(f"the validation split has {n} samples, fewer than the {world} ranks; use a larger "
+                             "validation split (data.val_split) or fewer devices")
+        self.indices = list(range(rank, n, world))
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self.indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+
 class ResumableDataModule:
     """Mixin for a LightningDataModule: its train sampler's position goes into the checkpoint.
 

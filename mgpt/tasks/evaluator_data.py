@@ -32,13 +32,12 @@ from mgpt.data.loader import ShardSet
 from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats, make_example
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.records import Caption
-from mgpt.data.sampler import ResumableDataModule
+from mgpt.data.sampler import ResumableDataModule, StridedSampler
 from mgpt.data.schema import decode_motion_sample
 from mgpt.eval.config import EvaluatorConfig
 from mgpt.eval.pos_tagger import CaptionTagger
 from mgpt.eval.words import END, START, UNKNOWN, WordFileError, WordVocabulary, encode_captions
 from mgpt.lm.stage_data import EpochTaggedSampler, split_key
-from mgpt.tasks.vqvae_data import StridedSampler
 
 WORD_FILES = ("our_vab_words.pkl", "our_vab_idx.pkl")
 

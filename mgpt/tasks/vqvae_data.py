@@ -13,20 +13,19 @@ is a collective per batch, so ranks may hold different counts; the metrics are r
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from typing import Any
 
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, Sampler
+from torch.utils.data import DataLoader, Dataset
 
 from mgpt.data.config import DataConfig
 from mgpt.data.datamodule import resolve_path
 from mgpt.data.loader import ShardSet
 from mgpt.data.motion_batch import ExampleSpec, collate_examples
 from mgpt.data.random_access import ShardIndexDataset
-from mgpt.data.sampler import ResumableDataModule
+from mgpt.data.sampler import ResumableDataModule, StridedSampler
 from mgpt.data.schema import decode_motion_sample
 from mgpt.lm.stage_data import EpochTaggedSampler, split_key
 from mgpt.motion.normalizer import Normalizer
@@ -74,19 +73,6 @@ class WholeMotionDataset(Dataset):
         sample = decode_motion_sample(self.shards.raw(int(index)))
         feats = sample.features[: self.max_frames] if self.max_frames else sample.features
         return _example(sample.meta.id, self.normalizer.normalize(feats).astype(np.float32))
-
-
-class StridedSampler(Sampler[int]):
-    """Indices rank, rank + world, ... of range(n): each item on exactly one rank, in order."""
-
-    def __init__(self, n: int, rank: int, world: int) -> None:
-        self.indices = list(range(rank, n, world))
-
-    def __iter__(self) -> Iterator[int]:
-        return iter(self.indices)
-
-    def __len__(self) -> int:
-        return len(self.indices)
 
 
 class TokenizerDataModule(ResumableDataModule, L.LightningDataModule):
