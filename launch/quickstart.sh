@@ -12,6 +12,8 @@ EVALUATOR_STEPS=${EVALUATOR_STEPS:-600}
 REPLICATIONS=${REPLICATIONS:-3}
 EVAL_SIZES=${EVAL_SIZES:---diversity-pairs 100 --mm-captions 10 --mm-generations 10 --mm-pairs 5}
 TRAIN="mgpt-train experiment=quickstart trainer.enable_progress_bar=${PROGRESS:-true}"
+# A tiny LM on a thousand motions underfits long before it overfits: no dropout.
+LM_TINY="model.lm.dropout_rate=0.0"
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}   # one thread per process is fastest on small CPUs
 
 echo "== 1/9 procedural dataset ($N motions) and motion shards"
@@ -26,12 +28,12 @@ echo "== 3/9 token shards"
 python -m data_pipelines.build_token_shards --motion-shards "$OUT/shards" --tokenizer "$OUT/vqvae" --out "$OUT/tokens" --overwrite
 
 echo "== 4/9 LM pre-training (span corruption + translation)"
-$TRAIN stage=pretrain data.shards="$OUT/tokens" data.batch_size=32 optim.lr=2e-3 \
+$TRAIN stage=pretrain data.shards="$OUT/tokens" data.batch_size=32 optim.lr=3e-3 $LM_TINY \
   trainer.max_steps="$PRETRAIN_STEPS" trainer.val_every_steps="$PRETRAIN_STEPS" hydra.run.dir="$OUT/pretrain"
 
 echo "== 5/9 instruction tuning"
 $TRAIN stage=instruct init_from="$OUT/pretrain" tokenizer_ckpt="$OUT/vqvae" data.shards="$OUT/tokens" \
-  data.batch_size=32 optim.lr=2e-3 trainer.max_steps="$INSTRUCT_STEPS" trainer.val_every_steps="$INSTRUCT_STEPS" \
+  data.batch_size=32 optim.lr=3e-3 $LM_TINY trainer.max_steps="$INSTRUCT_STEPS" trainer.val_every_steps="$INSTRUCT_STEPS" \
   hydra.run.dir="$OUT/instruct"
 
 echo "== 6/9 text-motion evaluator"

@@ -60,6 +60,18 @@ def test_evaluate_writes_json_and_paper_tables(evaluated):
     assert "Table 8" in tables and "| Real |" in tables and "| MotionGPT |" in tables
 
 
+def test_greedy_answers_still_get_sampled_multimodality(inputs, tmp_path):
+    shards, evaluator, bundle = inputs
+    args = [a for a in SMALL if a not in ("--decoding", "sample")] + ["--decoding", "greedy", "--tasks", "t2m"]
+    args[args.index("--replications") + 1] = "1"
+    assert main(["--shards", str(shards), "--evaluator", str(evaluator), "--bundle", str(bundle), "--out",
+                 str(tmp_path), *args]) == 0  # fmt: skip
+    report = json.loads((tmp_path / "metrics.json").read_text())
+    assert report["protocol"]["decoding"]["MotionGPT"] == {"answers": "greedy", "multimodality": "sample"}
+    assert report["results"]["t2m"]["MotionGPT"]["multimodality"]["mean"] > 0
+    assert "MotionGPT decoding: greedy (MultiModality: sample)." in (tmp_path / "tables.md").read_text()
+
+
 def test_same_seed_gives_the_same_files(inputs, evaluated, tmp_path):
     shards, evaluator, bundle = inputs
     assert _run(shards, evaluator, bundle, tmp_path) == 0

@@ -168,6 +168,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     report = run_protocol(cfg, embedder, entries, generators=generators, tokenizers=tokenizers,
                           skeleton=str(shard_set.manifest.get("skeleton") or "humanml3d"), bertscore=bertscore, info=info)
     report["protocol"]["empty_motion_answers"] = {name: g.empty_motion_answers for name, g in generators.items()}
+    report["protocol"]["decoding"] = {name: {"answers": g.decoding.mode, "multimodality": g.multimodal().decoding.mode}
+                                      for name, g in generators.items()}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(report, indent=1) + "\n")

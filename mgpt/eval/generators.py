@@ -11,13 +11,15 @@ Motions cross this interface as un-normalised (T, D) feature arrays, as the shar
   generated; returns the whole motion.
 
 Optional hooks: `set_seed(seed)` (called at the start of every replication, so sampling models
-are reproducible) and `observe(samples)` (called before every request with the `EvalSample`s the
+are reproducible), `multimodal()` (the generator MultiModality draws its repeated answers from:
+a deterministic decoder would score 0 by construction) and `observe(samples)` (called before every request with the `EvalSample`s the
 request is about: oracles use it; a real model must not). `GroundTruthGenerator` is the oracle
 that gives the Real row; `NoiseGenerator` is a floor; `BundleGenerator` serves a `MotionGPT`.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any, Protocol, runtime_checkable
@@ -127,8 +129,21 @@ class BundleGenerator:
         self.bundle, self.batch_size, self.show_progress = bundle, batch_size, show_progress
         self.decoding = replace(bundle.spec.lm.decoding, **decoding)
         self.set_seed(self.decoding.seed or 0)
-        # Motion answers that held no motion and were scored as a still pose (reported by mgpt-eval).
-        self.empty_motion_answers = 0
+        self._counts = {"empty_motion_answers": 0}
+
+    def multimodal(self) -> BundleGenerator:
+        """Itself when it samples; else the same bundle sampling at temperature 1 (the paper's
+        MultiModality compares sampled generations), on this generator's seed stream."""
+        if self.decoding.mode == "sample":
+            return self
+        variant = copy.copy(self)  # shares the bundle, the seed stream and the counters
+        variant.decoding = replace(self.decoding, mode="sample", temperature=1.0, top_k=0, top_p=1.0)
+        return variant
+
+    @property
+    def empty_motion_answers(self) -> int:
+        """Motion answers that held no motion and were scored as a still pose (reported by mgpt-eval)."""
+        return self._counts["empty_motion_answers"]
 
     def set_seed(self, seed: int) -> None:
         # `generate` reseeds torch with the decoding seed on every call: each call draws a new seed
@@ -151,7 +166,7 @@ class BundleGenerator:
         out = []
         for result, frames in zip(results, frames_if_empty):
             if result.features is None:  # no motion in the answer: a still pose keeps the batch scorable
-                self.empty_motion_answers += 1
+                self._counts["empty_motion_answers"] += 1
                 out.append(np.repeat(self.bundle.normalizer.mean[None].astype(np.float32), max(4, frames), 0))
             else:
                 out.append(np.asarray(result.features, dtype=np.float32))

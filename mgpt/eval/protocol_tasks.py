@@ -110,10 +110,14 @@ def _multimodality(ctx: TaskContext, generator: Generator, samples: list[EvalSam
     chosen = [samples[int(i)] for i in rng.permutation(len(samples))[: ctx.mm_captions]]
     captions = [s.caption for s in chosen]
     lengths = [s.num_frames for s in chosen] if ctx.length == "gt" else None
+    # MultiModality measures how different repeated answers to one caption are: a generator that
+    # decodes deterministically offers a sampling variant of itself for it (`multimodal` hook).
+    hook = getattr(generator, "multimodal", None)
+    sampler = hook() if hook is not None else generator
     rounds = []
     for _ in range(ctx.mm_generations):
-        _observe(generator, chosen)
-        rounds.append(ctx.embedder.motions(_checked(generator.t2m(captions, lengths), len(chosen), "t2m")))
+        _observe(sampler, chosen)
+        rounds.append(ctx.embedder.motions(_checked(sampler.t2m(captions, lengths), len(chosen), "t2m")))
     metric = MultiModality(num_pairs=ctx.mm_pairs, seed=ctx.seed)
     metric.update(torch.stack(rounds, dim=1))
     return float(metric.compute())

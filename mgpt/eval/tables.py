@@ -106,4 +106,6 @@ def render_report(report: dict[str, Any]) -> str:
         parts += [f"## {TASK_TITLES['reconstruction']}", "", table8(report), ""]
     parts.append("Cells: mean±95% interval (1.96·std/√n over replications). ADE/FDE in skeleton units (m for "
                  "HumanML3D), MPJPE/PA-MPJPE/ACCL in mm, Bleu/Rouge/Cider/BertScore ×100.")
+    for name, modes in p.get("decoding", {}).items():
+        parts.append(f"{name} decoding: {modes['answers']} (MultiModality: {modes['multimodality']}).")
     return "\n".join(parts) + "\n"
