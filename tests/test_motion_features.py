@@ -36,7 +36,9 @@ def test_features_to_joints_reproduces_dataset_joints(shared_data, clip_id):
     feats, joints = _clip(shared_data, clip_id)
     recovered = features_to_joints(feats)
     assert recovered.shape == joints.shape and recovered.dtype == feats.dtype
-    assert np.abs(recovered - joints).max() < 1e-4
+    error = np.abs(recovered - joints).max()
+    print(f"{clip_id}: features_to_joints max abs error {error:.2e}")
+    assert error < 1e-4
 
 
 @pytest.mark.parametrize("clip_id", CLIPS)
@@ -44,7 +46,9 @@ def test_joints_to_features_reproduces_dataset_features(shared_data, clip_id):
     feats, joints = _clip(shared_data, clip_id)
     ours = joints_to_features(joints)
     assert ours.shape == (len(joints) - 1, 263)
-    assert np.abs(ours - feats[:-1]).max() < 2e-2
+    error = np.abs(ours - feats[:-1]).max()
+    print(f"{clip_id}: joints_to_features max abs error {error:.2e}")
+    assert error < 2e-2
     # Contacts and root height are exact; the smoothed root rotation drives the small rest.
     s = HML.feature_slices()
     np.testing.assert_array_equal(ours[:, s["foot_contacts"]], feats[:-1, s["foot_contacts"]])
