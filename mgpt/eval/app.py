@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mm-generations", type=int, default=30)
     p.add_argument("--mm-pairs", type=int, default=10, help="MultiModality pairs per caption")
     p.add_argument("--decoding", choices=("greedy", "sample", "beam"), default=None,
-                   help="decoding mode of the bundle (default: the bundle's own; MultiModality needs sampling)")
+                   help="decoding of the answers (default: the bundle's own; MultiModality always samples)")
     p.add_argument("--max-frames", type=int, default=196)
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

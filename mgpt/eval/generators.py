@@ -12,9 +12,10 @@ Motions cross this interface as un-normalised (T, D) feature arrays, as the shar
 
 Optional hooks: `set_seed(seed)` (called at the start of every replication, so sampling models
 are reproducible), `multimodal()` (the generator MultiModality draws its repeated answers from:
-a deterministic decoder would score 0 by construction) and `observe(samples)` (called before every request with the `EvalSample`s the
-request is about: oracles use it; a real model must not). `GroundTruthGenerator` is the oracle
-that gives the Real row; `NoiseGenerator` is a floor; `BundleGenerator` serves a `MotionGPT`.
+a deterministic decoder would score 0 by construction) and `observe(samples)` (called before
+every request with the `EvalSample`s the request is about: oracles use it; a real model must not).
+`GroundTruthGenerator` is the oracle that gives the Real row; `NoiseGenerator` is a floor;
+`BundleGenerator` serves a `MotionGPT`.
 """
 
 from __future__ import annotations
