@@ -22,16 +22,15 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 import mgpt.train.app  # noqa: F401  (registers the structured base config)
-from data_pipelines.build_motion_shards import main as build_motion_shards_main
 from data_pipelines.build_token_shards import main as build_token_shards_main
 from mgpt.bundle.consolidate import export_checkpoints
 from mgpt.bundle.pipeline import MotionGPT
-from mgpt.data.procedural import ProceduralConfig, build_folder
 from mgpt.lm.config import DecodingConfig
 from mgpt.lm.generate import GenerationRequest
 from mgpt.train.app import CONF_DIR
 from mgpt.train.checkpoint import latest_checkpoint
 from mgpt.train.run import run
+from vq_testing import QUIET, SMALL_VQ, procedural_shards
 
 pytestmark = pytest.mark.slow
 
@@ -45,8 +44,7 @@ FPS = 20.0
 # hundred steps, where the full 13-task mix leaves each too few.
 TASK_WEIGHTS = ("{t2m:1,t2m_seconds:1,m2t:1,t2m_frames:0,length2m:0,random_m:0,m2t_length:0,m2length:0,"
                 "caption2length:0,length2caption:0,random_caption:0,prediction:0,inbetween:0}")
-QUIET = ["trainer.enable_progress_bar=false", "data.num_workers=0", "trainer.checkpoint_every_steps=0",
-         "trainer.limit_val_batches=1", "trainer.log_every_steps=50"]
+QUIET_RUN = [*QUIET, "trainer.limit_val_batches=1", "trainer.log_every_steps=50"]
 LM = ["model/lm=tiny", "model.lm.text_vocab_size=300", "model.lm.dropout_rate=0.0", "data.batch_size=16",
       "optim.lr=3e-3", "optim.warmup_steps=20"]
 PRETRAIN_STEPS, INSTRUCT_STEPS = 100, 400
@@ -58,7 +56,7 @@ DECODING = DecodingConfig(mode="beam", num_beams=4)
 def _compose(*overrides: str):
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[*QUIET, *overrides])
+        cfg = compose(config_name="config", overrides=[*QUIET_RUN, *overrides])
     GlobalHydra.instance().clear()
     return cfg
 
@@ -104,14 +102,10 @@ def _read_motions(raw: Path) -> list[dict]:
 def trained(tmp_path_factory):
     """(bundle, classifier, test motions) after the whole tiny pipeline."""
     root = tmp_path_factory.mktemp("quality")
-    build_folder(ProceduralConfig(num_motions=NUM_MOTIONS, composite_fraction=0.0, families=list(FAMILY_WORDS)),
-                 root / "raw")  # fmt: skip
-    assert build_motion_shards_main(["--kind", "humanml3d", "--source", str(root / "raw"), "--out", str(root / "shards"),
-                                     "--option", 'split=["train","val","test"]']) == 0  # fmt: skip
-    run(_compose("stage=vqvae", f"data.shards={root / 'shards'}", "model/vq=tiny", "model.vq.width=32", "model.vq.depth=1",
-                 "model.vq.code_dim=32", "model.vq.codebook_size=64", "data.batch_size=16", "optim.lr=3e-3",
+    shards = procedural_shards(root, NUM_MOTIONS, composite_fraction=0.0, families=list(FAMILY_WORDS))
+    run(_compose("stage=vqvae", f"data.shards={shards}", *SMALL_VQ, "data.batch_size=16", "optim.lr=3e-3",
                  "optim.warmup_steps=10", "trainer.max_steps=100", "trainer.val_every_steps=100"), run_dir=root / "vq")  # fmt: skip
-    assert build_token_shards_main(["--motion-shards", str(root / "shards"), "--tokenizer", str(root / "vq"),
+    assert build_token_shards_main(["--motion-shards", str(shards), "--tokenizer", str(root / "vq"),
                                     "--out", str(root / "tokens"), "--device", "cpu"]) == 0  # fmt: skip
     lm = [f"data.shards={root / 'tokens'}", *LM]
     run(_compose("stage=pretrain", *lm, f"trainer.max_steps={PRETRAIN_STEPS}", f"trainer.val_every_steps={PRETRAIN_STEPS}"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import Any
 
 from hydra import compose, initialize_config_dir
 
@@ -17,9 +18,10 @@ SMALL_VQ = ["model/vq=tiny", "model.vq.width=32", "model.vq.depth=1", "model.vq.
 QUIET = ["trainer.enable_progress_bar=false", "data.num_workers=0", "trainer.checkpoint_every_steps=0"]
 
 
-def procedural_shards(root: Path, num_motions: int, mirror: bool = False) -> Path:
-    """Procedural motions (HumanML3D layout) -> motion shards with train/val/test splits."""
-    build_folder(ProceduralConfig(num_motions=num_motions), root / "raw")
+def procedural_shards(root: Path, num_motions: int, mirror: bool = False, **procedural: Any) -> Path:
+    """Procedural motions (HumanML3D layout, in root/raw; `procedural` sets other ProceduralConfig
+    fields) -> motion shards with train/val/test splits."""
+    build_folder(ProceduralConfig(num_motions=num_motions, **procedural), root / "raw")
     args = ["--kind", "humanml3d", "--source", str(root / "raw"), "--out", str(root / "shards"),
             "--option", 'split=["train","val","test"]']
     assert build_motion_shards_main(args + (["--mirror"] if mirror else [])) == 0
