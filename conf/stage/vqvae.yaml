@@ -1,5 +1,5 @@
 # @package _global_
-# Motion tokenizer, paper schedule (FACTS.md): lr 1e-4, batch 256, 150K iterations, 64-frame windows.
+# Motion tokenizer, the MotionGPT paper's tokenizer schedule: lr 1e-4, batch 256, 150K iterations, 64-frame windows.
 stage: vqvae
 data:
   window: 64

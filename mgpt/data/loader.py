@@ -2,7 +2,7 @@
 
 Why not webdataset's own split_by_node/split_by_worker/shuffle stages: in webdataset 1.0.2 the
 shard shuffle runs after the node split (a rank reads the same shards every epoch) and uneven
-shards give ranks different batch counts, which hangs DDP (docs/ENVIRONMENT.md). This module does
+shards give ranks different batch counts, which hangs DDP (docs/environment-notes.md). This module does
 the same job as a pure function of (manifest, seed, epoch, rank, world, workers):
 
 1. Shard order: a permutation drawn from (seed, epoch) (identity when shuffle is off).

@@ -9,7 +9,7 @@ every rank; a checkpoint written on N ranks resumes on M ranks at the same point
 
 Why our own instead of torchdata's StatefulDistributedSampler: that one keeps a per-rank position
 and a per-epoch length, so a run cannot change its world size on resume, and step-based training
-(no epochs) would need the epoch-end special case noted in ENVIRONMENT.md.
+(no epochs) would need the epoch-end special case noted in docs/environment-notes.md.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Shard sample schemas: the single source of truth for member names, dtypes and their encoding.
 
 Every shard is a plain webdataset tar: the members of one sample share a key (``<key>.<member>``).
-Three kinds of shard exist, one per stage of the pipeline (see docs/ARCHITECTURE.md):
+Three kinds of shard exist, one per stage of the pipeline (see docs/architecture.md):
 
 motion shard sample (``data_pipelines/build_motion_shards.py``)
     ``features.npy``  float32 (T, D) un-normalised features (263 humanml3d, 251 kit)

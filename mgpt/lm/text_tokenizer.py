@@ -2,7 +2,7 @@
 
 The SentencePiece model is trained in T5's id layout (pad 0, eos 1, unk 2, no bos) so that a model
 built from a preset and one loaded from a T5 checkpoint agree on the special ids. transformers'
-`T5Tokenizer(vocab_file=...)` ignores the file it is given (ENVIRONMENT.md), so the trained model
+`T5Tokenizer(vocab_file=...)` ignores the file it is given (docs/environment-notes.md), so the trained model
 is wrapped with `T5Tokenizer.from_pretrained(folder)`, which reads `spiece.model` correctly.
 """
 

@@ -1,6 +1,6 @@
 """Joint positions <-> the HumanML3D-style redundant motion features (263-d / 251-d).
 
-Layout and processing follow FACTS.md ("Motion representation"). `joints_to_features` is numpy
+Layout and processing follow docs/motion-format.md. `joints_to_features` is numpy
 (torch input is converted and the result converted back; it is not differentiable).
 `features_to_joints` is vectorised over any leading batch dims; `features_to_joints_torch` is its
 differentiable torch twin for training losses.

@@ -87,7 +87,7 @@ class Skeleton:
         return perm
 
     def feature_slices(self) -> dict[str, slice]:
-        """Where each part of the feature vector lives (see FACTS.md, "Per-frame feature layout")."""
+        """Where each part of the feature vector lives (see docs/motion-format.md, "The per-frame feature vector")."""
         j = self.num_joints
         ric_end = 4 + (j - 1) * 3
         rot_end = ric_end + (j - 1) * 6
@@ -149,7 +149,7 @@ _SMPL22_LENGTHS = (
     0.2630918673, 0.2660117681, 0.2698763691,
 )  # fmt: skip
 
-# KIT-ML (MMM) joints. Left/right labels follow FACTS.md: facing joints (right hip, left hip,
+# KIT-ML (MMM) joints. Left/right labels follow docs/motion-format.md: facing joints (right hip, left hip,
 # right shoulder, left shoulder) = 11, 16, 5, 8 and feet right 14,15 / left 19,20.
 _KIT21_NAMES = (
     "root", "pelvis", "torso", "lower_neck", "head", "right_shoulder", "right_elbow",

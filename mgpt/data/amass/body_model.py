@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-# Parents of the 52 SMPL-H joints: 22 body joints (the SMPL order of FACTS.md), then 15 left-hand
+# Parents of the 52 SMPL-H joints: 22 body joints (the SMPL order of docs/motion-format.md), then 15 left-hand
 # joints under the left wrist (20) and 15 right-hand joints under the right wrist (21), five
 # fingers of three joints each (index, middle, pinky, ring, thumb).
 _BODY_PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19]

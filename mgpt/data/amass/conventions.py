@@ -1,6 +1,6 @@
 """The HumanML3D build conventions applied to 20 fps Y-up joints: head trims, cut, x flip, mirror.
 
-Numbers come from FACTS.md ("Building HumanML3D from raw AMASS"). The mirror functions use
+Numbers are those of docs/datasets.md ("Rebuilding HumanML3D from AMASS"). The mirror functions use
 `mgpt.motion.mirror` (the project's one definition of left/right), re-exported here so the build
 code has one import site.
 """

@@ -1,6 +1,6 @@
 """Read AMASS `.npz` sequences into Y-up 20 fps joint positions (T, 22, 3).
 
-Follows how HumanML3D was built (FACTS.md): take every `int(mocap_framerate / 20)`-th frame, run
+Follows how HumanML3D was built (docs/datasets.md): take every `int(mocap_framerate / 20)`-th frame, run
 the SMPL-H model of the file's gender on the first 10 betas, keep the joints, and map AMASS's
 Z-up (x, y, z) to (x, z, y). Bad files come back as `Rejected`, never as an exception; only a
 missing or broken body model raises (it concerns every file, so the run must stop and say so).
