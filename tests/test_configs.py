@@ -12,7 +12,7 @@ from omegaconf import OmegaConf
 
 import mgpt.train.app  # noqa: F401  (registers the structured base config)
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[1] / "mgpt" / "conf"
 GROUPS = ["stage", "model/vq", "model/lm", "model/evaluator", "data", "trainer", "logger", "recipe", "experiment"]
 
 

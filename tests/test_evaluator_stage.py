@@ -23,7 +23,7 @@ from mgpt.tasks import evaluator as stage
 from mgpt.tasks.evaluator_data import EvaluatorDataError
 from mgpt.train.run import run
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[1] / "mgpt" / "conf"
 STEPS = 300
 CHANCE_TOP3 = 3 / 32
 

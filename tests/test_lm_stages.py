@@ -23,7 +23,7 @@ from mgpt.tasks import instruct
 from mgpt.tasks.lm_setup import InitFromError
 from mgpt.train.run import run
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[1] / "mgpt" / "conf"
 BATCH = 8
 
 

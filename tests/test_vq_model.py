@@ -209,13 +209,13 @@ def test_losses_ignore_padded_frames_and_follow_the_weights():
 
 def test_presets_yaml_files_carry_the_preset_values():
     for name, values in VQ_PRESETS.items():
-        from_yaml = yaml.safe_load((REPO / "conf" / "model" / "vq" / f"{name}.yaml").read_text())
+        from_yaml = yaml.safe_load((REPO / "mgpt" / "conf" / "model" / "vq" / f"{name}.yaml").read_text())
         assert from_yaml == {"preset": name, **values}
 
 
 def test_yaml_merged_into_the_structured_config_builds_the_model():
     merged = OmegaConf.merge(
-        OmegaConf.structured(VQConfig), OmegaConf.load(REPO / "conf/model/vq/tiny.yaml")
+        OmegaConf.structured(VQConfig), OmegaConf.load(REPO / "mgpt/conf/model/vq/tiny.yaml")
     )
     model = MotionVQVAE(merged)
     assert model.cfg == vq_config_from_preset("tiny")

@@ -1,6 +1,6 @@
 # Root of the Hydra config. Defaults come from the typed dataclasses (mgpt/train/config.py);
-# every file under conf/ only changes values. Merge order: dataclasses -> groups below in this
-# order -> recipe (the paper's per-size presets, conf/recipe/) -> experiment -> command line.
+# every file under mgpt/conf/ only changes values. Merge order: dataclasses -> groups below in this
+# order -> recipe (the paper's per-size presets, mgpt/conf/recipe/) -> experiment -> command line.
 defaults:
   - base_config
   - stage: vqvae

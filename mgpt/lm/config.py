@@ -1,4 +1,4 @@
-"""Motion-language model (T5) settings. Presets in conf/model/lm/ only change these values.
+"""Motion-language model (T5) settings. Presets in mgpt/conf/model/lm/ only change these values.
 
 Precision: T5 overflows in float16 (activations of the feed-forward blocks exceed 65504 and turn
 into inf/NaN, a known property of the architecture), so train and run it in bf16 or fp32 only;

@@ -62,8 +62,8 @@ def _instruct_schedule() -> StageSchedule:
 @dataclass
 class RecipeConfig:
     """The paper's per-size training settings (its Table 14) for the two LM stages, which read
-    them from here (conf/stage/pretrain.yaml, instruct.yaml). `recipe=paper-small|paper-base|
-    paper-large` (conf/recipe/) also chooses the model presets; these defaults are paper-base.
+    them from here (mgpt/conf/stage/pretrain.yaml, instruct.yaml). `recipe=paper-small|paper-base|
+    paper-large` (mgpt/conf/recipe/) also chooses the model presets; these defaults are paper-base.
 
     `batch_size` is per device (the LM stage files set data.batch_per_device): the paper
     does not say, its code counts the batch per process, and the paper trains small and base on 8

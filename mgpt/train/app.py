@@ -1,7 +1,8 @@
 """`mgpt-train`: the Hydra training application. `mgpt-train stage=vqvae model/vq=tiny ...`.
 
 Structured-config defaults (mgpt.train.config.RunConfig) are registered as `base_config`; the YAML
-files under conf/ only change values.
+files under mgpt/conf/ (installed with the package, so a wheel works like a checkout) only change
+values. A folder of your own is added in front with `mgpt-train --config-dir DIR` (Hydra's flag).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from omegaconf import DictConfig
 
 from mgpt.train.config import RunConfig
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 
 ConfigStore.instance().store(name="base_config", node=RunConfig)
 
@@ -37,11 +38,6 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 
 def main() -> None:
-    if not CONF_DIR.is_dir():
-        raise SystemExit(
-            f"mgpt-train: config folder {CONF_DIR} not found; install the project from its source "
-            "tree with `pip install -e .`"
-        )
     _hydra_main()
 
 

@@ -1,6 +1,6 @@
-"""Motion tokenizer (VQ-VAE) settings. Presets in conf/model/vq/ only change these values.
+"""Motion tokenizer (VQ-VAE) settings. Presets in mgpt/conf/model/vq/ only change these values.
 
-`VQ_PRESETS` is the single table of preset values; conf/model/vq/{base,tiny}.yaml carry the same
+`VQ_PRESETS` is the single table of preset values; mgpt/conf/model/vq/{base,tiny}.yaml carry the same
 numbers for Hydra (tests/test_vq_model.py checks that the two agree).
 """
 
