@@ -1,12 +1,13 @@
 """The run's structured config: one dataclass per room, merged in one order.
 
-Merge order (lowest to highest): these dataclass defaults -> conf/config.yaml and the chosen group
+Merge order (lowest to highest): these dataclass defaults -> mgpt/conf/config.yaml and the chosen group
 files (they only change values) -> experiment file -> command-line overrides.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 from mgpt.data.config import DataConfig
@@ -33,15 +34,36 @@ class OptimConfig:
     min_lr_ratio: float = 0.1
 
 
+# Enumerated settings are enums, so a typo fails when the config is composed, naming the valid
+# values. Lower-case member names: OmegaConf reads an enum field from YAML by member name.
+class Accelerator(StrEnum):
+    auto = "auto"
+    cpu = "cpu"
+    gpu = "gpu"
+    cuda = "cuda"
+
+
+class Strategy(StrEnum):
+    # All three write sharded DCP checkpoints, so runs can move between them.
+    single = "single"
+    ddp = "ddp"
+    fsdp = "fsdp"
+
+
+class LoggerKind(StrEnum):
+    csv = "csv"
+    tensorboard = "tensorboard"
+    wandb = "wandb"
+
+
 @dataclass
 class TrainerConfig:
-    accelerator: str = "auto"
+    accelerator: Accelerator = Accelerator.auto
     # "auto": every GPU of the node (SLURM_NTASKS_PER_NODE / LOCAL_WORLD_SIZE when launched).
     devices: Any = "auto"
     # 0 = from the environment (SLURM_NNODES, or torchrun's WORLD_SIZE / LOCAL_WORLD_SIZE).
     num_nodes: int = 0
-    # single | ddp | fsdp (all write sharded DCP checkpoints, so runs can move between them)
-    strategy: str = "single"
+    strategy: Strategy = Strategy.single
     # Module class names sharded one by one under fsdp (e.g. T5Block, ResidualStack).
     fsdp_wrap: list[str] = field(default_factory=list)
     # "auto": bf16-mixed where the GPU supports it; else 32-true for the LM (T5 overflows in
@@ -66,9 +88,14 @@ class TrainerConfig:
 
 @dataclass
 class LoggerConfig:
-    # csv | tensorboard | wandb (wandb falls back to offline without key or network)
-    kind: str = "csv"
-    project: str = "mgpt"
+    # wandb falls back to offline without key or network; tensorboard needs `mgpt[tensorboard]`.
+    kind: LoggerKind = LoggerKind.csv
+    # More loggers next to `kind`, e.g. `logger=wandb logger.also=[csv]`.
+    also: list[LoggerKind] = field(default_factory=list)
+    # W&B: None = WANDB_PROJECT (else "mgpt") and WANDB_ENTITY (else the account's default).
+    project: str | None = None
+    entity: str | None = None
+    # None = ungrouped, or inside a Hydra sweep (-m) the sweep's folder: its runs form one group.
     group: str | None = None
 
 
@@ -92,3 +119,6 @@ class RunConfig:
     instruct: InstructConfig = field(default_factory=InstructConfig)
     # The paper's per-size schedule and batch of the LM stages (`recipe=paper-base` ...).
     recipe: RecipeConfig = field(default_factory=RecipeConfig)
+    # Lightning callbacks of your own, `{_target_: package.Class, arg: value}` each, run after the
+    # built-in ones (checkpointing, data position, seeding, preemption, throughput, lr monitor).
+    callbacks: list[Any] = field(default_factory=list)

@@ -1,7 +1,9 @@
-"""Experiment loggers from config: CSV (default, no account), TensorBoard, or W&B.
+"""Experiment loggers from config: CSV (default, no account), TensorBoard, or W&B, each given the
+run's hyperparameters (mgpt.train.hparams) before training starts.
 
 W&B falls back to offline mode when there is no API key or no network, so a run never waits on
-the 90 s init timeout or fails for want of an account.
+the 90 s init timeout or fails for want of an account. Its folder, project and entity follow
+WANDB_DIR / WANDB_PROJECT / WANDB_ENTITY unless the config names them.
 """
 
 from __future__ import annotations
@@ -9,8 +11,14 @@ from __future__ import annotations
 import os
 import socket
 from pathlib import Path
+from typing import Any
 
 from lightning.pytorch.loggers import CSVLogger, Logger
+
+from mgpt.train.hparams import flatten
+
+TENSORBOARD_MISSING = ("logger kind tensorboard needs the tensorboard package: "
+                       "pip install 'mgpt[tensorboard]'")  # fmt: skip
 
 
 def _wandb_reachable(host: str = "api.wandb.ai", port: int = 443, timeout: float = 2.0) -> bool:
@@ -29,26 +37,60 @@ def wandb_mode() -> str:
     return "online" if has_key and _wandb_reachable() else "offline"
 
 
-def build_loggers(kind: str, run_dir: Path, project: str, group: str | None, run_name: str) -> list[Logger]:
-    kinds = [k.strip() for k in kind.split(",") if k.strip()]
+def _tensorboard_installed() -> bool:
+    for name in ("tensorboard", "tensorboardX"):
+        try:
+            __import__(name)
+            return True
+        except ImportError:
+            continue
+    return False
+
+
+def _wandb_logger(run_dir: Path, project: str | None, entity: str | None, group: str | None, run_name: str) -> Logger:
+    from lightning.pytorch.loggers import WandbLogger
+
+    save_dir = Path(os.environ.get("WANDB_DIR") or run_dir)
+    save_dir.mkdir(parents=True, exist_ok=True)
+    # The run id is derived from the run folder, so a resumed run continues the same W&B run.
+    run_id = "".join(c if c.isalnum() else "-" for c in str(run_dir.resolve()))[-120:]
+    return WandbLogger(project=project or os.environ.get("WANDB_PROJECT") or "mgpt",
+                       entity=entity or os.environ.get("WANDB_ENTITY") or None, group=group, name=run_name,
+                       id=run_id, resume="allow", save_dir=str(save_dir), offline=(wandb_mode() == "offline"))  # fmt: skip
+
+
+def build_loggers(kinds: list[str], run_dir: Path, project: str | None, group: str | None, run_name: str,
+                  entity: str | None = None) -> list[Logger]:  # fmt: skip
     loggers: list[Logger] = []
-    for k in kinds:
-        if k == "csv":
+    for kind in dict.fromkeys(str(k) for k in kinds):  # each kind once, in order
+        if kind == "csv":
             loggers.append(CSVLogger(save_dir=str(run_dir), name="logs", version=""))
-        elif k == "tensorboard":
+        elif kind == "tensorboard":
+            if not _tensorboard_installed():
+                raise ValueError(TENSORBOARD_MISSING)
             from lightning.pytorch.loggers import TensorBoardLogger
 
             loggers.append(TensorBoardLogger(save_dir=str(run_dir), name="tb", version=""))
-        elif k == "wandb":
-            from lightning.pytorch.loggers import WandbLogger
-
-            mode = wandb_mode()
-            # The run id is derived from the run folder, so a resumed run continues the same W&B run.
-            run_id = "".join(c if c.isalnum() else "-" for c in str(run_dir.resolve()))[-120:]
-            loggers.append(
-                WandbLogger(project=project, group=group, name=run_name, id=run_id, resume="allow",
-                            save_dir=str(run_dir), offline=(mode == "offline"))
-            )
+        elif kind == "wandb":
+            loggers.append(_wandb_logger(run_dir, project, entity, group, run_name))
         else:
-            raise ValueError(f"unknown logger kind {k!r}; use csv, tensorboard or wandb")
+            raise ValueError(f"unknown logger kind {kind!r}; use csv, tensorboard or wandb")
     return loggers
+
+
+def log_hyperparameters(loggers: list[Logger], params: dict[str, Any]) -> None:
+    """Give every logger the run's hyperparameters (rank zero only: Logger methods are rank-zero)."""
+    from lightning.pytorch.loggers import WandbLogger
+
+    for logger in loggers:
+        logger.log_hyperparams(flatten(params) if isinstance(logger, WandbLogger) else params)
+
+
+def finish_loggers(loggers: list[Logger]) -> None:
+    """End the W&B run when training ends, so its files are complete when `fit` returns (Lightning
+    leaves it open for notebooks; a CLI run would only close it at interpreter exit)."""
+    from lightning.pytorch.loggers import WandbLogger
+
+    for logger in loggers:
+        if isinstance(logger, WandbLogger) and logger._experiment is not None:
+            logger.experiment.finish()

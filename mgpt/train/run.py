@@ -17,10 +17,11 @@ from mgpt.train.batching import Batching, resolve_batching
 from mgpt.train.callbacks import DataPosition, PeriodicCheckpoint, StepSeeding
 from mgpt.checkpoint.folders import CheckpointError, is_complete, latest_checkpoint
 from mgpt.train.environment import accelerator_name, build_strategy, devices_from_env, num_nodes_from_env, precision_for
-from mgpt.train.loggers import build_loggers
+from mgpt.train.hparams import run_hyperparameters
+from mgpt.train.loggers import build_loggers, finish_loggers, log_hyperparameters
 from mgpt.train.preemption import Preemption
 from mgpt.train.registry import build_stage
-from mgpt.train.run_info import update_run_info, write_run_info
+from mgpt.train.run_info import git_revision, sweep_name, update_run_info, write_run_info
 from mgpt.train.submitit_env import SubmititLocalEnvironment
 from mgpt.train.throughput import Throughput
 
@@ -44,6 +45,22 @@ def resolve_resume(resume: str, checkpoint_dir: Path) -> Path | None:
     return path
 
 
+def user_callbacks(entries: list) -> list[L.Callback]:
+    """The config's `callbacks:` list, each `{_target_: ..., **kwargs}` built with Hydra's instantiate."""
+    from hydra.utils import instantiate
+
+    built = []
+    for i, entry in enumerate(entries):
+        try:
+            callback = instantiate(entry)
+        except Exception as err:  # a wrong _target_ or argument is a config mistake: one line
+            raise ValueError(f"callbacks[{i}]: {' '.join(str(err).split())}") from err
+        if not isinstance(callback, L.Callback):
+            raise ValueError(f"callbacks[{i}]: {type(callback).__name__} is not a lightning Callback")
+        built.append(callback)
+    return built
+
+
 def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCheckpoint, Batching]:
     t = cfg.trainer
     accelerator = accelerator_name(t.accelerator)
@@ -63,7 +80,7 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
     from lightning.pytorch.callbacks import LearningRateMonitor
 
     callbacks = [DataPosition(), StepSeeding(cfg.seed), checkpoint, Preemption(checkpoint),
-                 Throughput(), LearningRateMonitor(logging_interval="step")]
+                 Throughput(), LearningRateMonitor(logging_interval="step"), *user_callbacks(cfg.callbacks)]
     plugins = []
     if SubmititLocalEnvironment.detect():
         plugins.append(SubmititLocalEnvironment())
@@ -72,7 +89,10 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
 
         # Preemption (our callback) saves and requeues; Lightning's own SLURM requeue stays off.
         plugins.append(SLURMEnvironment(auto_requeue=False))
-    loggers = build_loggers(cfg.logger.kind, run_dir, cfg.logger.project, cfg.logger.group, run_dir.name)
+    lg = cfg.logger
+    loggers = build_loggers([lg.kind, *lg.also], run_dir, lg.project, lg.group or sweep_name(), run_dir.name,
+                            entity=lg.entity)  # fmt: skip
+    log_hyperparameters(loggers, run_hyperparameters(cfg, batching, git_revision()))
     trainer = L.Trainer(
         accelerator=accelerator,
         devices=devices,
@@ -137,6 +157,7 @@ def fit(prepared: PreparedRun) -> dict:
     module, datamodule = prepared.module, prepared.datamodule
     started = time.perf_counter()
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume_from) if resume_from else None)
+    finish_loggers(trainer.loggers)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
     summary = {
         "stage": cfg.stage,

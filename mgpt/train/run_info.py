@@ -47,6 +47,17 @@ def launch_command() -> list[str]:
     return ["mgpt-train", *hydra_cfg.overrides.task, f"hydra.run.dir={hydra_cfg.runtime.output_dir}"]
 
 
+def sweep_name() -> str | None:
+    """Inside a Hydra sweep (`mgpt-train -m ...`): the sweep folder's name, which groups its runs."""
+    try:
+        hydra_cfg = HydraConfig.get()
+    except ValueError:
+        return None
+    if hydra_cfg.mode != RunMode.MULTIRUN:
+        return None
+    return f"{Path(hydra_cfg.sweep.dir).parent.name}-{Path(hydra_cfg.sweep.dir).name}"
+
+
 def write_run_info(run_dir: Path, cfg: DictConfig, extra: dict[str, Any] | None = None) -> None:
     """Write `config.yaml` (resolved) and `run.json` (git revision, command, host, start time)."""
     run_dir.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,119 @@
+"""Hyperparameters reach every logger (W&B config, CSV hparams.yaml), W&B follows WANDB_DIR /
+WANDB_PROJECT, logger groups compose, enumerated settings fail at composition, and `callbacks:`
+entries are instantiated and run."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import lightning as L
+import pytest
+import yaml
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.errors import ConfigCompositionException
+
+from mgpt.train.app import CONF_DIR
+from mgpt.train.loggers import TENSORBOARD_MISSING, build_loggers
+from mgpt.train.run import run
+from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards
+from wandb_records import run_config
+
+TINY_RUN = [*SMALL_VQ, "data.batch_size=8", "trainer.max_steps=2", "trainer.val_every_steps=2",
+            "trainer.log_every_steps=1", "trainer.limit_val_batches=1"]
+
+
+@pytest.fixture(autouse=True)
+def _fresh_hydra():
+    GlobalHydra.instance().clear()
+    yield
+    GlobalHydra.instance().clear()
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory):
+    return procedural_shards(tmp_path_factory.mktemp("procedural"), num_motions=40)
+
+
+def _compose(*overrides: str):
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+class MarkerCallback(L.Callback):
+    """Writes `path` with the number of training batches it saw (a `callbacks:` entry of the test)."""
+
+    def __init__(self, path: str, label: str) -> None:
+        self.path, self.label, self.batches = Path(path), label, 0
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        self.batches += 1
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        self.path.write_text(json.dumps({"label": self.label, "batches": self.batches}))
+
+
+def test_wandb_offline_run_and_csv_hold_the_resolved_config(shards, tmp_path, monkeypatch):
+    wandb_dir = tmp_path / "wandb_home"
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_DIR", str(wandb_dir))
+    monkeypatch.setenv("WANDB_PROJECT", "k-sweep")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    cfg = compose_vqvae(shards, [*TINY_RUN, "logger=wandb", "logger.also=[csv]", "logger.group=codebook-k"])
+    run(cfg, tmp_path / "run")
+    (log,) = wandb_dir.glob("wandb/offline-run-*/*.wandb")  # in WANDB_DIR, not in the run folder
+    assert not (tmp_path / "run" / "wandb").exists()
+    config = run_config(log)
+    assert config["model.vq.codebook_size"] == 64 and config["trainer.strategy"] == "single"
+    assert config["derived.global_batch"] == 8 and config["derived.world_size"] == 1
+    assert config["derived.per_device_batch"] == 8 and config["derived.accumulate_grad_batches"] == 1
+    assert "derived.git_revision" in config and config["logger.group"] == "codebook-k"
+    hparams = yaml.safe_load((tmp_path / "run" / "logs" / "hparams.yaml").read_text())
+    assert hparams["model"]["vq"]["codebook_size"] == 64 and hparams["derived"]["global_batch"] == 8
+    assert hparams["logger"]["group"] == "codebook-k"
+
+
+def test_csv_alone_writes_hparams_yaml(shards, tmp_path):
+    run(compose_vqvae(shards, TINY_RUN), tmp_path)
+    hparams = yaml.safe_load((tmp_path / "logs" / "hparams.yaml").read_text())
+    assert hparams["stage"] == "vqvae" and hparams["model"]["vq"]["codebook_size"] == 64
+    assert hparams["derived"]["world_size"] == 1
+
+
+def test_a_callbacks_entry_is_instantiated_and_runs(shards, tmp_path):
+    marker = tmp_path / "marker.json"
+    entry = f"+callbacks=[{{_target_:test_loggers.MarkerCallback,path:'{marker}',label:mine}}]"
+    cfg = compose_vqvae(shards, [*TINY_RUN, entry.replace("+callbacks", "callbacks")])
+    run(cfg, tmp_path / "run")
+    assert json.loads(marker.read_text()) == {"label": "mine", "batches": 2}
+
+
+def test_a_bad_callbacks_entry_is_one_clear_error(shards, tmp_path):
+    cfg = compose_vqvae(shards, [*TINY_RUN, "callbacks=[{_target_:no_such_module.Thing}]"])
+    with pytest.raises(ValueError, match=r"callbacks\[0\]"):
+        run(cfg, tmp_path)
+
+
+@pytest.mark.parametrize("group", ["csv", "tensorboard", "wandb"])
+def test_logger_groups_compose(group):
+    assert _compose(f"logger={group}").logger.kind == group
+
+
+@pytest.mark.parametrize("override,valid", [("trainer.strategy=dpp", "single, ddp, fsdp"),
+                                            ("logger.kind=wandbb", "csv, tensorboard, wandb"),
+                                            ("trainer.accelerator=gpuu", "auto, cpu, gpu, cuda")])  # fmt: skip
+def test_a_misspelled_choice_fails_at_composition_listing_the_valid_values(override, valid):
+    with pytest.raises(ConfigCompositionException) as err:
+        _compose(override)
+    message = str(err.value) + str(err.value.__cause__)
+    assert valid in message, message
+
+
+def test_tensorboard_missing_is_one_line(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "tensorboard", None)
+    monkeypatch.setitem(sys.modules, "tensorboardX", None)
+    with pytest.raises(ValueError) as err:
+        build_loggers(["tensorboard"], tmp_path, None, None, "run")
+    assert str(err.value) == TENSORBOARD_MISSING and "\n" not in str(err.value)
