@@ -43,6 +43,7 @@ from mgpt.data.token_shards import TOKEN_SHARDS_KIND
 from mgpt.devices import DeviceError, resolve_device
 from mgpt.hashing import sha256_file
 from mgpt.tasks.tokenizer_io import LoadedTokenizer, TokenizerLoadError, checkpoint_sha256, load_tokenizer
+from mgpt.progress import progress
 
 MANIFEST = "manifest.json"
 
@@ -141,7 +142,9 @@ def build_token_shards(motion_shards: str | Path, tokenizer: str | Path, out: st
     try:
         jobs = [(split, i, entry) for split in source.splits for i, entry in enumerate(source.shards(split))]
         done: dict[str, dict[str, Any]] = {}
-        for split, i, entry in jobs[rank::world]:
+        mine = jobs[rank::world]
+        for split, i, entry in progress(mine, desc=f"build_token_shards (rank {rank})" if world > 1 else "build_token_shards",
+                                        unit="shards", leave=False):
             (staging / split).mkdir(exist_ok=True)
             rel = f"{split}/shard-{i:06d}.tar"
             done[rel] = _tokenise_shard(entry, staging, rel, loaded, batch_size, device)

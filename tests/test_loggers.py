@@ -101,9 +101,9 @@ def test_logger_groups_compose(group):
     assert _compose(f"logger={group}").logger.kind == group
 
 
-@pytest.mark.parametrize("override,valid", [("trainer.strategy=dpp", "single, ddp, fsdp"),
+@pytest.mark.parametrize("override,valid", [("trainer.strategy=dpp", "single, ddp, fsdp, ddp_spawn"),
                                             ("logger.kind=wandbb", "csv, tensorboard, wandb"),
-                                            ("trainer.accelerator=gpuu", "auto, cpu, gpu, cuda")])  # fmt: skip
+                                            ("trainer.accelerator=gpuu", "auto, cpu, gpu")])  # fmt: skip
 def test_a_misspelled_choice_fails_at_composition_listing_the_valid_values(override, valid):
     with pytest.raises(ConfigCompositionException) as err:
         _compose(override)

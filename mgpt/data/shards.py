@@ -52,6 +52,7 @@ from mgpt.data.shard_checks import CheckedRecord, CheckLimits, check_record, fea
 from mgpt.data.tario import index_samples, write_tar
 from mgpt.motion.normalizer import Normalizer, feature_groups
 from mgpt.hashing import sha256_file
+from mgpt.progress import progress
 
 MANIFEST = "manifest.json"
 QUARANTINE = "quarantine.jsonl"
@@ -208,7 +209,7 @@ def _build(items: Iterable[MotionRecord | Rejected], output: StagedOutput, opts:
     # source turns out to hold that mirror itself, or the record is itself a mirror.
     mirrors: list[tuple[str, str, _Staged]] = []
     try:
-        for item in items:
+        for item in progress(items, desc="build_motion_shards: read", unit="motions", leave=False):
             split = getattr(item, "split", None) or opts.default_split
             if not _SPLIT_NAME.match(split):
                 raise ShardBuildError(f"split name {split!r} of {item.id!r} is not a plain folder name")

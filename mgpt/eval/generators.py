@@ -36,6 +36,7 @@ from mgpt.eval.protocol_data import EvalSample, ProtocolInputError
 from mgpt.eval.protocols import (LENGTH_DECODING, MULTIMODALITY_SAMPLING, PAPER, PAPER_DECODING, PAPER_SAMPLING,
                                  check_protocol)
 from mgpt.motion.normalizer import Normalizer
+from mgpt.progress import progress
 
 if TYPE_CHECKING:
     from mgpt.lm.config import DecodingConfig
@@ -194,11 +195,10 @@ class BundleGenerator:
 
     def _generate(self, requests: list[Any], task: str) -> list[Any]:
         """`requests` answered with the decoding of protocol task `task` (t2m, m2t, prediction, inbetween)."""
-        from tqdm.auto import tqdm
-
         results: list[Any] = []
         starts = range(0, len(requests), self.batch_size)
-        for start in tqdm(starts, desc=f"generating ({task})", leave=False, disable=not self.show_progress):
+        for start in progress(starts, desc=f"generating ({task})", unit="batches", leave=False,
+                              disable=not self.show_progress):  # fmt: skip
             chunk = requests[start : start + self.batch_size]
             decoding = replace(self.decoding_for(task), seed=int(self._seeds.integers(0, 2**31 - 1)))
             results.extend(self.bundle.generator.generate(chunk, decoding, batch_size=self.batch_size))

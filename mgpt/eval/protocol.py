@@ -31,7 +31,6 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from mgpt.eval.embedding import Embedder
 from mgpt.eval.generators import Generator, GroundTruthGenerator
@@ -39,6 +38,7 @@ from mgpt.eval.protocol_data import MotionEntry, ProtocolInputError, draw_sample
 from mgpt.eval.protocol_tasks import TaskContext, Values, completion, motion_to_text, text_to_motion
 from mgpt.eval.protocols import PAPER, check_protocol
 from mgpt.eval.reconstruction import Reconstructor, reconstruction
+from mgpt.progress import progress
 
 GENERATION_TASKS = ("t2m", "m2t", "prediction", "inbetween")
 TASKS = GENERATION_TASKS + ("reconstruction",)
@@ -150,14 +150,14 @@ def run_protocol(cfg: ProtocolConfig, embedder: Embedder, entries: list[MotionEn
         if hasattr(model, "use_protocol"):
             model.use_protocol(cfg.protocol)
     rows: dict[str, dict[str, list[Values]]] = {t: {} for t in cfg.tasks}
-    progress = tqdm(range(cfg.replications), desc="replications", disable=not cfg.show_progress)
-    for r in progress:
+    replications = progress(range(cfg.replications), desc="replications", disable=not cfg.show_progress)
+    for r in replications:
         samples = first if r == 0 else draw_samples(entries, cfg.seed, r, cfg.max_frames, unit)
         seed = replication_seed(cfg.seed, r)
         ctx = TaskContext(embedder, skeleton, seed, cfg.group_size, cfg.diversity_pairs, cfg.mm_captions,
                           cfg.mm_generations, cfg.mm_pairs, cfg.length, bertscore, cfg.protocol)
         for task in cfg.tasks:
-            progress.set_postfix(task=task)
+            replications.set_postfix(task=task)
             named: dict[str, Any] = tokenizers if task == "reconstruction" else generators
             candidates = [(REAL_ROW, None if task == "reconstruction" else real, True)]
             candidates += [(name, model, False) for name, model in named.items()]

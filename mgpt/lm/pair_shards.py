@@ -28,6 +28,7 @@ from mgpt.data.tario import write_tar
 from mgpt.lm.templates import fill
 from mgpt.lm.token_data import PAIR_KIND, TokenDataError, TokenItem, can_serve, check_tasks, draw_template_sample
 from mgpt.lm.vocab import MASKED_CODE, MOTION_END, MOTION_MASK, MOTION_START, VocabError, motion_token
+from mgpt.progress import progress
 
 
 class MotionStringer:
@@ -57,7 +58,8 @@ def build_pairs(items: Sequence[TokenItem], codebook_size: int, seed: int, draws
     wanted = check_tasks(tasks)
     stringer = MotionStringer(codebook_size)
     pairs = []
-    for item in sorted(items, key=lambda it: it.id):
+    for item in progress(sorted(items, key=lambda it: it.id), desc="build_instruction_pairs", unit="motions",
+                         leave=False):  # fmt: skip
         served = [t for t in wanted if can_serve(item, t)]
         if not served:
             continue

@@ -7,6 +7,7 @@ values. A folder of your own is added in front with `mgpt-train --config-dir DIR
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from pathlib import Path
@@ -27,6 +28,8 @@ def _hydra_main(cfg: DictConfig) -> None:
     # Imported here so `mgpt-train --help` and config composition stay fast (Lightning takes ~5 s).
     from mgpt.train.run import fit, prepare_run
 
+    log_each_line_once()
+
     try:
         prepared = prepare_run(cfg)
     except (ValueError, OSError) as err:  # a setting or the data is wrong: one line, exit status 2
@@ -35,6 +38,18 @@ def _hydra_main(cfg: DictConfig) -> None:
         print(f"mgpt-train: error: {' '.join(str(err).split())} (MGPT_DEBUG=1 shows the traceback)", file=sys.stderr)
         sys.exit(2)
     fit(prepared)
+
+
+def log_each_line_once() -> None:
+    """Lightning's package logger has a console handler of its own and also propagates to the root
+    logger, which Hydra gives a console and a file handler: every INFO line came twice. Its console
+    handler is removed so lines go through Hydra's handlers only (console and `<run>/<job>.log`)."""
+    if not logging.getLogger().handlers:
+        return
+    package_logger = logging.getLogger("lightning")
+    for handler in list(package_logger.handlers):
+        if type(handler) is logging.StreamHandler:
+            package_logger.removeHandler(handler)
 
 
 def main() -> None:

@@ -40,7 +40,6 @@ class Accelerator(StrEnum):
     auto = "auto"
     cpu = "cpu"
     gpu = "gpu"
-    cuda = "cuda"
 
 
 class Strategy(StrEnum):
@@ -48,6 +47,7 @@ class Strategy(StrEnum):
     single = "single"
     ddp = "ddp"
     fsdp = "fsdp"
+    ddp_spawn = "ddp_spawn"  # DDP in spawned processes (inside notebooks and pytest)
 
 
 class LoggerKind(StrEnum):

@@ -20,7 +20,9 @@ from mgpt.train.environment import accelerator_name, build_strategy, devices_fro
 from mgpt.train.hparams import run_hyperparameters
 from mgpt.train.loggers import build_loggers, finish_loggers, log_hyperparameters
 from mgpt.train.preemption import Preemption
+from mgpt.train.progress import progress_bar
 from mgpt.train.registry import build_stage
+from mgpt.train.startup import startup_summary
 from mgpt.train.run_info import git_revision, sweep_name, update_run_info, write_run_info
 from mgpt.train.submitit_env import SubmititLocalEnvironment
 from mgpt.train.throughput import Throughput
@@ -63,7 +65,7 @@ def user_callbacks(entries: list) -> list[L.Callback]:
 
 def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCheckpoint, Batching]:
     t = cfg.trainer
-    accelerator = accelerator_name(t.accelerator)
+    accelerator = accelerator_name(str(t.accelerator))
     devices = devices_from_env(t.devices, accelerator)
     num_nodes = num_nodes_from_env(t.num_nodes)
     batching = resolve_batching(cfg.data.batch_size, devices * num_nodes, t.max_micro_batch,
@@ -73,7 +75,7 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
     checkpoint = PeriodicCheckpoint(run_dir / "checkpoints", t.checkpoint_every_steps, t.keep_last_checkpoints)
     checkpoint_config = OmegaConf.to_yaml(cfg, resolve=True)
     # DDP over one device is plain single-device training (same checkpoint format).
-    strategy_name = "single" if batching.world_size == 1 and t.strategy == "ddp" else t.strategy
+    strategy_name = "single" if batching.world_size == 1 and t.strategy == "ddp" else str(t.strategy)
     strategy = build_strategy(strategy_name, accelerator, list(t.fsdp_wrap))
     strategy.extra_checkpoint_files = {"config.yaml": checkpoint_config}
     strategy.verify_checkpoint_sha256 = bool(t.verify_checkpoint_sha256)
@@ -81,6 +83,8 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
 
     callbacks = [DataPosition(), StepSeeding(cfg.seed), checkpoint, Preemption(checkpoint),
                  Throughput(), LearningRateMonitor(logging_interval="step"), *user_callbacks(cfg.callbacks)]
+    if t.enable_progress_bar:
+        callbacks.append(progress_bar())
     plugins = []
     if SubmititLocalEnvironment.detect():
         plugins.append(SubmititLocalEnvironment())
@@ -136,15 +140,19 @@ def prepare_run(cfg: DictConfig, run_dir: Path | None = None) -> PreparedRun:
     run_dir = run_dir or current_run_dir()
     L.seed_everything(cfg.seed, workers=True)
     trainer, _, batching = build_trainer(cfg, run_dir)
-    rank_zero_info(batching.describe(int(cfg.data.batch_size), bool(cfg.data.batch_per_device)))
     resume_from = resolve_resume(cfg.resume, run_dir / "checkpoints")
     if trainer.is_global_zero:
         write_run_info(run_dir, cfg, {"resumed_from": str(resume_from) if resume_from else None,
                                       "batching": asdict(batching)})  # fmt: skip
-    module, datamodule = build_stage(cfg)
+    try:
+        module, datamodule = build_stage(cfg)
+    except Exception:
+        rank_zero_info(startup_summary(cfg, trainer, None, batching, run_dir, resume_from))
+        raise
     # What the stage started from (the LM stages: a pretrained folder, random weights or init_from).
     if trainer.is_global_zero and getattr(module, "start", None):
         update_run_info(run_dir, module.start)
+    rank_zero_info(startup_summary(cfg, trainer, module, batching, run_dir, resume_from))
     return PreparedRun(cfg, run_dir, trainer, module, datamodule, resume_from)
 
 

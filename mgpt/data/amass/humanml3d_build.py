@@ -25,6 +25,7 @@ import numpy as np
 
 from mgpt.data.build_output import BuildLock
 from mgpt.motion.normalizer import Normalizer, feature_groups
+from mgpt.progress import progress
 
 from .body_model import GENDERS, MODEL_FILE_NAMES, AmassError, BodyModelMissing, body_model_path, smplh_folder
 from .checks import BuildReport, check_outputs, write_report
@@ -222,7 +223,8 @@ def _build(cfg: BuildConfig, out: Path) -> BuildReport:
         out=str(out), body_models=cfg.body_models, fps=cfg.fps, head_trims=bool(cfg.index), mirror=cfg.mirror
     )
     report = BuildReport(mode="index" if cfg.index else "subset", mirror=cfg.mirror, unmatched_captions=unmatched)
-    for result in run_units(units, settings, cfg.workers):
+    for result in progress(run_units(units, settings, cfg.workers), total=len(units), desc="AMASS rebuild",
+                           unit="files", leave=False):  # fmt: skip
         report.add(result)
     splits = copy_splits(_split_folder(cfg), out)
     written = set(report.written_ids())
