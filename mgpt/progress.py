@@ -99,6 +99,18 @@ class PlainProgress:
         self.close()
 
 
+def quiet_library_bars() -> None:
+    """transformers and huggingface_hub draw tqdm bars of their own (writing and loading weights,
+    downloads); off a terminal they are turned off, as ours turn into plain lines."""
+    if is_terminal():
+        return
+    from huggingface_hub.utils import disable_progress_bars
+    from transformers.utils import logging as transformers_logging
+
+    disable_progress_bars()
+    transformers_logging.disable_progress_bar()
+
+
 class _Silent(PlainProgress):
     def _print(self) -> None:
         pass

@@ -237,3 +237,15 @@ def test_tokenizer_checkpoint_gives_table8(inputs, tmp_path):
     row = report["results"]["reconstruction"]["tiny-vq"]
     assert row["mpjpe"]["mean"] > 0 and row["used_codes"]["mean"] >= 1
     assert "| tiny-vq |" in (tmp_path / "out" / "tables.md").read_text()
+
+
+def test_the_bundle_model_card_gets_the_results(inputs, evaluated):
+    from huggingface_hub import ModelCard
+
+    card = ModelCard.load(inputs[2] / "README.md")
+    report = json.loads((evaluated / "metrics.json").read_text())
+    assert card.data.library_name == "mgpt"
+    fid = [r for r in card.data.eval_results if r.task_type == "text-to-motion" and r.metric_type == "fid"]
+    assert len(fid) == 1
+    assert fid[0].metric_value == pytest.approx(report["results"]["t2m"]["MotionGPT"]["fid"]["mean"], abs=1e-6)
+    assert "## Evaluation" in card.text and "| MotionGPT |" in card.text

@@ -23,7 +23,9 @@ import numpy as np
 import torch
 from transformers import T5ForConditionalGeneration
 
+from mgpt.bundle.card import write_model_card
 from mgpt.bundle.errors import BundleError, MotionInputError, RequestError
+from mgpt.bundle.hub import push_folder, resolve_bundle
 from mgpt.bundle.motion_io import MotionInput, identify_motion, write_motion
 from mgpt.bundle.spec import LM_DIR, STATS_FILE, VQ_FILE, BundleSpec, verify_manifest, write_manifest
 from mgpt.devices import resolve_device
@@ -34,6 +36,7 @@ from mgpt.lm.templates import PLACEHOLDERS, answer_kind, format_seconds, get_tem
 from mgpt.lm.vocab import MASKED_CODE, MotionVocab, VocabError
 from mgpt.motion import MotionError, features_to_joints, joints_to_features
 from mgpt.motion.normalizer import Normalizer
+from mgpt.progress import quiet_library_bars
 from mgpt.vq import MotionVQVAE
 
 # Stands for the given motion inside a free-form instruction (`ask`).
@@ -94,13 +97,19 @@ class MotionGPT:
     # ---- loading and saving ---------------------------------------------------------------------
 
     @classmethod
-    def from_pretrained(cls, folder: str | Path, device: str | torch.device = "auto", verify: bool = True) -> MotionGPT:
-        """Load a bundle folder (see mgpt/bundle/spec.py). `verify` checks every file against the
-        sha256 of manifest.json first. `device`: "auto" (CUDA when available), "cpu", "cuda:0"..."""
+    def from_pretrained(cls, repo_id_or_path: str | Path, device: str | torch.device = "auto", verify: bool = True,
+                        revision: str | None = None, cache_dir: str | Path | None = None,
+                        local_files_only: bool = False) -> MotionGPT:  # fmt: skip
+        """Load a bundle folder (see mgpt/bundle/spec.py) or a Hugging Face Hub repo id ('owner/name',
+        at `revision`, through `cache_dir`; the local Hub cache serves it offline). `verify` checks
+        every file against the sha256 of manifest.json first. `device`: "auto" (CUDA when
+        available), "cpu", "cuda:0"..."""
         from safetensors.torch import load_file
 
         device = resolve_device(device)  # a bad --device fails before anything is loaded
-        folder = Path(folder)
+        quiet_library_bars()
+        folder = resolve_bundle(repo_id_or_path, revision=revision, cache_dir=cache_dir,
+                                local_files_only=local_files_only)  # fmt: skip
         if not folder.is_dir():
             raise BundleError(f"no model bundle at {folder} (make one with `mgpt export CHECKPOINT_DIR -o {folder}`)")
         spec = BundleSpec.load(folder)
@@ -127,6 +136,7 @@ class MotionGPT:
         """Write the bundle atomically (into `<folder>.partial`, then renamed)."""
         from safetensors.torch import save_file
 
+        quiet_library_bars()
         target = Path(folder)
         if target.exists() and (not target.is_dir() or any(target.iterdir())) and not overwrite:
             raise BundleError(f"{target} exists and is not empty (pass overwrite=True / --force to replace it)")
@@ -141,10 +151,22 @@ class MotionGPT:
         self.vocab.save_pretrained(partial / LM_DIR)
         self.normalizer.save(partial / STATS_FILE)
         write_manifest(partial, producer, list(sources or []))
+        write_model_card(partial, self.spec, name=target.resolve().name)  # after the manifest: not hashed
         if target.exists():
             shutil.rmtree(target) if target.is_dir() else target.unlink()
         partial.rename(target)
         return target
+
+    def push_to_hub(self, repo_id: str, *, private: bool | None = None, token: str | None = None,
+                    revision: str | None = None, commit_message: str = "Upload mgpt bundle", api: Any = None) -> str:
+        """Upload this model as a bundle (with its model card) to the Hub repo `repo_id`, one commit;
+        returns the commit URL. `api`: a huggingface_hub.HfApi to use instead of a new one."""
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            folder = self.save_pretrained(Path(tmp) / repo_id.split("/")[-1])
+            return push_folder(folder, repo_id, private=private, token=token, revision=revision,
+                               commit_message=commit_message, api=api)  # fmt: skip
 
     def to(self, device: str | torch.device) -> MotionGPT:
         device = resolve_device(device)

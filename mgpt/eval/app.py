@@ -191,7 +191,21 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(report, indent=1) + "\n")
     (out / "tables.md").write_text(render_report(report))
+    if bundle_path is not None:
+        _card_with_results(Path(bundle_path), bundle.spec, report, args.name)
     return report
+
+
+def _card_with_results(folder: Path, spec: Any, report: dict[str, Any], row: str) -> None:
+    """The bundle's model card gets this evaluation (its table and the Hub's model-index)."""
+    from mgpt.bundle.card import write_model_card
+
+    try:
+        path = write_model_card(folder, spec, report=report, row=row)
+    except OSError as err:  # a read-only bundle keeps its card; the results are in --out anyway
+        print(f"mgpt-eval: model card of {folder} not updated: {err}", file=sys.stderr)
+        return
+    print(f"model card with these results: {path}")
 
 
 def _input_errors() -> tuple[type[BaseException], ...]:
