@@ -63,7 +63,8 @@ def test_bundle_files_and_manifest(bundle, model):
     assert {"bundle.json", "vq.safetensors", "stats.npz", "manifest.json", "lm/config.json",
             "lm/motion_vocab.json"} <= names  # fmt: skip
     manifest = json.loads((bundle / MANIFEST_FILE).read_text())
-    assert set(manifest["files"]) == names - {MANIFEST_FILE}
+    # Every file is hashed but the model card (documentation that mgpt-eval may rewrite).
+    assert set(manifest["files"]) == names - {MANIFEST_FILE, "README.md"} and "README.md" in names
     spec = json.loads((bundle / "bundle.json").read_text())
     assert spec["format_version"] == 2 and spec["codebook_size"] == model.spec.codebook_size
     assert spec["skeleton"] == "humanml3d" and spec["fps"] == 20.0 and "t2m" in spec["tasks"]

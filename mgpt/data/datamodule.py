@@ -12,18 +12,22 @@ sequence of epochs), val/test loaders read in a fixed order. Run the Trainer wit
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import lightning as L
 from omegaconf import OmegaConf
 
 from mgpt.data.config import DataConfig
+from mgpt.data.remote import is_remote
 from mgpt.data.loader import ShardLoader, ShardSet, make_loader, split_seed
 from mgpt.motion.normalizer import Normalizer
 
 
-def resolve_path(value: str) -> Path:
-    """A config path with its interpolations (e.g. ``${oc.env:MGPT_DATA,...}``) resolved."""
-    return Path(OmegaConf.create({"path": value}).path) if "${" in value else Path(value)
+def resolve_path(value: str) -> Any:
+    """A config path with its interpolations (e.g. ``${oc.env:MGPT_DATA,...}``) resolved: a Path,
+    or the string itself for a shard-set URL (mgpt.data.remote)."""
+    resolved = str(OmegaConf.create({"path": value}).path) if "${" in value else str(value)
+    return resolved if is_remote(resolved) else Path(resolved)
 
 
 class MotionDataModule(L.LightningDataModule):

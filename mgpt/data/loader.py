@@ -26,6 +26,7 @@ DataModule passes the trainer's current epoch) or counts up by one per ``iter()`
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 import os
 import zlib
@@ -40,6 +41,7 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from mgpt.data.integrity import ShardSetError, read_index, read_shard_manifest, verify_once
 from mgpt.data.motion_batch import ExampleSpec, below, collate_examples, float32_stats, make_example
+from mgpt.data.remote import UrlRoot, is_remote, load_npy, read_remote_manifest, read_url
 from mgpt.data.schema import decode_motion_sample
 from mgpt.data.tario import is_local, iter_shard
 from mgpt.motion.normalizer import Normalizer
@@ -62,9 +64,14 @@ class ShardSet:
     """
 
     def __init__(self, root: str | Path) -> None:
-        self.root = Path(root)
-        self.manifest = read_shard_manifest(self.root, "motion_shards",
-                                            hint=" (build one with data_pipelines/build_motion_shards.py)")
+        # A URL (mgpt.data.remote) is kept as a string that joins like a Path.
+        self.remote = is_remote(str(root))
+        self.root: Any = UrlRoot(str(root)) if self.remote else Path(root)
+        if self.remote:
+            self.manifest = read_remote_manifest(self.root, "motion_shards")
+        else:
+            self.manifest = read_shard_manifest(self.root, "motion_shards",
+                                                hint=" (build one with data_pipelines/build_motion_shards.py)")
 
     @property
     def splits(self) -> list[str]:
@@ -74,7 +81,8 @@ class ShardSet:
         if split not in self.manifest["splits"]:
             raise ShardSetError(f"split {split!r} is not in {self.root} (has {', '.join(self.splits)})")
         return [
-            ShardEntry(str(self.root / s["path"]), int(s["samples"]), str(self.root / s["index"]) if s.get("index") else None,
+            ShardEntry(str(self.root / s["path"]), int(s["samples"]),
+                       str(self.root / s["index"]) if s.get("index") and not self.remote else None,
                        s.get("sha256"), s.get("index_sha256"))
             for s in self.manifest["splits"][split]["shards"]
         ]
@@ -84,8 +92,13 @@ class ShardSet:
         stats = self.manifest["stats"]
         arrays = []
         for name in (stats["mean"], stats["std"]):
-            verify_once(self.root / name, stats.get("sha256", {}).get(name))
-            arrays.append(np.load(self.root / name, allow_pickle=False))
+            if self.remote:
+                data = read_url(self.root / name)
+                verify_once(self.root / name, stats.get("sha256", {}).get(name), data)
+                arrays.append(load_npy(data))
+            else:
+                verify_once(self.root / name, stats.get("sha256", {}).get(name))
+                arrays.append(np.load(self.root / name, allow_pickle=False))
         return Normalizer(*arrays)
 
 
@@ -266,6 +279,13 @@ class ShardLoader(DataLoader):
     """DataLoader over a ShardStream that sets the stream's epoch and rank before workers fork.
 
     Workers are not persistent: each epoch forks fresh ones that see the new epoch.
+
+    Resumable position: an epoch's batches are a pure function of (seed, epoch, rank, world,
+    workers), so the position is (epoch, batches consumed), counted by `advance` (the training
+    callback DataPosition calls it after each batch). A stream cannot seek, so a resumed loader
+    reads the epoch again from its start and drops the batches already consumed before yielding;
+    the next batch is then exactly the one the stopped run would have trained on, provided the
+    world size and worker count are the same (they decide which samples each rank streams).
     """
 
     def __init__(self, stream: ShardStream, epoch_fn: Callable[[], int | None] | None = None, **kwargs: Any) -> None:
@@ -277,9 +297,20 @@ class ShardLoader(DataLoader):
                          collate_fn=_already_collated, **kwargs)
         self.epoch_fn = epoch_fn
         self.next_epoch = 0
+        self.position = {"epoch": 0, "batches": 0}
+        self._skip: dict[str, int] | None = None
 
     def set_epoch(self, epoch: int) -> None:
         self.next_epoch = int(epoch)
+
+    def advance(self, batches: int = 1) -> None:
+        self.position["batches"] += batches
+
+    def state_dict(self) -> dict[str, int]:
+        return dict(self.position)
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        self._skip = {"epoch": int(state["epoch"]), "batches": int(state["batches"])}
 
     def __iter__(self) -> Any:
         epoch = self.epoch_fn() if self.epoch_fn is not None else None
@@ -288,7 +319,11 @@ class ShardLoader(DataLoader):
         stream.set_epoch(epoch)
         stream.pin_rank()
         self.next_epoch = epoch + 1
-        return super().__iter__()
+        skip = self._skip["batches"] if self._skip and self._skip["epoch"] == epoch else 0
+        self._skip = None
+        self.position = {"epoch": epoch, "batches": skip}
+        batches = super().__iter__()
+        return itertools.islice(batches, skip, None) if skip else batches
 
 
 def make_loader(shards: str | Path | ShardSet, split: str, *, batch_size: int, window: int | None = None,

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from torch.utils.data import Dataset
 
-from mgpt.data.integrity import check_count, read_index, verify_once
+from mgpt.data.integrity import ShardSetError, check_count, read_index, verify_once
 from mgpt.data.loader import ShardSet
 from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats, make_example
 from mgpt.data.schema import decode_motion_sample
@@ -34,6 +34,10 @@ from mgpt.data.tario import index_samples, read_range
 
 class ShardIndexDataset(Dataset):
     def __init__(self, shard_set: ShardSet, split: str, spec: ExampleSpec, *, seed: int = 0, normalize: bool = True) -> None:
+        if getattr(shard_set, "remote", False):
+            raise ShardSetError(f"{shard_set.root}: this stage reads shards by random access, from a local folder "
+                                "only; shard URLs are read by stage=vqvae's streaming reader (copy the set to a "
+                                "local folder for the other stages)")  # fmt: skip
         self.spec, self.seed, self.epoch = spec, seed, 0
         self.normalizer = shard_set.normalizer() if normalize else None
         self.urls: list[str] = []

@@ -214,9 +214,9 @@ def open_shard(url: str) -> IO[bytes]:
     """A binary stream of a shard: local paths directly, other URLs through webdataset's gopen."""
     if is_local(url):
         return open(url, "rb", buffering=0)  # iter_members reads in large chunks itself
-    from webdataset.gopen import gopen
+    from mgpt.data.remote import open_url
 
-    return gopen(url, "rb")
+    return open_url(url)
 
 
 def _map(url: str) -> memoryview:

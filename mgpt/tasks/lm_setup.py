@@ -30,7 +30,11 @@ def lm_config(cfg: Any) -> LMConfig:
 
 
 def token_root(cfg: Any) -> Path:
-    return resolve_path(str(cfg.data.shards))
+    root = resolve_path(str(cfg.data.shards))
+    if not isinstance(root, Path):
+        raise ValueError(f"data.shards={root}: the LM stages read token shards from a local folder; shard URLs "
+                         "are read by stage=vqvae only (copy the token shards to a local folder)")  # fmt: skip
+    return root
 
 
 def token_codebook_size(cfg: Any) -> int:

@@ -22,13 +22,14 @@ from torch.utils.data import DataLoader, Dataset
 
 from mgpt.data.config import DataConfig
 from mgpt.data.datamodule import resolve_path
-from mgpt.data.loader import ShardSet
+from mgpt.data.loader import ShardLoader, ShardSet, make_loader, split_seed
 from mgpt.data.motion_batch import ExampleSpec, collate_examples
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.sampler import ResumableDataModule, StridedSampler
 from mgpt.data.schema import decode_motion_sample
 from mgpt.lm.stage_data import EpochTaggedSampler, split_key
 from mgpt.motion.normalizer import Normalizer
+from mgpt.tasks.vqvae_stream import StreamedWholeMotions
 
 
 class TokenizerDataError(ValueError):
@@ -85,6 +86,8 @@ class TokenizerDataModule(ResumableDataModule, L.LightningDataModule):
         self.normalizer = self.shard_set.normalizer()
         self._train: WindowDataset | None = None
         self._val: WholeMotionDataset | None = None
+        self._stream_loader: ShardLoader | None = None
+        self._restored_stream: dict[str, int] | None = None
 
     @property
     def feature_dim(self) -> int:
@@ -105,6 +108,8 @@ class TokenizerDataModule(ResumableDataModule, L.LightningDataModule):
         return view
 
     def setup(self, stage: str | None = None) -> None:
+        if self.shard_set.remote:
+            return  # streamed: the loaders read the shards themselves
         if self._train is None:
             self._train = WindowDataset(self._index(self.cfg.train_split), self.cfg.window, self.normalizer, self.cfg.seed)
             self._val = WholeMotionDataset(self._index(self.cfg.val_split), self.normalizer, self.cfg.max_frames)
@@ -113,7 +118,37 @@ class TokenizerDataModule(ResumableDataModule, L.LightningDataModule):
         trainer = getattr(self, "trainer", None)
         return (trainer.global_rank, trainer.world_size) if trainer is not None else (0, 1)
 
+    def _current_epoch(self) -> int:
+        trainer = getattr(self, "trainer", None)
+        return int(trainer.current_epoch) if trainer is not None else 0
+
+    def _stream_train(self) -> ShardLoader:
+        rank, world = self._rank_world()
+        cfg = self.cfg
+        loader = make_loader(self.shard_set, cfg.train_split, batch_size=self.micro_batch, window=cfg.window,
+                             seed=split_seed(cfg.seed, cfg.train_split), shuffle=True, shuffle_buffer=cfg.shuffle_buffer,
+                             num_workers=cfg.num_workers, rank=rank, world_size=world, epoch_fn=self._current_epoch,
+                             pin_memory=cfg.pin_memory)  # fmt: skip
+        if self._restored_stream is not None:
+            loader.load_state_dict(self._restored_stream)
+        self._stream_loader = loader
+        return loader
+
+    def state_dict(self) -> dict[str, Any]:
+        if not self.shard_set.remote:
+            return super().state_dict()
+        if self._stream_loader is not None:
+            return {"stream": self._stream_loader.state_dict()}
+        return {"stream": self._restored_stream} if self._restored_stream else {}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        if not self.shard_set.remote:
+            return super().load_state_dict(state_dict)
+        self._restored_stream = dict(state_dict["stream"]) if state_dict.get("stream") else None
+
     def train_dataloader(self) -> DataLoader:
+        if self.shard_set.remote:
+            return self._stream_train()
         self.setup()
         sampler = EpochTaggedSampler(self.train_sampler(len(self._train), self.cfg.seed))
         return DataLoader(self._train, batch_size=self.micro_batch, sampler=sampler, num_workers=self.cfg.num_workers,
@@ -121,7 +156,12 @@ class TokenizerDataModule(ResumableDataModule, L.LightningDataModule):
                           generator=torch.Generator().manual_seed(self.cfg.seed))
 
     def val_dataloader(self) -> DataLoader:
-        self.setup()
         rank, world = self._rank_world()
+        if self.shard_set.remote:
+            whole = StreamedWholeMotions(self.shard_set, self.cfg.val_split, self.normalizer, self.cfg.max_frames,
+                                         rank, world)  # fmt: skip
+            return DataLoader(whole, batch_size=self.micro_batch, num_workers=self.cfg.num_workers,
+                              collate_fn=collate_examples, pin_memory=self.cfg.pin_memory)  # fmt: skip
+        self.setup()
         return DataLoader(self._val, batch_size=self.micro_batch, sampler=StridedSampler(len(self._val), rank, world),
                           num_workers=self.cfg.num_workers, collate_fn=collate_examples, pin_memory=self.cfg.pin_memory)

@@ -43,6 +43,8 @@ class DataPosition(L.Callback):
         sampler = _train_sampler(trainer)
         if sampler is not None:
             sampler.advance(_batch_size(batch) * trainer.world_size)
+        elif hasattr(trainer.train_dataloader, "advance"):  # a streaming ShardLoader counts batches
+            trainer.train_dataloader.advance(1)
 
 
 def _batch_size(batch: Any) -> int:

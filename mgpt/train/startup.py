@@ -23,6 +23,8 @@ def _data_line(shards: str) -> str:
     from mgpt.data.datamodule import resolve_path
 
     path = resolve_path(shards)
+    if not isinstance(path, Path):
+        return f"{path} (streamed)"
     try:
         manifest = json.loads((path / "manifest.json").read_text())
     except (OSError, ValueError):

@@ -1,0 +1,111 @@
+"""Shard sets given as URLs (`pipe:cat .../{}`): the tokenizer stage trains from them through the
+streaming reader with the same number of batches on 2 ranks, the stream's position resumes
+exactly, and the stages that need random access say so in one line."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+
+from data_pipelines.build_motion_shards import main as build_motion_shards_main
+from mgpt.data.integrity import ShardSetError
+from mgpt.data.loader import ShardSet, make_loader
+from mgpt.data.procedural import ProceduralConfig, build_folder
+from mgpt.data.random_access import ShardIndexDataset
+from mgpt.data.motion_batch import ExampleSpec
+from mgpt.data.remote import RemoteShardError, member_url
+from vq_testing import SMALL_VQ
+
+TESTS = Path(__file__).resolve().parent
+
+
+class BatchCounter(L.Callback):
+    """Writes <folder>/rank-<r>.json: how many training batches this rank got, and their sizes."""
+
+    def __init__(self, folder: str) -> None:
+        self.folder, self.sizes = Path(folder), []
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        self.sizes.append(int(batch["features"].shape[0]))
+
+    def on_train_end(self, trainer, pl_module) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        (self.folder / f"rank-{trainer.global_rank}.json").write_text(json.dumps({"sizes": self.sizes}))
+
+
+@pytest.fixture(scope="module")
+def motion_shards(tmp_path_factory) -> Path:
+    # 22 procedural motions, 3 shards per split: uneven train shards (7, 8, 8 motions).
+    root = tmp_path_factory.mktemp("motions")
+    build_folder(ProceduralConfig(num_motions=22), root / "raw")
+    args = ["--kind", "humanml3d", "--source", str(root / "raw"), "--out", str(root / "shards"),
+            "--option", 'split=["train","val","test"]', "--shards-per-split", "3"]
+    assert build_motion_shards_main(args) == 0
+    return root / "shards"
+
+
+def _pipe(shards: Path) -> str:
+    return f"pipe:cat {shards}/{{}}"
+
+
+def test_a_url_shard_set_reads_like_the_folder(motion_shards):
+    remote, local = ShardSet(_pipe(motion_shards)), ShardSet(motion_shards)
+    assert remote.remote and remote.manifest == local.manifest
+    assert [e.url for e in remote.shards("train")][0] == f"cat {motion_shards}/train/shard-000000.tar".join(["pipe:", ""])
+    assert torch.equal(torch.from_numpy(remote.normalizer().mean), torch.from_numpy(local.normalizer().mean))
+    batches = [b["ids"] for b in make_loader(remote, "train", batch_size=4, window=16, seed=3)]
+    assert batches == [b["ids"] for b in make_loader(local, "train", batch_size=4, window=16, seed=3)]
+    with pytest.raises(RemoteShardError, match=r"needs \{\}"):
+        member_url("pipe:cat /data/shards", "manifest.json")
+    with pytest.raises(ShardSetError, match="random access, from a local folder only"):
+        ShardIndexDataset(remote, "train", ExampleSpec())
+
+
+def test_a_resumed_stream_continues_with_the_next_batch(motion_shards):
+    def loader():
+        return make_loader(ShardSet(_pipe(motion_shards)), "train", batch_size=3, window=16, seed=1)
+
+    first = loader()
+    straight = [b["features"] for b in first]
+    stopped = loader()
+    for count, _ in enumerate(stopped, start=1):
+        stopped.advance(1)
+        if count == 4:
+            break
+    state = stopped.state_dict()
+    assert state == {"epoch": 0, "batches": 4}
+    resumed = loader()
+    resumed.load_state_dict(state)
+    rest = [b["features"] for b in resumed]
+    assert len(rest) == len(straight) - 4
+    assert all(torch.equal(a, b) for a, b in zip(rest, straight[4:], strict=True))
+
+
+@pytest.mark.slow
+def test_the_tokenizer_trains_from_pipe_urls_with_equal_batches_on_2_ranks(motion_shards, tmp_path):
+    counts = tmp_path / "counts"
+    callback = f"callbacks=[{{_target_:test_remote_shards.BatchCounter,folder:'{counts}'}}]"
+    env = {k: v for k, v in os.environ.items() if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE")}
+    env.update(OMP_NUM_THREADS="1", WANDB_MODE="disabled", PYTHONPATH=os.pathsep.join([str(TESTS), env.get("PYTHONPATH", "")]))
+    run_dir = tmp_path / "run"
+    # 16 samples per rank and epoch (the larger two of the shards 7, 8, 8), 8 batches of 2: 10
+    # steps cross an epoch boundary.
+    args = [sys.executable, "-m", "mgpt.train.app", "stage=vqvae", *SMALL_VQ, f"data.shards='{_pipe(motion_shards)}'",
+            "data.batch_size=4", "data.num_workers=0", "data.val_split=test", "trainer=ddp", "trainer.accelerator=cpu",
+            "trainer.devices=2", "trainer.max_steps=10", "trainer.val_every_steps=5", "trainer.log_every_steps=5",
+            "trainer.checkpoint_every_steps=0", "trainer.enable_progress_bar=false", callback,
+            f"hydra.run.dir={run_dir}"]  # fmt: skip
+    done = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, (done.stdout + done.stderr)[-4000:]
+    ranks = [json.loads((counts / f"rank-{r}.json").read_text())["sizes"] for r in (0, 1)]
+    assert ranks[0] == ranks[1] == [2] * 10
+    summary = json.loads((run_dir / "metrics.json").read_text())
+    assert summary["steps"] == 10 and "val/mpjpe" in summary["metrics"]
+    assert "data: pipe:cat" in done.stdout + done.stderr
