@@ -40,6 +40,17 @@ class BatchCounter(L.Callback):
         (self.folder / f"rank-{trainer.global_rank}.json").write_text(json.dumps({"sizes": self.sizes}))
 
 
+class StopAt(L.Callback):
+    """Ends training after optimizer step `step`, as a preempted job would (the schedule stays that of max_steps)."""
+
+    def __init__(self, step: int) -> None:
+        self.step = step
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        if trainer.global_step >= self.step:
+            trainer.should_stop = True
+
+
 @pytest.fixture(scope="module")
 def motion_shards(tmp_path_factory) -> Path:
     # 22 procedural motions, 3 shards per split: uneven train shards (7, 8, 8 motions).
@@ -109,3 +120,33 @@ def test_the_tokenizer_trains_from_pipe_urls_with_equal_batches_on_2_ranks(motio
     summary = json.loads((run_dir / "metrics.json").read_text())
     assert summary["steps"] == 10 and "val/mpjpe" in summary["metrics"]
     assert "data: pipe:cat" in done.stdout + done.stderr
+
+
+@pytest.mark.parametrize("remote", [True, False], ids=["url", "folder"])
+def test_a_run_resumes_exactly(motion_shards, tmp_path, remote):
+    """Stopped after step 5 (mid-epoch: 23 samples, batches of 2) and resumed to 9 = 9 steps straight."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from mgpt.tasks.tokenizer_io import load_tokenizer
+    from mgpt.train.app import CONF_DIR
+    from mgpt.train.run import run
+
+    def cfg(steps: int, *extra: str):
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            return compose(config_name="config", overrides=[
+                "stage=vqvae", *SMALL_VQ, f"data.shards='{_pipe(motion_shards) if remote else motion_shards}'", "data.batch_size=2",
+                "data.num_workers=0", "data.val_split=test", "trainer.enable_progress_bar=false",
+                f"trainer.max_steps={steps}", "trainer.val_every_steps=100", "trainer.checkpoint_every_steps=5",
+                "optim.warmup_steps=1", *extra])  # fmt: skip
+
+    run(cfg(9), tmp_path / "straight")
+    run(cfg(9, "callbacks=[{_target_:test_remote_shards.StopAt,step:5}]"), tmp_path / "stopped")
+    summary = run(cfg(9, "resume=auto"), tmp_path / "stopped")
+    GlobalHydra.instance().clear()
+    assert summary["resumed_from"].endswith("step-00000005")
+    straight = load_tokenizer(tmp_path / "straight").model.state_dict()
+    resumed = load_tokenizer(tmp_path / "stopped").model.state_dict()
+    assert straight.keys() == resumed.keys()
+    assert all(torch.equal(straight[k], resumed[k]) for k in straight)
