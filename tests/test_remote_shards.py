@@ -150,3 +150,18 @@ def test_a_run_resumes_exactly(motion_shards, tmp_path, remote):
     resumed = load_tokenizer(tmp_path / "stopped").model.state_dict()
     assert straight.keys() == resumed.keys()
     assert all(torch.equal(straight[k], resumed[k]) for k in straight)
+
+
+def test_the_lm_stage_trains_from_token_shard_urls(tmp_path):
+    """Token shards are small: the LM stages read each one whole through gopen, then sample as from a folder."""
+    from lm_stage_fakes import tiny_token_set
+    from test_lm_stages import _cfg
+
+    from mgpt.train.run import run
+
+    tokens = tiny_token_set(tmp_path / "tokens", train=4, val=2)
+    steps = ["trainer.max_steps=2", "trainer.val_every_steps=2", "data.batch_size=4"]
+    from_url = run(_cfg("pretrain", f"'pipe:cat {tokens}/{{}}'", *steps), run_dir=tmp_path / "url")
+    from_folder = run(_cfg("pretrain", tokens, *steps), run_dir=tmp_path / "folder")
+    assert from_url["steps"] == 2
+    assert from_url["metrics"]["train/loss"] == from_folder["metrics"]["train/loss"]

@@ -36,8 +36,8 @@ class ShardIndexDataset(Dataset):
     def __init__(self, shard_set: ShardSet, split: str, spec: ExampleSpec, *, seed: int = 0, normalize: bool = True) -> None:
         if getattr(shard_set, "remote", False):
             raise ShardSetError(f"{shard_set.root}: this stage reads shards by random access, from a local folder "
-                                "only; shard URLs are read by stage=vqvae's streaming reader (copy the set to a "
-                                "local folder for the other stages)")  # fmt: skip
+                                "only; shard URLs are read by stage=vqvae's streaming reader and, for token "
+                                "shards, by the LM stages (copy the set to a local folder for stage=evaluator)")  # fmt: skip
         self.spec, self.seed, self.epoch = spec, seed, 0
         self.normalizer = shard_set.normalizer() if normalize else None
         self.urls: list[str] = []

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from mgpt.data.integrity import ShardSetError, read_shard_manifest, read_verified
+from mgpt.data.remote import UrlRoot, is_remote, read_remote_manifest
 from mgpt.data.schema import TokenSample, decode_token_sample
 from mgpt.data.tario import iter_samples
 
@@ -29,8 +30,13 @@ class TokenShardSet:
     and sample count are checked as it is read (mgpt.data.integrity)."""
 
     def __init__(self, root: str | Path) -> None:
+        # A URL (mgpt.data.remote) is kept as a string that joins like a Path; its shards are read whole.
+        if is_remote(str(root)):
+            self.root: Any = UrlRoot(str(root))
+            self.manifest: dict[str, Any] = read_remote_manifest(self.root, TOKEN_SHARDS_KIND)
+            return
         self.root = Path(root)
-        self.manifest: dict[str, Any] = read_shard_manifest(
+        self.manifest = read_shard_manifest(
             self.root, TOKEN_SHARDS_KIND, TokenShardError, " (build them with data_pipelines/build_token_shards.py)")
 
     @property

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from mgpt.data.integrity import read_shard_manifest, read_verified
+from mgpt.data.remote import UrlRoot, is_remote, read_remote_manifest
 from mgpt.data.records import Caption
 from mgpt.data.schema import PairSample, decode_pair_sample
 from mgpt.data.token_shards import TOKEN_SHARDS_KIND, TokenShardError, TokenShardSet
@@ -66,7 +67,9 @@ class TokenItem:
 
 
 def read_manifest(root: str | Path, kind: str) -> dict:
-    """The checked manifest of a token or pair shard folder (mgpt.data.integrity)."""
+    """The checked manifest of a token or pair shard folder (mgpt.data.integrity) or URL (mgpt.data.remote)."""
+    if is_remote(str(root)):
+        return read_remote_manifest(str(root), kind)
     return read_shard_manifest(Path(root), kind, TokenDataError)
 
 
@@ -108,7 +111,7 @@ def load_token_split(root: str | Path, split: str) -> list[TokenItem]:
 
 
 def load_pair_split(root: str | Path, split: str) -> list[PairSample]:
-    root = Path(root)
+    root = UrlRoot(str(root)) if is_remote(str(root)) else Path(root)
     manifest = read_manifest(root, PAIR_KIND)
     pairs = [decode_pair_sample(members) for members in _split_members(root, manifest, split)]
     if not pairs:

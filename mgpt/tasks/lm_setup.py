@@ -29,12 +29,9 @@ def lm_config(cfg: Any) -> LMConfig:
     return lm
 
 
-def token_root(cfg: Any) -> Path:
-    root = resolve_path(str(cfg.data.shards))
-    if not isinstance(root, Path):
-        raise ValueError(f"data.shards={root}: the LM stages read token shards from a local folder; shard URLs "
-                         "are read by stage=vqvae only (copy the token shards to a local folder)")  # fmt: skip
-    return root
+def token_root(cfg: Any) -> Path | str:
+    """The token-shard folder, or its URL (mgpt.data.remote: each shard is read whole through gopen)."""
+    return resolve_path(str(cfg.data.shards))
 
 
 def token_codebook_size(cfg: Any) -> int:
