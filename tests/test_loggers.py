@@ -19,7 +19,7 @@ from mgpt.train.app import CONF_DIR
 from mgpt.train.loggers import TENSORBOARD_MISSING, build_loggers
 from mgpt.train.run import run
 from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards
-from wandb_records import run_config
+from wandb_records import run_config, wait_until_complete
 
 TINY_RUN = [*SMALL_VQ, "data.batch_size=8", "trainer.max_steps=2", "trainer.val_every_steps=2",
             "trainer.log_every_steps=1", "trainer.limit_val_batches=1"]
@@ -65,6 +65,7 @@ def test_wandb_offline_run_and_csv_hold_the_resolved_config(shards, tmp_path, mo
     run(cfg, tmp_path / "run")
     (log,) = wandb_dir.glob("wandb/offline-run-*/*.wandb")  # in WANDB_DIR, not in the run folder
     assert not (tmp_path / "run" / "wandb").exists()
+    wait_until_complete(log)
     config = run_config(log)
     assert config["model.vq.codebook_size"] == 64 and config["trainer.strategy"] == "single"
     assert config["derived.global_batch"] == 8 and config["derived.world_size"] == 1

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import struct
+import time
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,25 @@ def _payloads(data: bytes):
             yield pending + chunk
         elif kind == 0 and length == 0:  # zero padding at the end of a block
             pos += BLOCK - pos % BLOCK if pos % BLOCK else 0
+
+
+def record_kinds(wandb_file: Path) -> list[str]:
+    kinds = []
+    for payload in _payloads(Path(wandb_file).read_bytes()):
+        record = wandb_internal_pb2.Record()
+        record.ParseFromString(payload)
+        kinds.append(record.WhichOneof("record_type"))
+    return kinds
+
+
+def wait_until_complete(wandb_file: Path, timeout: float = 60.0) -> None:
+    """wandb's writer is a separate process that can finish writing after `run.finish()` returns
+    (seen on a loaded machine): wait for the run's closing `exit` record."""
+    deadline = time.monotonic() + timeout
+    while "exit" not in record_kinds(wandb_file):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{wandb_file} has no exit record after {timeout} s")
+        time.sleep(0.2)
 
 
 def run_config(wandb_file: Path) -> dict[str, Any]:
