@@ -18,7 +18,7 @@ DERIVED = "derived"
 
 
 def run_hyperparameters(cfg: DictConfig, batching: Batching, git_revision: str | None) -> dict[str, Any]:
-    params = OmegaConf.to_container(cfg, resolve=True)
+    params = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
     assert isinstance(params, dict)
     params[DERIVED] = {
         "global_batch": batching.global_batch,
