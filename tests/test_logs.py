@@ -72,3 +72,19 @@ def test_a_short_loop_without_leave_prints_nothing_and_a_long_one_prints_periodi
     lines = capsys.readouterr().err.splitlines()
     assert lines[0].startswith("slow: 1/3 (33%)") and lines[-1].startswith("slow: 3/3 (100%)")
     assert all("\r" not in line and "\x1b" not in line for line in lines)
+
+
+def test_the_terminal_bar_counts_optimizer_steps_of_max_steps(capsys):
+    import lightning as L
+    from lightning.pytorch.demos.boring_classes import BoringModel
+
+    from mgpt.train.progress import StepProgressBar
+
+    # BoringModel's epoch is 64 batches; 2 accumulated batches per step: 6 steps take 12 batches.
+    trainer = L.Trainer(max_steps=6, max_epochs=-1, accumulate_grad_batches=2, callbacks=[StepProgressBar()],
+                        logger=False, enable_checkpointing=False, enable_model_summary=False, accelerator="cpu",
+                        limit_val_batches=0)  # fmt: skip
+    trainer.fit(BoringModel())
+    shown = capsys.readouterr().out.replace("\r", "\n")
+    assert "train steps: 100%" in shown and "6/6" in shown
+    assert "Epoch 0/" not in shown and "/64" not in shown
