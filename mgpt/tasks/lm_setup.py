@@ -29,7 +29,8 @@ def lm_config(cfg: Any) -> LMConfig:
     return lm
 
 
-def token_root(cfg: Any) -> Path:
+def token_root(cfg: Any) -> Path | str:
+    """The token-shard folder, or its URL (mgpt.data.remote: each shard is read whole through gopen)."""
     return resolve_path(str(cfg.data.shards))
 
 

@@ -1,11 +1,13 @@
 """`mgpt-train`: the Hydra training application. `mgpt-train stage=vqvae model/vq=tiny ...`.
 
 Structured-config defaults (mgpt.train.config.RunConfig) are registered as `base_config`; the YAML
-files under conf/ only change values.
+files under mgpt/conf/ (installed with the package, so a wheel works like a checkout) only change
+values. A folder of your own is added in front with `mgpt-train --config-dir DIR` (Hydra's flag).
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from pathlib import Path
@@ -16,7 +18,7 @@ from omegaconf import DictConfig
 
 from mgpt.train.config import RunConfig
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 
 ConfigStore.instance().store(name="base_config", node=RunConfig)
 
@@ -25,6 +27,8 @@ ConfigStore.instance().store(name="base_config", node=RunConfig)
 def _hydra_main(cfg: DictConfig) -> None:
     # Imported here so `mgpt-train --help` and config composition stay fast (Lightning takes ~5 s).
     from mgpt.train.run import fit, prepare_run
+
+    log_each_line_once()
 
     try:
         prepared = prepare_run(cfg)
@@ -36,12 +40,19 @@ def _hydra_main(cfg: DictConfig) -> None:
     fit(prepared)
 
 
+def log_each_line_once() -> None:
+    """Lightning's package logger has a console handler of its own and also propagates to the root
+    logger, which Hydra gives a console and a file handler: every INFO line came twice. Its console
+    handler is removed so lines go through Hydra's handlers only (console and `<run>/<job>.log`)."""
+    if not logging.getLogger().handlers:
+        return
+    package_logger = logging.getLogger("lightning")
+    for handler in list(package_logger.handlers):
+        if type(handler) is logging.StreamHandler:
+            package_logger.removeHandler(handler)
+
+
 def main() -> None:
-    if not CONF_DIR.is_dir():
-        raise SystemExit(
-            f"mgpt-train: config folder {CONF_DIR} not found; install the project from its source "
-            "tree with `pip install -e .`"
-        )
     _hydra_main()
 
 

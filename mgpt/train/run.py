@@ -17,10 +17,13 @@ from mgpt.train.batching import Batching, resolve_batching
 from mgpt.train.callbacks import DataPosition, PeriodicCheckpoint, StepSeeding
 from mgpt.checkpoint.folders import CheckpointError, is_complete, latest_checkpoint
 from mgpt.train.environment import accelerator_name, build_strategy, devices_from_env, num_nodes_from_env, precision_for
-from mgpt.train.loggers import build_loggers
+from mgpt.train.hparams import run_hyperparameters
+from mgpt.train.loggers import build_loggers, finish_loggers, log_hyperparameters
 from mgpt.train.preemption import Preemption
+from mgpt.train.progress import progress_bar
 from mgpt.train.registry import build_stage
-from mgpt.train.run_info import update_run_info, write_run_info
+from mgpt.train.startup import startup_summary
+from mgpt.train.run_info import git_revision, sweep_name, update_run_info, write_run_info
 from mgpt.train.submitit_env import SubmititLocalEnvironment
 from mgpt.train.throughput import Throughput
 
@@ -44,9 +47,25 @@ def resolve_resume(resume: str, checkpoint_dir: Path) -> Path | None:
     return path
 
 
+def user_callbacks(entries: list) -> list[L.Callback]:
+    """The config's `callbacks:` list, each `{_target_: ..., **kwargs}` built with Hydra's instantiate."""
+    from hydra.utils import instantiate
+
+    built = []
+    for i, entry in enumerate(entries):
+        try:
+            callback = instantiate(entry)
+        except Exception as err:  # a wrong _target_ or argument is a config mistake: one line
+            raise ValueError(f"callbacks[{i}]: {' '.join(str(err).split())}") from err
+        if not isinstance(callback, L.Callback):
+            raise ValueError(f"callbacks[{i}]: {type(callback).__name__} is not a lightning Callback")
+        built.append(callback)
+    return built
+
+
 def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCheckpoint, Batching]:
     t = cfg.trainer
-    accelerator = accelerator_name(t.accelerator)
+    accelerator = accelerator_name(str(t.accelerator))
     devices = devices_from_env(t.devices, accelerator)
     num_nodes = num_nodes_from_env(t.num_nodes)
     batching = resolve_batching(cfg.data.batch_size, devices * num_nodes, t.max_micro_batch,
@@ -56,14 +75,16 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
     checkpoint = PeriodicCheckpoint(run_dir / "checkpoints", t.checkpoint_every_steps, t.keep_last_checkpoints)
     checkpoint_config = OmegaConf.to_yaml(cfg, resolve=True)
     # DDP over one device is plain single-device training (same checkpoint format).
-    strategy_name = "single" if batching.world_size == 1 and t.strategy == "ddp" else t.strategy
+    strategy_name = "single" if batching.world_size == 1 and t.strategy == "ddp" else str(t.strategy)
     strategy = build_strategy(strategy_name, accelerator, list(t.fsdp_wrap))
     strategy.extra_checkpoint_files = {"config.yaml": checkpoint_config}
     strategy.verify_checkpoint_sha256 = bool(t.verify_checkpoint_sha256)
     from lightning.pytorch.callbacks import LearningRateMonitor
 
     callbacks = [DataPosition(), StepSeeding(cfg.seed), checkpoint, Preemption(checkpoint),
-                 Throughput(), LearningRateMonitor(logging_interval="step")]
+                 Throughput(), LearningRateMonitor(logging_interval="step"), *user_callbacks(cfg.callbacks)]
+    if t.enable_progress_bar:
+        callbacks.append(progress_bar())
     plugins = []
     if SubmititLocalEnvironment.detect():
         plugins.append(SubmititLocalEnvironment())
@@ -72,7 +93,10 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
 
         # Preemption (our callback) saves and requeues; Lightning's own SLURM requeue stays off.
         plugins.append(SLURMEnvironment(auto_requeue=False))
-    loggers = build_loggers(cfg.logger.kind, run_dir, cfg.logger.project, cfg.logger.group, run_dir.name)
+    lg = cfg.logger
+    loggers = build_loggers([lg.kind, *lg.also], run_dir, lg.project, lg.group or sweep_name(), run_dir.name,
+                            entity=lg.entity)  # fmt: skip
+    log_hyperparameters(loggers, run_hyperparameters(cfg, batching, git_revision()))
     trainer = L.Trainer(
         accelerator=accelerator,
         devices=devices,
@@ -116,15 +140,19 @@ def prepare_run(cfg: DictConfig, run_dir: Path | None = None) -> PreparedRun:
     run_dir = run_dir or current_run_dir()
     L.seed_everything(cfg.seed, workers=True)
     trainer, _, batching = build_trainer(cfg, run_dir)
-    rank_zero_info(batching.describe(int(cfg.data.batch_size), bool(cfg.data.batch_per_device)))
     resume_from = resolve_resume(cfg.resume, run_dir / "checkpoints")
     if trainer.is_global_zero:
         write_run_info(run_dir, cfg, {"resumed_from": str(resume_from) if resume_from else None,
                                       "batching": asdict(batching)})  # fmt: skip
-    module, datamodule = build_stage(cfg)
+    try:
+        module, datamodule = build_stage(cfg)
+    except Exception:
+        rank_zero_info(startup_summary(cfg, trainer, None, batching, run_dir, resume_from))
+        raise
     # What the stage started from (the LM stages: a pretrained folder, random weights or init_from).
     if trainer.is_global_zero and getattr(module, "start", None):
         update_run_info(run_dir, module.start)
+    rank_zero_info(startup_summary(cfg, trainer, module, batching, run_dir, resume_from))
     return PreparedRun(cfg, run_dir, trainer, module, datamodule, resume_from)
 
 
@@ -137,6 +165,7 @@ def fit(prepared: PreparedRun) -> dict:
     module, datamodule = prepared.module, prepared.datamodule
     started = time.perf_counter()
     trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume_from) if resume_from else None)
+    finish_loggers(trainer.loggers)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
     summary = {
         "stage": cfg.stage,
