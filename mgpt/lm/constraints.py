@@ -1,4 +1,6 @@
-"""Task constraints on decoding, as one vectorised transformers LogitsProcessor.
+"""Task constraints on decoding: a table of allowed tokens per grammar state, applied by one
+vectorised transformers LogitsProcessor (beam search under generate()) or by the lean decoder
+from running counts (`RowCounts`, `state_of`, `counts_after`).
 
 A motion answer is <motion_start>, then motion codes only, then <motion_end>, then eos; its number
 of codes lies in [min_codes, max_codes] per row (from a requested duration: frames / 4). A text
@@ -10,10 +12,28 @@ reorders rows and adds little to a decoding step.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from transformers import LogitsProcessor
 
 from mgpt.lm.vocab import MotionVocab
+
+
+@dataclass
+class RowCounts:
+    """What each decoding row has generated so far, all (N,): codes, and whether it has taken
+    <motion_start>, <motion_end>, eos. The grammar state is a function of these."""
+
+    n_codes: torch.Tensor
+    started: torch.Tensor
+    ended: torch.Tensor
+    finished: torch.Tensor
+
+    @classmethod
+    def empty(cls, rows: int, device: torch.device | str) -> RowCounts:
+        no = torch.zeros(rows, dtype=torch.bool, device=device)
+        return cls(torch.zeros(rows, dtype=torch.long, device=device), no, no.clone(), no.clone())
 
 
 class ConstraintError(ValueError):
@@ -87,22 +107,43 @@ class TaskConstraintProcessor(LogitsProcessor):
         min_c = self.min_codes.repeat_interleave(copies)
         max_c = self.max_codes.repeat_interleave(copies)
         generated = input_ids[:, 1:]  # position 0 is the decoder start token
-        n_codes = self.code_mask[generated].sum(dim=1)
-        started = (generated == self.som).any(dim=1)
-        ended = (generated == self.eom).any(dim=1)
-        finished = (generated == self.eos).any(dim=1)
+        counts = RowCounts(
+            n_codes=self.code_mask[generated].sum(dim=1),
+            started=(generated == self.som).any(dim=1),
+            ended=(generated == self.eom).any(dim=1),
+            finished=(generated == self.eos).any(dim=1),
+        )
+        return self.state_of(counts, motion, min_c, max_c, generated.shape[1])
+
+    def state_of(self, counts: RowCounts, motion: torch.Tensor, min_c: torch.Tensor, max_c: torch.Tensor,
+                 steps: int) -> torch.Tensor:  # fmt: skip
+        """(N,) long grammar states from what each row has generated in `steps` tokens; the one
+        definition of the grammar, shared by this processor and the lean decoder's running counts."""
         motion_state = torch.where(
-            ~started,
+            ~counts.started,
             self.START,
             torch.where(
-                ended,
+                counts.ended,
                 self.EOS,
-                torch.where(n_codes >= max_c, self.END, torch.where(n_codes >= min_c, self.CODES_OR_END, self.CODES)),
+                torch.where(
+                    counts.n_codes >= max_c,
+                    self.END,
+                    torch.where(counts.n_codes >= min_c, self.CODES_OR_END, self.CODES),
+                ),
             ),
         )
-        text_state = self.TEXT if generated.shape[1] > 0 else self.TEXT_FIRST
+        text_state = self.TEXT if steps > 0 else self.TEXT_FIRST
         state = torch.where(motion, motion_state, text_state)
-        return torch.where(finished, self.DONE, state)
+        return torch.where(counts.finished, self.DONE, state)
+
+    def counts_after(self, counts: RowCounts, tokens: torch.Tensor) -> RowCounts:
+        """The counts once each row has taken `tokens` (N,)."""
+        return RowCounts(
+            n_codes=counts.n_codes + self.code_mask[tokens],
+            started=counts.started | (tokens == self.som),
+            ended=counts.ended | (tokens == self.eom),
+            finished=counts.finished | (tokens == self.eos),
+        )
 
     def allowed(self, input_ids: torch.LongTensor) -> torch.Tensor:
         """(N, logits_size) bool: the tokens each row may take next."""

@@ -1,6 +1,7 @@
-"""One generation API for every task: prompts from the templates, batched transformers
-`generate()` (KV cache) in greedy, sampling or beam mode, the task constraints of
-`constraints.py`, and results that always parse.
+"""One generation API for every task: prompts from the templates, batched decoding in greedy,
+sampling or beam mode under the task constraints of `constraints.py`, and results that always
+parse. Greedy and sampling run the lean decode loop of `lean_decode.py` (same tokens as
+transformers' `generate()`, at least twice as fast at batch 1); beam search runs `generate()`.
 
 Each task is decoded with its own settings (`DecodingConfig.for_task`: by default motion answers
 sampled, text answers greedy, as the paper); requests of one call that decode differently are
@@ -23,6 +24,7 @@ from transformers import GenerationConfig, LogitsProcessorList, T5ForConditional
 
 from mgpt.lm.config import CompletionConfig, DecodingConfig, DecodingMode, LMConfig, TaskDecoding
 from mgpt.lm.constraints import TaskConstraintProcessor
+from mgpt.lm.lean_decode import LeanDecoder, Sampling
 from mgpt.lm.templates import TemplateSample, answer_kind, fill_input, split_for_task
 from mgpt.lm.vocab import MASKED_CODE, MotionVocab
 
@@ -31,6 +33,9 @@ DecodeCodes = Callable[[list[torch.LongTensor]], list[np.ndarray]]
 # [min_frames, max_frames] for the range phrasings ("at least", "at most", "between").
 LENGTH_TASKS = frozenset({"t2m_frames", "t2m_seconds", "frames2m", "seconds2m"})
 MODES = tuple(m.value for m in DecodingMode)
+# How greedy and sampled answers are decoded: the lean loop, or transformers' generate() (the
+# reference the lean loop is tested and benchmarked against).
+DECODERS = ("lean", "generate")
 
 
 class GenerationError(ValueError):
@@ -82,8 +87,11 @@ class MotionGenerator:
         frames_per_code: int = LMConfig.frames_per_code,
         max_source_len: int = LMConfig.max_source_len,
         completion: CompletionConfig | None = None,
+        decoder: str = "lean",
     ):
-        self.model, self.vocab = model, vocab
+        if decoder not in DECODERS:
+            raise GenerationError(f"decoder must be one of {DECODERS}, got {decoder!r}")
+        self.model, self.vocab, self.decoder = model, vocab, decoder
         self.decode_codes, self.skeleton = decode_codes, skeleton
         self.frames_per_code, self.max_source_len = frames_per_code, max_source_len
         self.completion = completion or CompletionConfig()
@@ -200,12 +208,16 @@ class MotionGenerator:
             torch.tensor([b[0] for b in bounds]),
             torch.tensor([b[1] for b in bounds]),
         )
-        out = self.model.generate(
-            input_ids=batch.input_ids.to(device),
-            attention_mask=batch.attention_mask.to(device),
-            generation_config=self.generation_config(decoding, budget),
-            logits_processor=LogitsProcessorList([processor]),
-        )
+        config = self.generation_config(decoding, budget)  # also checks the settings
+        input_ids, attention_mask = batch.input_ids.to(device), batch.attention_mask.to(device)
+        if self.decoder == "lean" and decoding.mode != "beam":
+            sampling = None
+            if decoding.mode == "sample":
+                sampling = Sampling(decoding.temperature, decoding.top_k, decoding.top_p)
+            out = LeanDecoder(self.model).decode(input_ids, attention_mask, processor, budget, sampling)
+        else:
+            out = self.model.generate(input_ids=input_ids, attention_mask=attention_mask, generation_config=config,
+                                      logits_processor=LogitsProcessorList([processor]))  # fmt: skip
         results = []
         for request, prompt, ids, motion in zip(requests, prompts, out.cpu().tolist(), is_motion):
             parsed = self.vocab.parse(ids)

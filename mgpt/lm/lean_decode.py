@@ -1,0 +1,188 @@
+"""A lean greedy / sampling decode loop for the T5 motion-language model.
+
+transformers' `generate()` spends most of a decoding step on machinery around the arithmetic: per
+step it rebuilds attention masks, recomputes the relative position bias, grows its cache by
+concatenation, runs the logits-processor list and the stopping criteria, and always computes the
+logits of the whole vocabulary. This loop calls the model's own modules (embeddings, layer norms,
+projections, feed-forward blocks, so any T5 / Flan-T5 checkpoint works unchanged) in a loop
+written for this model: the encoder runs once; the cross-attention keys and values of every layer
+are computed once; the self-attention keys and values go into a cache allocated once for the
+longest answer; the position bias of every (query, key) pair is computed once. The task grammar
+(`constraints.py`) is a table of allowed tokens per grammar state, and each row's state follows
+from running counts (codes so far, boundary tokens seen), so no processor re-reads the ids. When
+no row of the batch can answer text, only the logits of the tokens a motion answer may hold
+(codes, boundaries, eos, pad: a few hundred of Flan-T5's 32k rows) are computed, which the mask
+would otherwise throw away.
+
+It is written by hand rather than on transformers' StaticCache because generate() with a static
+cache still runs the per-step machinery above and the full-vocabulary output layer, which is
+where the time goes at the batch sizes of serving and evaluation.
+
+Equivalence with `generate()` under the same settings: greedy picks the same tokens (the same
+arithmetic in another order, so logits differ in the last bits only); sampling applies
+transformers' own temperature / top-k / top-p warpers in generate()'s order and draws with
+`torch.multinomial` over the full logits width, so a seeded call consumes the random stream as
+generate() does and draws the same tokens. Rows keep their place in the batch until every row
+has finished (finished rows take pad, as generate() pads them). Beam search stays with
+generate().
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from transformers import LogitsProcessorList, T5ForConditionalGeneration
+from transformers.generation.logits_process import TemperatureLogitsWarper, TopKLogitsWarper, TopPLogitsWarper
+
+from mgpt.lm.constraints import RowCounts, TaskConstraintProcessor
+
+# Use the subset of the output layer when it covers at most this share of the logits; beyond
+# it copying the rows costs more than it saves.
+SUBSET_SHARE = 0.5
+
+
+class LeanDecodeError(ValueError):
+    """Settings the lean loop does not serve (beam search, a model that is not a T5)."""
+
+
+@dataclass
+class Sampling:
+    """Sampling settings as generate() reads them; None for greedy."""
+
+    temperature: float = 1.0
+    top_k: int = 0
+    top_p: float = 1.0
+
+    def warpers(self) -> LogitsProcessorList:
+        # The order and the skip rules of generate()'s _get_logits_processor for one beam.
+        out = LogitsProcessorList()
+        if self.temperature != 1.0:
+            out.append(TemperatureLogitsWarper(self.temperature))
+        if self.top_k != 0:
+            out.append(TopKLogitsWarper(top_k=self.top_k, min_tokens_to_keep=1))
+        if self.top_p < 1.0:
+            out.append(TopPLogitsWarper(top_p=self.top_p, min_tokens_to_keep=1))
+        return out
+
+
+class LeanDecoder:
+    """Decodes batches for one T5ForConditionalGeneration (weights read at each call, so a model
+    trained further or moved to another device is decoded as it is then)."""
+
+    def __init__(self, model: T5ForConditionalGeneration):
+        if not isinstance(model, T5ForConditionalGeneration):
+            raise LeanDecodeError(f"the lean decoder serves T5ForConditionalGeneration, got {type(model).__name__}")
+        self.model = model
+
+    @torch.no_grad()
+    def decode(
+        self,
+        input_ids: torch.LongTensor,
+        attention_mask: torch.LongTensor,
+        constraint: TaskConstraintProcessor,
+        max_new_tokens: int,
+        sampling: Sampling | None = None,
+    ) -> torch.LongTensor:
+        """(B, 1 + steps) ids: the decoder start token, then each row's answer and pad after its
+        eos, `steps` <= max_new_tokens (fewer when every row finished sooner), like generate()."""
+        model, cfg = self.model, self.model.config
+        device = input_ids.device
+        batch = input_ids.shape[0]
+        constraint._to(device)
+        motion, min_c, max_c = constraint.is_motion, constraint.min_codes, constraint.max_codes
+        if motion.shape[0] != batch:
+            raise LeanDecodeError(f"the constraint describes {motion.shape[0]} rows, the batch has {batch}")
+
+        encoder_out = model.encoder(input_ids=input_ids, attention_mask=attention_mask).last_hidden_state
+        dtype = encoder_out.dtype
+        # Additive cross-attention mask as transformers builds it for sdpa: 0 where the prompt
+        # has a token, the dtype's minimum on padding.
+        cross_mask = torch.zeros(batch, 1, 1, input_ids.shape[1], dtype=dtype, device=device)
+        cross_mask.masked_fill_(attention_mask[:, None, None, :] == 0, torch.finfo(dtype).min)
+        blocks = model.decoder.block
+        heads, d_kv = cfg.num_heads, cfg.d_kv
+        cross_kv = []
+        for block in blocks:
+            attn = block.layer[1].EncDecAttention
+            k = attn.k(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2)
+            v = attn.v(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2)
+            cross_kv.append((k, v))
+        self_k = torch.empty(len(blocks), batch, heads, max_new_tokens, d_kv, dtype=dtype, device=device)
+        self_v = torch.empty_like(self_k)
+        position_bias = blocks[0].layer[0].SelfAttention.compute_bias(max_new_tokens, max_new_tokens, device=device)
+        position_bias = position_bias.to(dtype)
+
+        rows, table = self._output_rows(constraint, motion)
+        weight = model.lm_head.weight if rows is None else model.lm_head.weight[rows]
+        warpers = sampling.warpers() if sampling is not None else None
+        out = torch.full((batch, 1 + max_new_tokens), cfg.pad_token_id, dtype=torch.long, device=device)
+        out[:, 0] = cfg.decoder_start_token_id
+        counts = RowCounts.empty(batch, device)
+        steps = 0
+        for t in range(max_new_tokens):
+            hidden = self._step(out[:, t], t, self_k, self_v, cross_kv, cross_mask, position_bias)
+            logits = (hidden @ weight.T).float()
+            state = constraint.state_of(counts, motion, min_c, max_c, t)
+            scores = logits.masked_fill_(~table[state], float("-inf"))
+            if warpers is None:
+                chosen = scores.argmax(dim=-1)
+                tokens = chosen if rows is None else rows[chosen]
+            else:
+                probs = F.softmax(warpers(out[:, : t + 1], scores), dim=-1)
+                if rows is not None:  # back to the full width, so the draw is generate()'s
+                    probs = torch.zeros(batch, cfg.vocab_size, device=device).index_copy_(1, rows, probs)
+                tokens = torch.multinomial(probs, num_samples=1).squeeze(1)
+            out[:, t + 1] = tokens
+            counts = constraint.counts_after(counts, tokens)
+            steps = t + 1
+            if bool(counts.finished.all()):
+                break
+        return out[:, : 1 + steps]
+
+    def _output_rows(self, constraint: TaskConstraintProcessor,
+                     motion: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor]:  # fmt: skip
+        """The output-layer rows to compute (None: all) and the allowed-token table over them."""
+        reachable = [constraint.DONE]
+        if bool(motion.any()):
+            reachable += [constraint.START, constraint.CODES, constraint.CODES_OR_END, constraint.END, constraint.EOS]
+        if not bool(motion.all()):
+            reachable += [constraint.TEXT_FIRST, constraint.TEXT]
+        needed = constraint.table[reachable].any(dim=0).nonzero().squeeze(1)
+        if needed.numel() > SUBSET_SHARE * constraint.table.shape[1]:
+            return None, constraint.table
+        return needed, constraint.table[:, needed]
+
+    def _step(self, tokens: torch.Tensor, t: int, self_k: torch.Tensor, self_v: torch.Tensor,
+              cross_kv: list[tuple[torch.Tensor, torch.Tensor]], cross_mask: torch.Tensor,
+              position_bias: torch.Tensor) -> torch.Tensor:  # fmt: skip
+        """The decoder at position t for one token per row: (B, d_model) final hidden states,
+        scaled as T5ForConditionalGeneration scales them before its output layer."""
+        model, cfg = self.model, self.model.config
+        batch = tokens.shape[0]
+        shape = (batch, 1, cfg.num_heads, cfg.d_kv)
+        hidden = model.decoder.embed_tokens(tokens[:, None])
+        bias = position_bias[:, :, t : t + 1, : t + 1]
+        for i, block in enumerate(model.decoder.block):
+            self_layer, cross_layer, ff_layer = block.layer
+            attn = self_layer.SelfAttention
+            x = self_layer.layer_norm(hidden)
+            q = attn.q(x).view(shape).transpose(1, 2)
+            self_k[i, :, :, t] = attn.k(x).view(batch, cfg.num_heads, cfg.d_kv)
+            self_v[i, :, :, t] = attn.v(x).view(batch, cfg.num_heads, cfg.d_kv)
+            # T5 does not scale the query-key product; the position bias is the additive mask.
+            a = F.scaled_dot_product_attention(q, self_k[i, :, :, : t + 1], self_v[i, :, :, : t + 1],
+                                               attn_mask=bias, scale=1.0)  # fmt: skip
+            hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
+            attn = cross_layer.EncDecAttention
+            x = cross_layer.layer_norm(hidden)
+            q = attn.q(x).view(shape).transpose(1, 2)
+            k, v = cross_kv[i]
+            a = F.scaled_dot_product_attention(q, k, v, attn_mask=cross_mask, scale=1.0)
+            hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
+            hidden = ff_layer(hidden)
+        hidden = model.decoder.final_layer_norm(hidden)[:, 0]
+        if cfg.scale_decoder_outputs:
+            hidden = hidden * (cfg.d_model**-0.5)
+        return hidden
