@@ -1,50 +1,68 @@
-"""Shard streaming loader vs an eager per-file folder loader (how HumanML3D is usually read).
+"""The loaders the training stages really use vs an eager per-file folder loader.
 
     .venv/bin/python benchmarks/bench_loader.py                  # 10,000 procedural motions
     .venv/bin/python benchmarks/bench_loader.py --motions 500    # small run
 
-Baseline ("folder"): at start-up, one np.load per motion and a parse of its caption file (caption
-sub-clips become their own entries), everything held in memory; items pick a random caption,
-normalise and are padded by the same collate function as the shard loader, so the comparison
-measures storage and start-up, not padding rules. Shards are built once beforehand (an offline
-step; its time is printed but not part of the comparison). Both read from a warm page cache.
+Compared, each side by side with the same baseline in the same run:
 
-Each loader runs --repeats times, interleaved; the best first-batch time and the best steady
-rate of each are kept (the least disturbed runs on a shared machine).
+- tokenizer: the tokenizer stage's window loader (`TokenizerDataModule.train_dataloader`: the
+  shard set opened and checked, the random-access index, random 64-frame windows, normalised),
+  against the folder loader cutting the same kind of windows;
+- evaluator: the evaluator stage's pair loader (`EvaluatorDataModule.train_dataloader`: whole
+  captioned motions, normalised, captions encoded to word vectors), against the folder loader
+  giving whole motions with a caption;
+- stream: the streaming shard loader (`make_loader`), which no stage trains from (kept so earlier
+  readings can be compared).
+
+Baseline ("folder"): at start-up, one np.load per motion and a parse of its caption file (caption
+sub-clips become their own entries), everything held in memory; items are cut, normalised and
+padded by the same collate function. The time to the first batch counts from building the data
+module (shard checks included) or the folder dataset. Shards are built once beforehand (an
+offline step; its time is printed but not compared). Both read from a warm page cache. Each
+loader runs --repeats times, interleaved; the best first-batch time and steady rate are kept.
 
 Last line: ``bench_loader: first_batch_speedup=X steady_ratio=Y shard_samples_per_s=Z
-folder_samples_per_s=W`` (speedup = folder time to first batch / shard time; ratio = shard
-samples/s / folder samples/s).
+folder_samples_per_s=W eval_first_batch_speedup=.. eval_steady_ratio=.. stream_first_batch_speedup=..
+stream_steady_ratio=..`` (the first four: the tokenizer stage's loader; speedup = folder time to
+first batch / shard time; ratio = shard samples/s / folder samples/s).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import shutil
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from mgpt.data.config import DataConfig
 from mgpt.data.loader import make_loader
 from mgpt.data.motion_batch import collate_examples
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
+from mgpt.eval.config import EvaluatorConfig
 from mgpt.motion.normalizer import Normalizer
+from mgpt.tasks.evaluator_data import EvaluatorDataModule
+from mgpt.tasks.vqvae_data import TokenizerDataModule
 
 FPS = 20.0
+WINDOW = 64  # the tokenizer stage's window (stage=vqvae)
 
 
 class EagerFolderDataset(Dataset):
     """Reads a HumanML3D-layout folder completely at construction, one file at a time."""
 
-    def __init__(self, root: Path, split: str, min_frames: int = 40, max_frames: int = 196, seed: int = 0) -> None:
+    def __init__(self, root: Path, split: str, min_frames: int = 40, max_frames: int = 196, seed: int = 0,
+                 window: int | None = None) -> None:  # fmt: skip
         self.normalizer = Normalizer.from_folder(root)
-        self.max_frames = max_frames
+        self.max_frames = window or max_frames
         self.rng = np.random.default_rng(seed)
         self.items: list[tuple[str, np.ndarray, list[tuple[str, list[str]]]]] = []
         for motion_id in (root / f"{split}.txt").read_text().split():
@@ -136,44 +154,63 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
 
     work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="bench_loader_"))
-    folder, shards = work / f"{args.data}_{args.motions}", work / f"{args.data}_{args.motions}_shards"
+    folder_root, shards = work / f"{args.data}_{args.motions}", work / f"{args.data}_{args.motions}_shards"
     t = time.perf_counter()
-    kind = make_folder(folder, args.motions, args.data)
+    kind = make_folder(folder_root, args.motions, args.data)
     print(f"data: {kind}, {args.motions} motions, folder ready in {time.perf_counter() - t:.1f} s")
     if not (shards / "manifest.json").is_file():
         from mgpt.data.sources import open_source
 
         t = time.perf_counter()
-        build_motion_shards(open_source("humanml3d", path=str(folder), split="train"), shards,
+        build_motion_shards(open_source("humanml3d", path=str(folder_root), split="train"), shards,
                             ShardBuildOptions(overwrite=True))
         print(f"shards built in {time.perf_counter() - t:.1f} s (offline, not compared)")
 
-    def folder_loader():
-        ds = EagerFolderDataset(folder, "train")
-        return DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=args.workers, collate_fn=collate_examples)
+    data = DataConfig(shards=str(shards), train_split="train", val_split="train", batch_size=args.batch_size,
+                      num_workers=args.workers, window=WINDOW)  # fmt: skip
 
-    def shard_loader():
+    def folder(window: int | None):
+        ds = EagerFolderDataset(folder_root, "train", window=window)
+        return DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=args.workers,
+                          collate_fn=collate_examples)  # fmt: skip
+
+    def tokenizer_loader():
+        return TokenizerDataModule(data).train_dataloader()
+
+    def evaluator_loader():
+        return EvaluatorDataModule(replace(data, window=None), EvaluatorConfig()).train_dataloader()
+
+    def stream_loader():
         return make_loader(shards, "train", batch_size=args.batch_size, num_workers=args.workers, max_frames=196,
-                           rank=0, world_size=1)
+                           rank=0, world_size=1)  # fmt: skip
 
-    # Interleaved repeats, best of each: on a shared machine the best run is the least disturbed.
-    runs: dict[str, list[tuple[float, float, int, float]]] = {"shard": [], "folder": []}
-    for _ in range(args.repeats):
-        runs["shard"].append(measure(shard_loader, args.steady_batches))
-        runs["folder"].append(measure(folder_loader, args.steady_batches))
-    shard_first, folder_first = (min(r[0] for r in runs[k]) for k in ("shard", "folder"))
-    shard_rate, folder_rate = (max(r[1] for r in runs[k]) for k in ("shard", "folder"))
-    n_shard, n_folder = runs["shard"][0][2], runs["folder"][0][2]
-    shard_cpu, folder_cpu = (max(r[3] for r in runs[k]) for k in ("shard", "folder"))
-    print(f"shard  loader: first batch {shard_first * 1e3:8.1f} ms, steady {shard_rate:8.0f} samples/s ({n_shard} samples)")
-    print(f"folder loader: first batch {folder_first * 1e3:8.1f} ms, steady {folder_rate:8.0f} samples/s ({n_folder} samples)")
-    if args.workers == 0:
-        print(f"per CPU second of the process: shard {shard_cpu:.0f}, folder {folder_cpu:.0f} samples "
-              f"(ratio {shard_cpu / folder_cpu:.2f}; less sensitive to other load on the machine)")
+    pairs = {
+        "tokenizer": (tokenizer_loader, lambda: folder(WINDOW)),
+        "evaluator": (evaluator_loader, lambda: folder(None)),
+        "stream": (stream_loader, lambda: folder(None)),
+    }
+    results = {}
+    for name, (shard_loader, folder_loader) in pairs.items():
+        # Interleaved repeats, best of each: on a shared machine the best run is the least disturbed.
+        runs: dict[str, list[tuple[float, float, int, float]]] = {"shard": [], "folder": []}
+        for _ in range(args.repeats):
+            runs["shard"].append(measure(shard_loader, args.steady_batches))
+            runs["folder"].append(measure(folder_loader, args.steady_batches))
+        shard_first, folder_first = (min(r[0] for r in runs[k]) for k in ("shard", "folder"))
+        shard_rate, folder_rate = (max(r[1] for r in runs[k]) for k in ("shard", "folder"))
+        print(f"{name:9s}: stage loader first batch {shard_first * 1e3:8.1f} ms, steady {shard_rate:7.0f} samples/s | "
+              f"folder loader first batch {folder_first * 1e3:8.1f} ms, steady {folder_rate:7.0f} samples/s")
+        results[name] = (folder_first / shard_first, shard_rate / folder_rate, shard_rate, folder_rate)
     if not args.work_dir:
         shutil.rmtree(work, ignore_errors=True)
-    print(f"bench_loader: first_batch_speedup={folder_first / shard_first:.1f} steady_ratio={shard_rate / folder_rate:.2f} "
-          f"shard_samples_per_s={shard_rate:.0f} folder_samples_per_s={folder_rate:.0f}")
+    speedup, ratio, shard_rate, folder_rate = results["tokenizer"]
+    parts = [f"first_batch_speedup={speedup:.1f}", f"steady_ratio={ratio:.2f}", f"shard_samples_per_s={shard_rate:.0f}",
+             f"folder_samples_per_s={folder_rate:.0f}"]
+    for name, prefix in (("evaluator", "eval"), ("stream", "stream")):
+        speedup, ratio, _, _ = results[name]
+        parts += [f"{prefix}_first_batch_speedup={speedup:.1f}", f"{prefix}_steady_ratio={ratio:.2f}"]
+    print(f"load_average={os.getloadavg()[0]:.2f} workers={args.workers} batch={args.batch_size}")
+    print("bench_loader: " + " ".join(parts))
     return 0
 
 

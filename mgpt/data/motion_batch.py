@@ -82,20 +82,24 @@ def collate_examples(examples: list[dict[str, Any]], pad_to: int | None = None,
     re-reads a sample to even out counts; metrics can leave those out)."""
     if not examples:
         raise ValueError("cannot collate an empty batch")
-    lengths = torch.tensor([e["features"].shape[0] for e in examples], dtype=torch.int64)
-    width = max(int(lengths.max()), pad_to or 0)
-    features = torch.empty(len(examples), width, examples[0]["features"].shape[1], dtype=torch.float32)
-    out = features.numpy()
-    for i, e in enumerate(examples):
-        frames = e["features"].shape[0]
-        row = out[i, :frames]
-        if stats is None:
-            row[...] = e["features"]
-        else:
-            np.subtract(e["features"], stats[0], out=row)
-            np.divide(row, stats[1], out=row)
-        out[i, frames:] = 0.0
+    # Vectorised: every example's frames go into one (frames, D) float32 block, normalised in two
+    # whole-block operations and placed into the padded batch with one masked copy (or reshaped,
+    # when all examples have the batch's length: the windows of the tokenizer stage). Per-example
+    # copies and normalisation made up a large share of the loaders' time.
+    sizes = [e["features"].shape[0] for e in examples]
+    lengths = torch.tensor(sizes, dtype=torch.int64)
+    width = max(max(sizes), pad_to or 0)
+    dim = examples[0]["features"].shape[1]
+    flat = np.concatenate([e["features"] for e in examples], axis=0, dtype=np.float32, casting="same_kind")
+    if stats is not None:
+        np.subtract(flat, stats[0], out=flat)
+        np.divide(flat, stats[1], out=flat)
     mask = torch.arange(width)[None, :] < lengths[:, None]
+    if all(n == width for n in sizes):
+        features = torch.from_numpy(flat.reshape(len(examples), width, dim))
+    else:
+        features = torch.zeros(len(examples), width, dim, dtype=torch.float32)
+        features[mask] = torch.from_numpy(flat)
     return {
         "features": features,
         "lengths": lengths,
