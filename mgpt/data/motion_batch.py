@@ -98,8 +98,9 @@ def collate_examples(examples: list[dict[str, Any]], pad_to: int | None = None,
     if all(n == width for n in sizes):
         features = torch.from_numpy(flat.reshape(len(examples), width, dim))
     else:
-        features = torch.zeros(len(examples), width, dim, dtype=torch.float32)
+        features = torch.empty(len(examples), width, dim, dtype=torch.float32)
         features[mask] = torch.from_numpy(flat)
+        features[~mask] = 0.0  # the padding only, not the whole batch twice
     return {
         "features": features,
         "lengths": lengths,

@@ -13,6 +13,7 @@ is a collective per batch, so ranks may hold different counts; the metrics are r
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import lightning as L
@@ -23,7 +24,7 @@ from torch.utils.data import DataLoader, Dataset
 from mgpt.data.config import DataConfig
 from mgpt.data.datamodule import resolve_path
 from mgpt.data.loader import ShardSet
-from mgpt.data.motion_batch import ExampleSpec, collate_examples
+from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.sampler import ResumableDataModule, StridedSampler
 from mgpt.data.schema import decode_motion_sample
@@ -35,14 +36,16 @@ class TokenizerDataError(ValueError):
     """The shard set cannot feed the tokenizer stage (no window, empty split, ...)."""
 
 
-def _example(sample_id: str, normalised: np.ndarray) -> dict[str, Any]:
-    """An item in the form `collate_examples` pads into a batch."""
-    return {"id": sample_id, "features": normalised, "caption": "", "tokens": [], "repeat": False}
+def _example(sample_id: str, features: np.ndarray) -> dict[str, Any]:
+    """An item in the form `collate_examples` pads into a batch (and normalises: the loaders
+    below pass the shard set's statistics to it, so normalising is one operation per batch)."""
+    return {"id": sample_id, "features": features, "caption": "", "tokens": [], "repeat": False}
 
 
 class WindowDataset(Dataset):
-    """Random windows of `window` frames, normalised; keyed by `(index, epoch)` or a bare index.
-    A motion shorter than the window comes whole (the batch mask marks its padding)."""
+    """Random windows of `window` frames, un-normalised float32 views; keyed by `(index, epoch)`
+    or a bare index. A motion shorter than the window comes whole (the batch mask marks its
+    padding). `normalizer` is kept for the callers that normalise single items."""
 
     def __init__(self, shards: ShardIndexDataset, window: int, normalizer: Normalizer, seed: int) -> None:
         self.shards, self.window, self.normalizer, self.seed = shards, window, normalizer, seed
@@ -52,16 +55,16 @@ class WindowDataset(Dataset):
 
     def __getitem__(self, key: Any) -> dict[str, Any]:
         index, epoch = split_key(key)
-        sample = decode_motion_sample(self.shards.raw(index))
+        sample = decode_motion_sample(self.shards.raw(index), captions=False)
         feats = sample.features
         if feats.shape[0] > self.window:
             start = int(np.random.default_rng([self.seed, epoch, index]).integers(0, feats.shape[0] - self.window + 1))
             feats = feats[start : start + self.window]
-        return _example(sample.meta.id, self.normalizer.normalize(feats).astype(np.float32))
+        return _example(sample.meta.id, feats)
 
 
 class WholeMotionDataset(Dataset):
-    """Every motion of a split, normalised, its first `max_frames` frames (all when None)."""
+    """Every motion of a split, un-normalised, its first `max_frames` frames (all when None)."""
 
     def __init__(self, shards: ShardIndexDataset, normalizer: Normalizer, max_frames: int | None) -> None:
         self.shards, self.normalizer, self.max_frames = shards, normalizer, max_frames
@@ -70,9 +73,9 @@ class WholeMotionDataset(Dataset):
         return len(self.shards)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        sample = decode_motion_sample(self.shards.raw(int(index)))
+        sample = decode_motion_sample(self.shards.raw(int(index)), captions=False)
         feats = sample.features[: self.max_frames] if self.max_frames else sample.features
-        return _example(sample.meta.id, self.normalizer.normalize(feats).astype(np.float32))
+        return _example(sample.meta.id, feats)
 
 
 class TokenizerDataModule(ResumableDataModule, L.LightningDataModule):
@@ -83,6 +86,8 @@ class TokenizerDataModule(ResumableDataModule, L.LightningDataModule):
         self.cfg = cfg
         self.shard_set = ShardSet(resolve_path(cfg.shards))
         self.normalizer = self.shard_set.normalizer()
+        # Pads and normalises a batch in float32, as Normalizer.normalize does on float32 input.
+        self.collate = functools.partial(collate_examples, stats=float32_stats(self.normalizer))
         self._train: WindowDataset | None = None
         self._val: WholeMotionDataset | None = None
 
@@ -117,11 +122,11 @@ class TokenizerDataModule(ResumableDataModule, L.LightningDataModule):
         self.setup()
         sampler = EpochTaggedSampler(self.train_sampler(len(self._train), self.cfg.seed))
         return DataLoader(self._train, batch_size=self.micro_batch, sampler=sampler, num_workers=self.cfg.num_workers,
-                          collate_fn=collate_examples, pin_memory=self.cfg.pin_memory, drop_last=False,
+                          collate_fn=self.collate, pin_memory=self.cfg.pin_memory, drop_last=False,
                           generator=torch.Generator().manual_seed(self.cfg.seed))
 
     def val_dataloader(self) -> DataLoader:
         self.setup()
         rank, world = self._rank_world()
         return DataLoader(self._val, batch_size=self.micro_batch, sampler=StridedSampler(len(self._val), rank, world),
-                          num_workers=self.cfg.num_workers, collate_fn=collate_examples, pin_memory=self.cfg.pin_memory)
+                          num_workers=self.cfg.num_workers, collate_fn=self.collate, pin_memory=self.cfg.pin_memory)
