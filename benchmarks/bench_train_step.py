@@ -8,13 +8,15 @@ callbacks (data position, per-step seeding, checkpoint and preemption watch, thr
 rate monitor), per-task loss logging to the CSV logger. The plain loop is the data loader, loss,
 backward, clip, step, zero_grad. A step's time is the interval between the ends of two
 consecutive steps, so data loading and everything between steps count; the median over the
-timed steps after --warmup is kept, best of --repeats interleaved runs.
+timed steps after --warmup is kept, best of --repeats interleaved runs. Wall and CPU time of the
+process are both taken; `overhead` is from CPU time (one thread, no loader workers), which other
+jobs on a shared machine disturb far less than wall time (`wall_overhead`).
 
-    .venv/bin/python benchmarks/bench_train_step.py                       # t5-small, batch 16
+    .venv/bin/python benchmarks/bench_train_step.py                       # t5-small, batch 8
     .venv/bin/python benchmarks/bench_train_step.py --preset tiny --steps 4 --repeats 1   # quick
 
-Last line: ``bench_train_step: overhead=X stage_step_s=.. plain_step_s=..`` (overhead = stage
-step time / plain step time - 1).
+Last line: ``bench_train_step: overhead=X wall_overhead=.. stage_step_s=.. plain_step_s=..
+stage_cpu_s=.. plain_cpu_s=..`` (overhead = stage CPU time per step / plain CPU time per step - 1).
 """
 
 from __future__ import annotations
@@ -42,18 +44,26 @@ from mgpt.tasks.optim import build_optimizer_and_schedule, decay_groups  # noqa:
 from mgpt.train.run import fit, prepare_run  # noqa: E402
 
 
+def now() -> tuple[float, float]:
+    """(wall seconds, CPU seconds of this process): on a machine shared with other jobs the CPU
+    time of one single-threaded process (no loader workers) is the steadier measure of its work."""
+    return time.perf_counter(), time.process_time()
+
+
 class StepClock(L.Callback):
-    """Time at the end of every training step."""
+    """Wall and CPU time at the end of every training step."""
 
     def __init__(self) -> None:
-        self.ends: list[float] = []
+        self.ends: list[tuple[float, float]] = []
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        self.ends.append(time.perf_counter())
+        self.ends.append(now())
 
 
-def step_time(ends: list[float], warmup: int) -> float:
-    return statistics.median(b - a for a, b in zip(ends[warmup:], ends[warmup + 1 :]))
+def step_time(ends: list[tuple[float, float]], warmup: int) -> tuple[float, float]:
+    """Median (wall, CPU) seconds between the ends of consecutive steps after `warmup`."""
+    pairs = list(zip(ends[warmup:], ends[warmup + 1 :]))
+    return tuple(statistics.median(b[k] - a[k] for a, b in pairs) for k in (0, 1))
 
 
 def config(tokens: Path, preset: str, batch: int, steps: int):
@@ -69,7 +79,7 @@ def config(tokens: Path, preset: str, batch: int, steps: int):
     return cfg
 
 
-def stage_run(cfg, run_dir: Path, warmup: int) -> float:
+def stage_run(cfg, run_dir: Path, warmup: int) -> tuple[float, float]:
     prepared = prepare_run(cfg, run_dir)
     clock = StepClock()
     prepared.trainer.callbacks.append(clock)
@@ -77,7 +87,7 @@ def stage_run(cfg, run_dir: Path, warmup: int) -> float:
     return step_time(clock.ends, warmup)
 
 
-def plain_run(cfg, run_dir: Path, warmup: int) -> float:
+def plain_run(cfg, run_dir: Path, warmup: int) -> tuple[float, float]:
     """The same model, data, optimizer and clipping, without Lightning and our callbacks."""
     prepared = prepare_run(cfg, run_dir)  # seeds and builds exactly what the stage trains
     model = prepared.module.model.train()
@@ -87,7 +97,7 @@ def plain_run(cfg, run_dir: Path, warmup: int) -> float:
                                          int(cfg.trainer.max_steps))  # fmt: skip
     optimizer, scheduler = optim["optimizer"], optim["lr_scheduler"]["scheduler"]
     clip = cfg.trainer.gradient_clip_val
-    ends: list[float] = []
+    ends: list[tuple[float, float]] = []
     steps = int(cfg.trainer.max_steps)
     while len(ends) < steps:
         for batch in datamodule.train_dataloader():
@@ -98,7 +108,7 @@ def plain_run(cfg, run_dir: Path, warmup: int) -> float:
             optimizer.step()
             scheduler.step()
             optimizer.zero_grad(set_to_none=True)
-            ends.append(time.perf_counter())
+            ends.append(now())
             if len(ends) >= steps:
                 break
     return step_time(ends, warmup)
@@ -107,9 +117,9 @@ def plain_run(cfg, run_dir: Path, warmup: int) -> float:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="t5-small")
-    p.add_argument("--batch", type=int, default=16)
-    p.add_argument("--steps", type=int, default=8, help="timed steps per run")
-    p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--steps", type=int, default=6, help="timed steps per run")
+    p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
@@ -123,11 +133,14 @@ def main() -> None:
         for r in range(args.repeats):
             stage.append(stage_run(cfg, work / f"stage{r}", args.warmup))
             plain.append(plain_run(cfg, work / f"plain{r}", args.warmup))
-            print(f"run {r}: stage {stage[-1]:.4f} s/step, plain {plain[-1]:.4f} s/step")
-    s, q = min(stage), min(plain)
+            print(f"run {r}: stage {stage[-1][0]:.4f} s/step ({stage[-1][1]:.4f} CPU s), "
+                  f"plain {plain[-1][0]:.4f} s/step ({plain[-1][1]:.4f} CPU s)")
+    wall_s, wall_q = min(x[0] for x in stage), min(x[0] for x in plain)
+    cpu_s, cpu_q = min(x[1] for x in stage), min(x[1] for x in plain)
     print(f"preset={args.preset} batch={args.batch} precision={cfg.trainer.precision} threads={args.threads} "
-          f"load_average={load:.2f}")
-    print(f"bench_train_step: overhead={s / q - 1:.4f} stage_step_s={s:.4f} plain_step_s={q:.4f}")
+          f"load_average={load:.2f}->{os.getloadavg()[0]:.2f}")
+    print(f"bench_train_step: overhead={cpu_s / cpu_q - 1:.4f} wall_overhead={wall_s / wall_q - 1:.4f} "
+          f"stage_step_s={wall_s:.4f} plain_step_s={wall_q:.4f} stage_cpu_s={cpu_s:.4f} plain_cpu_s={cpu_q:.4f}")
 
 
 if __name__ == "__main__":
