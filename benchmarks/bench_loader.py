@@ -44,6 +44,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from mgpt.data.config import DataConfig
+from mgpt.data.integrity import _VERIFIED
 from mgpt.data.loader import make_loader
 from mgpt.data.motion_batch import collate_examples
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
@@ -126,7 +127,9 @@ def make_folder(root: Path, motions: int, kind: str) -> str:
 
 def measure(loader, steady_batches: int) -> tuple[float, float, int, float]:
     """(seconds to the first batch from `loader()` being called, steady samples/s, samples,
-    steady samples per CPU second of this process: meaningful with --workers 0 only)."""
+    steady samples per CPU second of this process: meaningful with --workers 0 only). Every run
+    starts as a new training process would: no shard counted as already checked."""
+    _VERIFIED.clear()
     start = time.perf_counter()
     it = iter(loader())
     first = next(it)
