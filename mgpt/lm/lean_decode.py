@@ -106,11 +106,13 @@ class LeanDecoder:
         cross_kv = []
         for block in blocks:
             attn = block.layer[1].EncDecAttention
-            k = attn.k(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2)
-            v = attn.v(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2)
+            # Keys stored transposed, (B, H, d_kv, S): q @ k is then a product of plain strided
+            # blocks (no copy per step); likewise the self-attention cache below.
+            k = attn.k(encoder_out).view(batch, -1, heads, d_kv).permute(0, 2, 3, 1).contiguous()
+            v = attn.v(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2).contiguous()
             cross_kv.append((k, v))
-        self_k = torch.empty(len(blocks), batch, heads, max_new_tokens, d_kv, dtype=dtype, device=device)
-        self_v = torch.empty_like(self_k)
+        self_k = torch.empty(len(blocks), batch, heads, d_kv, max_new_tokens, dtype=dtype, device=device)
+        self_v = torch.empty(len(blocks), batch, heads, max_new_tokens, d_kv, dtype=dtype, device=device)
         position_bias = blocks[0].layer[0].SelfAttention.compute_bias(max_new_tokens, max_new_tokens, device=device)
         position_bias = position_bias.to(dtype)
 
@@ -169,20 +171,26 @@ class LeanDecoder:
             attn = self_layer.SelfAttention
             x = self_layer.layer_norm(hidden)
             q = attn.q(x).view(shape).transpose(1, 2)
-            self_k[i, :, :, t] = attn.k(x).view(batch, cfg.num_heads, cfg.d_kv)
+            self_k[i, :, :, :, t] = attn.k(x).view(batch, cfg.num_heads, cfg.d_kv)
             self_v[i, :, :, t] = attn.v(x).view(batch, cfg.num_heads, cfg.d_kv)
-            # T5 does not scale the query-key product; the position bias is the additive mask.
-            a = F.scaled_dot_product_attention(q, self_k[i, :, :, : t + 1], self_v[i, :, :, : t + 1],
-                                               attn_mask=bias, scale=1.0)  # fmt: skip
+            a = _attend(q, self_k[i, :, :, :, : t + 1], self_v[i, :, :, : t + 1], bias)
             hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
             attn = cross_layer.EncDecAttention
             x = cross_layer.layer_norm(hidden)
             q = attn.q(x).view(shape).transpose(1, 2)
             k, v = cross_kv[i]
-            a = F.scaled_dot_product_attention(q, k, v, attn_mask=cross_mask, scale=1.0)
+            a = _attend(q, k, v, cross_mask)
             hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
             hidden = ff_layer(hidden)
         hidden = model.decoder.final_layer_norm(hidden)[:, 0]
         if cfg.scale_decoder_outputs:
             hidden = hidden * (cfg.d_model**-0.5)
         return hidden
+
+
+def _attend(q: torch.Tensor, k_t: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Attention of one query position, k_t the keys transposed (B, H, d_kv, S): softmax(q k_t +
+    mask) v, unscaled and with the position bias as the additive mask, as T5 attends. Written out
+    because for a single query the fused CPU kernel of scaled_dot_product_attention with a mask
+    took about an eighth of a batch-32 step."""
+    return torch.softmax(q @ k_t + mask, dim=-1) @ v
