@@ -1,12 +1,22 @@
-"""Build motion shards from any raw source: one command, every reader.
+"""Build motion shards from any raw source: one command, every reader, one or several sources.
 
-    python data_pipelines/build_motion_shards.py --kind humanml3d --source /data/HumanML3D \\
+    python -m data_pipelines.build_motion_shards --kind humanml3d --source /data/HumanML3D \\
         --out data/humanml3d/shards --option 'split=["train","val","test"]' --mirror
 
+    python -m data_pipelines.build_motion_shards --out shards --split-ratios 0.8,0.1,0.1 \\
+        --source bvh:bandai_dataset1 --option cfg_dir=bandai_dataset1/cfg \\
+        --source bvh:bandai_dataset2 --option cfg_dir=bandai_dataset2/cfg
+
+`--source` is repeatable, as KIND:PATH (or PATH with --kind); each `--option` after a `--source`
+belongs to that source (`name=...` names it; options before the first `--source` go to every
+source). Uncut sources (bvh, joints, kitml_json) are cut into windows of --window-seconds
+(mgpt/data/sources/windows.py has the rule); HumanML3D/KIT folders keep their benchmark cuts.
+Sources without split files are split by --split-ratios / --split-file (mgpt/data/splits.py).
+
 Writes <out>/<split>/shard-XXXXXX.tar, <out>/manifest.json, <out>/Mean.npy + Std.npy (train
-split) and <out>/quarantine.jsonl (see mgpt/data/shards.py for the layout and the shard-count
-rule). Exit code 2 with a one-line reason when the options or the input are unusable, including
-when more than --max-bad-fraction of the inputs are rejected.
+split, over every source) and <out>/quarantine.jsonl (see mgpt/data/shards.py for the layout
+and the shard-count rule). Exit code 2 with a one-line reason when the options or the input are
+unusable, including when more than --max-bad-fraction of the inputs are rejected.
 """
 
 from __future__ import annotations
@@ -19,11 +29,15 @@ from pathlib import Path
 from typing import Any
 
 from mgpt.data.shards import ShardBuildError, ShardBuildOptions, ShardRule, build_motion_shards
+from mgpt.data.sources.merged import MergedSources, SourceSpec
+from mgpt.data.splits import DEFAULT_GROUP_PATTERN, SplitRule, SplitRuleError, assign_splits, parse_ratios
 
 # Shortest / longest motion kept, per skeleton (HumanML3D's loader keeps 40..199 frames at 20 fps,
 # KIT-ML's 24..199 at 12.5 fps).
 FRAME_LIMITS = {"humanml3d": (40, 199), "kit": (24, 199)}
 _KIT_KINDS = {"kit", "kitml_json"}
+# Readers of uncut takes, which cut them into windows (HumanML3D/KIT folders hold the benchmark's cuts).
+WINDOWED_KINDS = ("bvh", "joints", "kitml_json")
 
 
 def _option_value(text: str) -> Any:
@@ -44,13 +58,97 @@ def parse_reader_options(pairs: list[str]) -> dict[str, Any]:
     return options
 
 
+class _SourceAction(argparse.Action):
+    """--source opens a new entry of args.sources: {"source": text, "options": [...]}."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        namespace.sources = [*(namespace.sources or []), {"source": values, "options": []}]
+
+
+class _OptionAction(argparse.Action):
+    """--option joins the last --source, or the options for every source before the first one."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if namespace.sources:
+            namespace.sources[-1]["options"].append(values)
+        else:
+            namespace.option = [*(namespace.option or []), values]
+
+
+def source_specs(args: argparse.Namespace) -> list[SourceSpec]:
+    """One SourceSpec per --source: kind, path, name and reader options (shared ones first)."""
+    from mgpt.data.sources import SOURCE_KINDS
+
+    if not args.sources:
+        raise ShardBuildError("give at least one --source (KIND:PATH, or PATH with --kind)")
+    shared = parse_reader_options(args.option or [])
+    specs = []
+    for entry in args.sources:
+        kind, sep, path = entry["source"].partition(":")
+        if not (sep and kind in SOURCE_KINDS):
+            kind, path = args.kind, entry["source"]
+        if not kind:
+            raise ShardBuildError(f"source {entry['source']!r} needs a kind: write KIND:PATH or give --kind")
+        options = {**shared, **parse_reader_options(entry["options"])}
+        name = str(options.pop("name", ""))
+        specs.append(SourceSpec(kind=kind, path=path, options=options, name=name))
+    return specs
+
+
+def apply_windowing(specs: list[SourceSpec], args: argparse.Namespace, min_frames: int) -> None:
+    """--window-seconds / --stride-seconds / --no-window into the options of uncut sources
+    (an option given to one source wins); the remainder rule uses the build's --min-frames."""
+    if args.no_window and args.window_seconds is not None:
+        raise ShardBuildError("--no-window and --window-seconds contradict each other")
+    for spec in specs:
+        if spec.kind not in WINDOWED_KINDS:
+            if args.window_seconds is not None:
+                raise ShardBuildError(f"--window-seconds is for uncut sources ({', '.join(WINDOWED_KINDS)}); "
+                                      f"{spec.kind!r} folders keep their own cuts")
+            continue
+        if args.no_window:
+            spec.options.setdefault("window_seconds", None)
+        elif args.window_seconds is not None:
+            spec.options.setdefault("window_seconds", args.window_seconds)
+        if args.stride_seconds is not None and not args.no_window:
+            spec.options.setdefault("stride_seconds", args.stride_seconds)
+        spec.options.setdefault("window_min_frames", min_frames)
+
+
+def split_rule(args: argparse.Namespace) -> SplitRule:
+    lists = {}
+    for pair in args.split_file:
+        split, sep, path = pair.partition("=")
+        if not sep or not split or not path:
+            raise ShardBuildError(f"--split-file takes SPLIT=PATH, got {pair!r}")
+        lists[split] = path
+    ratios = parse_ratios(args.split_ratios) if args.split_ratios else ()
+    names = tuple(n.strip() for n in args.split_names.split(","))
+    return SplitRule(ratios=ratios, names=names, group_pattern=args.split_group, lists=lists,
+                     default_split=args.default_split)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--kind", required=True, help="source kind: humanml3d, kit, kitml_json, joints, bvh")
-    p.add_argument("--source", required=True, help="path of the raw source")
+    p.add_argument("--kind", default=None, help="kind of sources given as plain PATH: humanml3d, kit, kitml_json, joints, bvh")
+    p.add_argument("--source", action=_SourceAction, dest="sources", default=[], metavar="[KIND:]PATH",
+                   help="a raw source (repeatable: several sources make one shard set)")
     p.add_argument("--out", required=True, help="output folder of the shard set")
-    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
-                   help="reader option (repeatable); VALUE is parsed as JSON when it is JSON")
+    p.add_argument("--option", action=_OptionAction, default=[], metavar="KEY=VALUE",
+                   help="reader option of the --source before it (before any: of every source); name=... names "
+                        "the source; VALUE is parsed as JSON when it is JSON")
+    p.add_argument("--window-seconds", type=float, default=None,
+                   help="uncut sources: window length (default 9.6 s, inside the 199-frame limit)")
+    p.add_argument("--stride-seconds", type=float, default=None, help="uncut sources: hop between windows (default: the window)")
+    p.add_argument("--no-window", action="store_true", help="uncut sources: keep takes whole (long ones become too_long)")
+    p.add_argument("--split-ratios", default=None, metavar="0.8,0.1,0.1",
+                   help="split unsplit sources by a stable hash of each id's group key")
+    p.add_argument("--split-names", default="train,val,test", help="names of the --split-ratios splits")
+    p.add_argument("--split-group", default=DEFAULT_GROUP_PATTERN, metavar="REGEX",
+                   help="group key of an id: the first match (or its first capture group); default: the id "
+                        "without its @window / #span suffix")
+    p.add_argument("--split-file", action="append", default=[], metavar="SPLIT=PATH",
+                   help="id list of a split (repeatable; ids or group keys, one a line)")
     p.add_argument("--seed", type=int, default=0, help="seed of the shuffle of samples across shards")
     p.add_argument("--mirror", action="store_true", help="add mirrored M<id> copies the source lacks")
     p.add_argument("--min-frames", type=int, default=None, help="default: 40 (humanml3d), 24 (kit)")
@@ -89,24 +187,32 @@ def resolve_options(args: argparse.Namespace) -> ShardBuildOptions:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
-    from mgpt.data.sources import SourceConfigError, open_source
+    from mgpt.data.sources import SourceConfigError
 
     try:
+        specs = source_specs(args)
+        args.kind = args.kind or specs[0].kind  # the frame limits follow the first source's skeleton
         options = resolve_options(args)
-        reader_options = parse_reader_options(args.option)
-        source = open_source(args.kind, path=args.source, **reader_options)
-        source_info = {"kind": args.kind, "path": str(Path(args.source).resolve()),
-                       "options": json.loads(json.dumps(dataclasses.asdict(source.options), default=str))}
-        manifest = build_motion_shards(source, args.out, options, source=source_info,
+        apply_windowing(specs, args, options.min_frames)
+        rule = split_rule(args)
+        merged = MergedSources.open(specs)
+        infos = [{"name": name, "kind": src.kind, "path": str(Path(src.options.path).resolve()),
+                  "options": json.loads(json.dumps(dataclasses.asdict(src.options), default=str))}
+                 for name, src in merged.sources]
+        source_info = {**infos[0], "split_rule": rule.describe()} if len(infos) == 1 else \
+            {"sources": infos, "split_rule": rule.describe()}
+        manifest = build_motion_shards(assign_splits(merged, rule), args.out, options, source=source_info,
                                        command=["build_motion_shards.py", *argv])
-    except (ShardBuildError, SourceConfigError) as exc:
+    except (ShardBuildError, SourceConfigError, SplitRuleError) as exc:
         print(f"build_motion_shards: error: {exc}", file=sys.stderr)
         return 2
     total = manifest["counts"]["total"]
     bad = sum(total["quarantined"].values())
     per_split = ", ".join(f"{s}={v['samples']} in {len(v['shards'])} shards" for s, v in manifest["splits"].items())
+    windows = manifest["windows"]
+    cut = f"; {windows['parents']} long takes cut into {windows['samples']} windows" if windows["samples"] else ""
     print(f"build_motion_shards: read {total['read']}, wrote {total['written']} (+{total['mirrors_added']} mirrors), "
-          f"quarantined {bad}; {per_split} -> {args.out}")
+          f"quarantined {bad}{cut}; {per_split} -> {args.out}")
     return 0
 
 

@@ -88,6 +88,7 @@ class Rejected:
     source: str
     detail: str = ""
     split: str | None = None  # the split the input was listed in, when the reader knows it
+    origin: str | None = None  # the source's name in a build from several sources
 
     def __post_init__(self) -> None:
         if self.reason not in REJECT_REASONS:

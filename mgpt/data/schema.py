@@ -153,6 +153,11 @@ class MotionMeta:
     num_frames: int
     split: str
     mirror_of: str | None = None
+    # Windowed imports: the take a window was cut from and the window's [start, end) frames in it.
+    parent: str | None = None
+    clip_frames: list[int] | None = None
+    # Name of the source in a build from several sources (build_motion_shards --source, repeated).
+    origin: str | None = None
 
 
 @dataclass

@@ -138,8 +138,11 @@ def mirrored(checked: CheckedRecord) -> CheckedRecord:
         Caption(text=mirror_caption(c.text), tokens=mirror_tokens(c.tokens), start=c.start, end=c.end)
         for c in checked.captions
     ]
+    meta = {"mirror_of": rec.id, **{k: rec.meta[k] for k in ("origin", "clip_frames") if k in rec.meta}}
+    if "parent" in rec.meta:  # the mirror of a window is the window of the mirrored take
+        meta["parent"] = mirror_id(rec.meta["parent"])
     twin = MotionRecord(
         id=mirror_id(rec.id), source=rec.source, fps=rec.fps, skeleton=rec.skeleton, captions=caps,
-        split=rec.split, meta={"mirror_of": rec.id},
+        split=rec.split, meta=meta,
     )
     return CheckedRecord(record=twin, features=feats, captions=caps)

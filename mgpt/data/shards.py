@@ -129,8 +129,11 @@ class _Staging:
         offset = f.seek(0, 2)
         f.write(feats)
         f.write(caps)
+        frames = rec.meta.get("clip_frames") if "parent" in rec.meta else None
         meta = MotionMeta(id=rec.id, source=rec.source, fps=float(rec.fps), skeleton=rec.skeleton,
-                          num_frames=int(checked.features.shape[0]), split=split, mirror_of=rec.meta.get("mirror_of"))
+                          num_frames=int(checked.features.shape[0]), split=split, mirror_of=rec.meta.get("mirror_of"),
+                          parent=rec.meta.get("parent"), clip_frames=None if frames is None else [int(f) for f in frames],
+                          origin=rec.meta.get("origin"))
         entry = _Staged(shard_key(rec.id), meta, offset, (len(feats), len(caps)))
         self.entries[split].append(entry)
         return entry
@@ -206,14 +209,23 @@ def _build(items: Iterable[MotionRecord | Rejected], output: StagedOutput, opts:
     seen: set[str] = set()
     # Mirrors are staged at once (memory holds no features) and dropped at the end when the
     # source turns out to hold that mirror itself, or the record is itself a mirror.
-    mirrors: list[tuple[str, str, _Staged]] = []
+    mirrors: list[tuple[str, str, _Staged, str | None]] = []
+    by_origin: dict[str, dict[str, Any]] = defaultdict(_new_counts)
+    windows = {"parents": set(), "samples": 0, "remainder_frames_dropped": 0}
     try:
         for item in items:
             split = getattr(item, "split", None) or opts.default_split
             if not _SPLIT_NAME.match(split):
                 raise ShardBuildError(f"split name {split!r} of {item.id!r} is not a plain folder name")
             counts[split]["read"] += 1
+            origin = _origin_of(item)
+            if origin is not None:
+                by_origin[origin]["read"] += 1
             if isinstance(item, MotionRecord):
+                if "parent" in item.meta and "clip_frames" in item.meta:
+                    windows["parents"].add(item.meta["parent"])
+                    windows["samples"] += 1
+                    windows["remainder_frames_dropped"] += int(item.meta.get("remainder_frames_dropped", 0))
                 skeleton = skeleton or item.skeleton
                 result = check_record(item, limits, skeleton, dropped)
                 key = shard_key(item.id)
@@ -223,22 +235,28 @@ def _build(items: Iterable[MotionRecord | Rejected], output: StagedOutput, opts:
                 result = item
             if isinstance(result, Rejected):
                 counts[split]["quarantined"][result.reason] += 1
-                quarantine.append({**result.to_dict(), "split": split})
+                if origin is not None:
+                    by_origin[origin]["quarantined"][result.reason] += 1
+                quarantine.append({**result.to_dict(), "split": split, **({"origin": origin} if origin else {})})
                 continue
             quarantine += _caption_problems(item, split, dropped, bad_lines_seen)
             seen.add(key)
             staging.add(split, result)
             counts[split]["written"] += 1
+            if origin is not None:
+                by_origin[origin]["written"] += 1
             if opts.mirror and not item.meta.get("mirror_of"):
-                mirrors.append((split, item.id, staging.add(split, mirrored(result))))
+                mirrors.append((split, item.id, staging.add(split, mirrored(result)), origin))
         _check_bad_fraction(counts, opts.max_bad_fraction, output, quarantine)
         unwanted: dict[str, set[int]] = defaultdict(set)
-        for split, rid, entry in mirrors:
+        for split, rid, entry, origin in mirrors:
             is_mirror_itself = rid.startswith("M") and shard_key(rid[1:]) in seen
             if is_mirror_itself or shard_key(mirror_id(rid)) in seen:
                 unwanted[split].add(id(entry))
             else:
                 counts[split]["mirrors_added"] += 1
+                if origin is not None:
+                    by_origin[origin]["mirrors_added"] += 1
         for split, ids in unwanted.items():
             staging.drop(split, ids)
         _resolve_mirror_of(staging)
@@ -260,11 +278,19 @@ def _build(items: Iterable[MotionRecord | Rejected], output: StagedOutput, opts:
         "feature_dim": stats["feature_dim"],
         "fps": _common_fps(staging),
         "stats": stats,
-        "counts": {"splits": dict(sorted(counts.items())), "total": _total(counts.values())},
+        "counts": {"splits": dict(sorted(counts.items())), "total": _total(counts.values()),
+                   **({"sources": dict(sorted(by_origin.items()))} if by_origin else {})},
+        "windows": {"parents": len(windows["parents"]), "samples": windows["samples"],
+                    "remainder_frames_dropped": windows["remainder_frames_dropped"]},
         "captions_dropped": dict(sorted(dropped.items())),
         "quarantine": QUARANTINE,
         "splits": splits,
     }
+
+
+def _origin_of(item: MotionRecord | Rejected) -> str | None:
+    """The source name of an item of a build from several sources (None for a single source)."""
+    return item.meta.get("origin") if isinstance(item, MotionRecord) else item.origin
 
 
 def _total(per_split: Iterable[dict[str, Any]]) -> dict[str, Any]:

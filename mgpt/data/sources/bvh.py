@@ -17,6 +17,7 @@ from mgpt.data.sources.bandai_captions import clip_captions, read_labels
 from mgpt.data.sources.captions import read_caption_file
 from mgpt.data.sources.common import UNIT_SCALE, ItemRejected, SourceConfigError, limit_lengths, split_subclips
 from mgpt.data.sources.from_joints import record_from_joints
+from mgpt.data.sources.windows import DEFAULT_MIN_FRAMES, DEFAULT_WINDOW_SECONDS, window_rule, windowed
 from mgpt.data.sources.retarget import JointMap, to_metres_y_up
 from mgpt.motion.bvh import BvhClip, BvhError, read_bvh
 
@@ -34,6 +35,10 @@ class BvhOptions:
     min_frames: int | None = None
     max_frames: int | None = None
     split_subclips: bool = True
+    # Windowed import (mgpt/data/sources/windows.py): takes longer than the window are cut.
+    window_seconds: float | None = DEFAULT_WINDOW_SECONDS  # None = off (a long take is then too_long)
+    stride_seconds: float | None = None  # None = the window
+    window_min_frames: int = DEFAULT_MIN_FRAMES  # shortest remainder kept as a last window
 
 
 def clip_fps(clip: BvhClip) -> float:
@@ -74,6 +79,7 @@ def iter_records(opts: BvhOptions) -> Iterator[MotionRecord | Rejected]:
         raise SourceConfigError(
             f"bad units {opts.units!r} or up_axis {opts.up_axis!r} (units m/cm/mm/auto, up_axis y/z/auto)"
         )
+    windows = window_rule(opts)
     joint_map = JointMap.load(opts.rig)
     cfg = _find_cfg(base, opts.cfg_dir)
     labels = read_labels(cfg) if cfg is not None else None
@@ -84,7 +90,8 @@ def iter_records(opts: BvhOptions) -> Iterator[MotionRecord | Rejected]:
         except ItemRejected as rej:
             yield Rejected(motion_id, rej.reason, "bvh", rej.detail)
             continue
-        yield from limit_lengths(split_subclips(record, opts.split_subclips), opts.min_frames, opts.max_frames)
+        records = windowed(split_subclips(record, opts.split_subclips), windows)
+        yield from limit_lengths(records, opts.min_frames, opts.max_frames)
 
 
 def _read_one(path: Path, motion_id: str, joint_map: JointMap, labels, opts: BvhOptions) -> MotionRecord:

@@ -33,6 +33,7 @@ from mgpt.data.sources.common import (
     to_y_up,
 )
 from mgpt.data.sources.from_joints import record_from_joints
+from mgpt.data.sources.windows import DEFAULT_MIN_FRAMES, DEFAULT_WINDOW_SECONDS, window_rule, windowed
 from mgpt.motion.skeleton import get_skeleton
 
 JOINT_KEYS = ("joints", "positions", "joint_positions", "jtr")
@@ -53,6 +54,10 @@ class JointArrayOptions:
     min_frames: int | None = None
     max_frames: int | None = None
     split_subclips: bool = True
+    # Windowed import (mgpt/data/sources/windows.py): takes longer than the window are cut.
+    window_seconds: float | None = DEFAULT_WINDOW_SECONDS  # None = off (a long take is then too_long)
+    stride_seconds: float | None = None  # None = the window
+    window_min_frames: int = DEFAULT_MIN_FRAMES  # shortest remainder kept as a last window
 
 
 def load_caption_mapping(path: str | Path) -> dict[str, list[Caption]]:
@@ -93,6 +98,7 @@ def _find_files(root: Path) -> list[Path]:
 def iter_records(opts: JointArrayOptions) -> Iterator[MotionRecord | Rejected]:
     if opts.units not in (*UNIT_SCALE, "auto"):
         raise SourceConfigError(f"units must be one of {(*UNIT_SCALE, 'auto')}, got {opts.units!r}")
+    windows = window_rule(opts)
     root = Path(opts.path)
     files = _find_files(root)
     mapping = load_caption_mapping(opts.captions) if opts.captions else None
@@ -109,7 +115,8 @@ def iter_records(opts: JointArrayOptions) -> Iterator[MotionRecord | Rejected]:
         except ItemRejected as rej:
             yield Rejected(motion_id, rej.reason, "joints", rej.detail)
             continue
-        yield from limit_lengths(split_subclips(record, opts.split_subclips), opts.min_frames, opts.max_frames)
+        records = windowed(split_subclips(record, opts.split_subclips), windows)
+        yield from limit_lengths(records, opts.min_frames, opts.max_frames)
 
 
 def load_joint_array(path: Path, opts: JointArrayOptions) -> tuple[np.ndarray, float]:

@@ -16,6 +16,7 @@ from typing import Iterator
 from mgpt.data.records import Caption, MotionRecord, Rejected
 from mgpt.data.sources.common import ItemRejected, SourceConfigError, limit_lengths, split_subclips
 from mgpt.data.sources.from_joints import record_from_joints
+from mgpt.data.sources.windows import DEFAULT_MIN_FRAMES, DEFAULT_WINDOW_SECONDS, window_rule, windowed
 from mgpt.data.sources.humanml3d import ids_by_split, split_conflicts
 from mgpt.data.sources.joint_arrays import JointArrayOptions, load_joint_array
 from mgpt.motion.skeleton import get_skeleton
@@ -38,6 +39,10 @@ class KitJsonOptions:
     min_frames: int | None = None
     max_frames: int | None = None
     split_subclips: bool = True
+    # Windowed import (mgpt/data/sources/windows.py): takes longer than the window are cut.
+    window_seconds: float | None = DEFAULT_WINDOW_SECONDS  # None = off (a long take is then too_long)
+    stride_seconds: float | None = None  # None = the window
+    window_min_frames: int = DEFAULT_MIN_FRAMES  # shortest remainder kept as a last window
 
 
 def _captions(entry: dict) -> list[Caption]:
@@ -64,6 +69,7 @@ def _joint_file(joints_dir: Path, motion_id: str, amass_path: str) -> Path | Non
 
 
 def iter_records(opts: KitJsonOptions) -> Iterator[MotionRecord | Rejected]:
+    windows = window_rule(opts)
     ann_path = Path(opts.path)
     joints_dir = Path(opts.joints_dir)
     if not ann_path.is_file():
@@ -104,4 +110,5 @@ def iter_records(opts: KitJsonOptions) -> Iterator[MotionRecord | Rejected]:
         except ItemRejected as rej:
             yield Rejected(motion_id, rej.reason, "kitml_json", rej.detail)
             continue
-        yield from limit_lengths(split_subclips(record, opts.split_subclips), opts.min_frames, opts.max_frames)
+        records = windowed(split_subclips(record, opts.split_subclips), windows)
+        yield from limit_lengths(records, opts.min_frames, opts.max_frames)
