@@ -129,3 +129,122 @@ def test_window_options_are_checked(tmp_path, capsys):
     assert "skip frames" in capsys.readouterr().err
     assert build_main(["--source", f"humanml3d:{tmp_path}", "--out", str(tmp_path / "h"), "--window-seconds", "4"]) == 2
     assert "keep their own cuts" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- several sources
+
+
+def _labelled_set(root: Path, cfg: Path, contents: list[str], takes: dict[str, tuple[int, int]]) -> None:
+    """A Bandai-like set: BVH takes with {content, style} label files, labels in `cfg`."""
+    (root / "data").mkdir(parents=True)
+    cfg.mkdir(parents=True, exist_ok=True)
+    (cfg / "content_label.txt").write_text("\n".join(contents) + "\n")
+    (cfg / "style_label.txt").write_text("set_normal\nset_happy\n")
+    for i, (stem, (content, frames)) in enumerate(takes.items()):
+        write_walk_bvh(root / "data" / f"{stem}.bvh", frames, seed=i)
+        (root / "data" / f"{stem}.json").write_text(json.dumps({"content": content, "style": 1}))
+
+
+def test_two_sources_with_their_own_label_folders_make_one_set(tmp_path):
+    rig = _identity_rig(tmp_path / "smpl22.json")
+    # The same label index means different actions in the two sets; set b keeps its labels elsewhere.
+    _labelled_set(tmp_path / "a", tmp_path / "a" / "cfg", ["a_walk", "a_bow"],
+                  {"a_walk_happy_001": (0, 120), "a_bow_happy_001": (1, 90), "a_walk_happy_002": (0, 400)})
+    _labelled_set(tmp_path / "b", tmp_path / "labels_b", ["b_bow", "b_walk"], {"b_bow_happy_001": (0, 100)})
+    out = tmp_path / "shards"
+    assert build_main(["--option", f"rig={rig}", "--out", str(out),
+                       "--source", f"bvh:{tmp_path / 'a'}",
+                       "--source", f"bvh:{tmp_path / 'b'}", "--option", f"cfg_dir={tmp_path / 'labels_b'}",
+                       "--option", "name=set_b"]) == 0
+    samples = read_samples(out)
+    assert sorted(samples) == ["a/data/a_bow_happy_001", "a/data/a_walk_happy_001", "a/data/a_walk_happy_002@0",
+                               "a/data/a_walk_happy_002@192", "set_b/data/b_bow_happy_001"]
+    assert samples["set_b/data/b_bow_happy_001"]["captions"][0]["text"] == "a person bows happily."
+    assert samples["a/data/a_walk_happy_001"]["captions"][0]["text"] == "a person walks happily."
+    assert samples["a/data/a_walk_happy_002@192"]["meta"]["parent"] == "a/data/a_walk_happy_002"
+    assert {s["meta"]["origin"] for s in samples.values()} == {"a", "set_b"}
+    manifest = json.loads((out / "manifest.json").read_text())
+    per_source = manifest["counts"]["sources"]
+    assert {k: v["written"] for k, v in per_source.items()} == {"a": 4, "set_b": 1}
+    assert sum(v["read"] for v in per_source.values()) == manifest["counts"]["total"]["read"] == 5
+    assert [s["name"] for s in manifest["source"]["sources"]] == ["a", "set_b"]
+    # One Mean/Std over the train split of both sources.
+    assert manifest["stats"]["split"] == "train"
+    assert manifest["stats"]["frames"] == sum(s["frames"] for s in samples.values())
+
+
+def test_clashing_source_names_are_refused(tmp_path, capsys):
+    rig = _identity_rig(tmp_path / "smpl22.json")
+    folder, _ = _bvh_folder(tmp_path, {"x": 90})
+    args = ["--option", f"rig={rig}", "--out", str(tmp_path / "s"), "--source", f"bvh:{folder}", "--source", f"bvh:{folder}"]
+    assert build_main(args) == 2
+    assert "distinct name" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- splits by id
+
+
+BANDAI_GROUP = r"(.+)_\d+"  # dataset-1_bow_active_001 -> dataset-1_bow_active (content x style)
+
+
+def _bandai_ids(contents: list[str], styles: list[str], takes: int) -> list[str]:
+    return [f"data/dataset-1_{c}_{s}_{n:03d}" for c in contents for s in styles for n in range(1, takes + 1)]
+
+
+def test_split_of_an_id_does_not_depend_on_other_files():
+    rule = SplitRule(ratios=(0.8, 0.1, 0.1), group_pattern=BANDAI_GROUP)
+    few = _bandai_ids(["walk", "bow"], ["happy", "sad"], 2)
+    many = few + _bandai_ids(["run", "kick", "dance-long"], ["happy", "sad", "old", "tired"], 3)
+    before = {i: rule.split_of(i) for i in few}
+    after = {i: SplitRule(ratios=(0.8, 0.1, 0.1), group_pattern=BANDAI_GROUP).split_of(i) for i in many}
+    assert all(after[i] == before[i] for i in few)
+    assert set(after.values()) == {"train", "val", "test"}  # 60 groups spread over the three splits
+
+
+def test_groups_never_straddle_splits():
+    rule = SplitRule(ratios=(0.5, 0.25, 0.25), group_pattern=BANDAI_GROUP)
+    ids = _bandai_ids([f"act{i}" for i in range(20)], ["happy", "sad", "old"], 4)
+    ids += [f"{i}@{start}" for i in ids[:40] for start in (0, 192, 384)]  # windows of the takes
+    by_group: dict[str, set[str]] = {}
+    for i in ids:
+        by_group.setdefault(rule.group_of(i), set()).add(rule.split_of(i))
+    assert len(by_group) == 60 and all(len(s) == 1 for s in by_group.values())
+    assert rule.group_of("data/dataset-2_raise-up-left-hand_active_003@192") == "data/dataset-2_raise-up-left-hand_active"
+    # The default group is the take: its windows stay together.
+    default = SplitRule(ratios=(0.5, 0.25, 0.25))
+    assert len({default.split_of(f"take7@{s}") for s in range(0, 2000, 192)}) == 1
+
+
+def test_split_rule_errors(tmp_path):
+    with pytest.raises(SplitRuleError, match="sum to 1"):
+        SplitRule(ratios=(0.8, 0.3, 0.1))
+    with pytest.raises(SplitRuleError, match="bad split group pattern"):
+        SplitRule(ratios=(1.0,), names=("train",), group_pattern="(")
+    (tmp_path / "a.txt").write_text("x\n")
+    (tmp_path / "b.txt").write_text("x\n")
+    with pytest.raises(SplitRuleError, match="listed in split"):
+        SplitRule(lists={"train": str(tmp_path / "a.txt"), "test": str(tmp_path / "b.txt")})
+
+
+def test_built_splits_by_ratio_and_by_list(tmp_path):
+    folder, rig = _bvh_folder(tmp_path, {f"take{i}": 100 + 300 * (i % 2) for i in range(12)})
+    base = ["--source", f"bvh:{folder}", "--option", f"rig={rig}"]
+    out = tmp_path / "ratio"
+    assert build_main([*base, "--out", str(out), "--split-ratios", "0.5,0.25,0.25"]) == 0
+    samples = read_samples(out)
+    rule = SplitRule(ratios=(0.5, 0.25, 0.25))
+    assert all(s["meta"]["split"] == rule.split_of(i) for i, s in samples.items())
+    assert json.loads((out / "manifest.json").read_text())["source"]["split_rule"]["rule"] == "hash"
+    # Adding takes changes no earlier take's split.
+    for i in range(12, 20):
+        write_walk_bvh(folder / f"take{i}.bvh", 100, seed=i)
+        (folder / f"take{i}.txt").write_text("a person walks.\n")
+    more = tmp_path / "more"
+    assert build_main([*base, "--out", str(more), "--split-ratios", "0.5,0.25,0.25"]) == 0
+    grown = read_samples(more)
+    assert all(grown[i]["meta"]["split"] == s["meta"]["split"] for i, s in samples.items())
+    (tmp_path / "test.txt").write_text("take1\ntake2\n")
+    listed = tmp_path / "listed"
+    assert build_main([*base, "--out", str(listed), "--split-file", f"test={tmp_path / 'test.txt'}"]) == 0
+    splits = {i: s["meta"]["split"] for i, s in read_samples(listed).items()}
+    assert {i for i, s in splits.items() if s == "test"} == {"take1@0", "take1@192", "take2"}

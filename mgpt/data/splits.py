@@ -38,9 +38,13 @@ def parse_ratios(text: str) -> tuple[float, ...]:
         ratios = tuple(float(part) for part in text.split(","))
     except ValueError:
         raise SplitRuleError(f"split ratios must be numbers separated by commas, got {text!r}") from None
-    if any(r < 0 for r in ratios) or abs(sum(ratios) - 1.0) > 1e-6:
-        raise SplitRuleError(f"split ratios must be non-negative and sum to 1, got {text!r}")
+    check_ratios(ratios)
     return ratios
+
+
+def check_ratios(ratios: tuple[float, ...]) -> None:
+    if any(r < 0 for r in ratios) or abs(sum(ratios) - 1.0) > 1e-6:
+        raise SplitRuleError(f"split ratios must be non-negative and sum to 1, got {list(ratios)}")
 
 
 def hash_fraction(key: str) -> float:
@@ -57,6 +61,8 @@ class SplitRule:
     default_split: str = "train"
 
     def __post_init__(self) -> None:
+        if self.ratios:
+            check_ratios(tuple(self.ratios))
         if self.ratios and self.lists:
             raise SplitRuleError("give split ratios or split lists, not both")
         if self.ratios and len(self.ratios) != len(self.names):
