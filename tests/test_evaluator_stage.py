@@ -13,6 +13,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 import mgpt.train.app  # noqa: F401  (registers the structured base config)
+from mgpt.eval.default_tagger import default_tagger
 from mgpt.data.records import Caption, MotionRecord
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
 from mgpt.eval.embedding import Embedder
@@ -20,7 +21,6 @@ from mgpt.eval.evaluator_io import EVALUATOR_FILE, TAGGER_FILE, load_evaluator
 from mgpt.eval.metrics import RPrecision
 from mgpt.eval.protocol_data import draw_samples, load_split
 from mgpt.tasks import evaluator as stage
-from mgpt.tasks.evaluator_data import EvaluatorDataError
 from mgpt.train.run import run
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
@@ -116,7 +116,7 @@ def _records(n: int, tokens: bool) -> list[MotionRecord]:
     return out
 
 
-def test_captions_without_tokens_are_tagged_and_missing_tagger_is_an_error(tmp_path):
+def test_captions_without_tokens_are_tagged_by_a_fitted_or_the_shipped_tagger(tmp_path):
     mixed = tmp_path / "mixed"
     build_motion_shards(_records(60, tokens=True), mixed, ShardBuildOptions(), source={"kind": "t"}, command=["t"])
     task, data = stage.build(_cfg(mixed))
@@ -129,5 +129,7 @@ def test_captions_without_tokens_are_tagged_and_missing_tagger_is_an_error(tmp_p
 
     bare = tmp_path / "bare"
     build_motion_shards(_records(60, tokens=False), bare, ShardBuildOptions(), source={"kind": "t"}, command=["t"])
-    with pytest.raises(EvaluatorDataError, match="tagger"):
-        stage.build(_cfg(bare))
+    task, data = stage.build(_cfg(bare))  # no caption has tokens: nothing to fit, the shipped tagger
+    assert data.tagger is default_tagger()
+    assert data.captions.tokens("a person walks to the left", [])[:5] == [
+        "a/DET", "person/NOUN", "walk/VERB", "to/ADP", "the/DET"]

@@ -119,9 +119,10 @@ def _tagger(args: argparse.Namespace, evaluator: Any, shards: Path, needs_tagger
         return evaluator.tagger
     entries, _ = load_split(shards, "train", keep_features=False)
     tagged = [(c.text, c.tokens) for e in entries for c in e.captions if c.tokens]
-    if not tagged:
-        raise EvalInputError("motion-to-text needs a caption tagger: the evaluator has none, the train split's captions "
-                             "carry no word/POS tokens; pass --tagger")
+    if not tagged:  # nothing to fit a dataset tagger on: the one shipped with mgpt
+        from mgpt.eval.default_tagger import default_tagger
+
+        return default_tagger()
     return CaptionTagger.fit(tagged, seed=args.seed)[0]
 
 
