@@ -237,3 +237,24 @@ def test_tokenizer_checkpoint_gives_table8(inputs, tmp_path):
     row = report["results"]["reconstruction"]["tiny-vq"]
     assert row["mpjpe"]["mean"] > 0 and row["used_codes"]["mean"] >= 1
     assert "| tiny-vq |" in (tmp_path / "out" / "tables.md").read_text()
+
+
+def test_reconstruction_runs_without_an_evaluator(inputs, tmp_path, capsys):
+    shards, evaluator, bundle = inputs
+    base = ["--shards", str(shards), "--bundle", str(bundle), "--tasks", "reconstruction", *SMALL]
+    assert main([*base, "--out", str(tmp_path / "bare")]) == 0
+    printed = capsys.readouterr().out
+    assert "FID and Diversity need an evaluator" in printed
+    bare = json.loads((tmp_path / "bare" / "metrics.json").read_text())
+    row = bare["results"]["reconstruction"]["MotionGPT"]
+    assert REAL_ROW not in bare["results"]["reconstruction"] and bare["protocol"]["evaluator"] is None
+    assert row["fid"] is None and row["diversity"] is None
+    assert all(row[m]["mean"] > 0 for m in ("mpjpe", "pa_mpjpe", "accl", "perplexity", "used_codes"))
+    table = (tmp_path / "bare" / "tables.md").read_text()
+    assert "| MotionGPT |" in table and "| - | - |" in table
+    # With an evaluator the same clips give the same joint errors, plus FID and Diversity.
+    assert main([*base, "--evaluator", str(evaluator), "--out", str(tmp_path / "full")]) == 0
+    full = json.loads((tmp_path / "full" / "metrics.json").read_text())["results"]["reconstruction"]["MotionGPT"]
+    assert full["mpjpe"]["mean"] == pytest.approx(row["mpjpe"]["mean"]) and full["fid"] is not None
+    # The generation tasks still need one.
+    assert main([*base[:-len(SMALL)], "--tasks", "t2m,reconstruction", "--out", str(tmp_path / "x"), *SMALL]) == 2

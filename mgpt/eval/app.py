@@ -15,7 +15,8 @@ Writes `<out>/metrics.json` (every metric of every replication, with mean and 95
 with the Real row first; one table per task; Table 8 for the tokenizer). The same inputs and
 `--seed` give the same files. Without --bundle only the Real rows are computed (a check of the
 evaluator on the data); --tokenizer (a stage=vqvae checkpoint) or the bundle's tokenizer gives
-Table 8. Exit code 2 with a one-line reason for unusable inputs.
+Table 8, which `--tasks reconstruction` computes without an evaluator too (FID and Diversity then
+"-"). Exit code 2 with a one-line reason for unusable inputs.
 """
 
 from __future__ import annotations
@@ -95,6 +96,11 @@ def _tasks(args: argparse.Namespace, has_tokenizer: bool) -> list[str]:
     return list(dict.fromkeys(tasks))
 
 
+def _without_evaluator(args: argparse.Namespace, tasks: list[str]) -> bool:
+    """Reconstruction alone runs without an evaluator (MPJPE, PA-MPJPE, ACCL and code usage need none)."""
+    return tasks == ["reconstruction"] and not (args.evaluator or args.official_evaluator)
+
+
 def _load_evaluator(args: argparse.Namespace):
     from mgpt.eval.evaluator_io import load_evaluator, load_official_bundle
 
@@ -153,10 +159,12 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
 
     torch.manual_seed(args.seed)
     shard_set = ShardSet(shards)
-    evaluator = _load_evaluator(args)
     needs_tagger = "m2t" in tasks
-    evaluator.tagger = _tagger(args, evaluator, shards, needs_tagger)
-    embedder = Embedder(evaluator, batch_size=args.batch_size, device=args.device)
+    evaluator, embedder = None, None
+    if not _without_evaluator(args, tasks):
+        evaluator = _load_evaluator(args)
+        evaluator.tagger = _tagger(args, evaluator, shards, needs_tagger)
+        embedder = Embedder(evaluator, batch_size=args.batch_size, device=args.device)
     entries, uncaptioned = load_split(shard_set, args.split)
     generators, tokenizers = {}, {}
     if bundle_path is not None:
@@ -182,7 +190,8 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
                          group_size=args.group_size, diversity_pairs=args.diversity_pairs, mm_captions=args.mm_captions,
                          mm_generations=args.mm_generations, mm_pairs=args.mm_pairs, max_frames=args.max_frames,
                          show_progress=not args.no_progress)
-    info = {"split": args.split, "shards": str(shards), "evaluator": evaluator.source, "bundle": args.bundle,
+    info = {"split": args.split, "shards": str(shards), "evaluator": evaluator.source if evaluator else None,
+            "bundle": args.bundle,
             "tokenizer": args.tokenizer, "uncaptioned_motions": uncaptioned,
             "bertscore_model": args.bertscore_model}
     report = run_protocol(cfg, embedder, entries, generators=generators, tokenizers=tokenizers,

@@ -68,7 +68,7 @@ class ProtocolConfig:
     max_frames: int = 196
     show_progress: bool = True
 
-    def validate(self, num_samples: int) -> None:
+    def validate(self, num_samples: int, with_evaluator: bool = True) -> None:
         unknown = sorted(set(self.tasks) - set(TASKS))
         if unknown or not self.tasks:
             raise ProtocolInputError(f"unknown or no tasks {unknown or self.tasks}; choose from {', '.join(TASKS)}")
@@ -80,7 +80,7 @@ class ProtocolConfig:
         if not 0 < self.prediction_keep < 1 or not 0 < self.inbetween_keep < 0.5:
             raise ProtocolInputError("prediction_keep must be in (0, 1) and inbetween_keep in (0, 0.5)")
         needs = {"R-Precision groups (group_size)": self.group_size,
-                 "Diversity pairs (diversity_pairs)": self.diversity_pairs}
+                 "Diversity pairs (diversity_pairs)": self.diversity_pairs} if with_evaluator else {}
         if "t2m" in self.tasks and self.mm_captions:
             needs["MultiModality captions (mm_captions)"] = self.mm_captions
         short = {k: v for k, v in needs.items() if v > num_samples}
@@ -129,7 +129,7 @@ def _score(task: str, ctx: TaskContext, cfg: ProtocolConfig, generator: Generato
     return reconstruction(ctx, tokenizer, samples)
 
 
-def run_protocol(cfg: ProtocolConfig, embedder: Embedder, entries: list[MotionEntry], *,
+def run_protocol(cfg: ProtocolConfig, embedder: Embedder | None, entries: list[MotionEntry], *,
                  generators: Mapping[str, Generator] | None = None,
                  tokenizers: Mapping[str, Reconstructor] | None = None,
                  skeleton: str = "humanml3d", bertscore: Any = None,
@@ -137,14 +137,19 @@ def run_protocol(cfg: ProtocolConfig, embedder: Embedder, entries: list[MotionEn
     """Every task of `cfg.tasks` for the Real row and each named generator (tokenizers: Table 8).
 
     Returns {"protocol": settings and counts, "results": {task: {row: {metric: interval | None}}}}.
+    Without an embedder (no evaluator) only reconstruction can run: its FID and Diversity are left
+    empty and there is no Real row (it would hold nothing else).
     """
     generators = dict(generators or {})
     tokenizers = dict(tokenizers or {})
     if REAL_ROW in generators or REAL_ROW in tokenizers:
         raise ProtocolInputError(f"{REAL_ROW!r} is the name of the ground-truth row; name the model otherwise")
-    unit = embedder.unit
+    if embedder is None and cfg.tasks != ["reconstruction"]:
+        raise ProtocolInputError(f"tasks {cfg.tasks} need an evaluator; without one only reconstruction runs")
+    # Without an evaluator, clips are cut to whole tokenizer codes instead of whole evaluator units.
+    unit = embedder.unit if embedder is not None else max([4, *(t.model.frames_per_code for t in tokenizers.values())])
     first = draw_samples(entries, cfg.seed, 0, cfg.max_frames, unit)
-    cfg.validate(len(first))
+    cfg.validate(len(first), with_evaluator=embedder is not None)
     real = GroundTruthGenerator()
     for model in generators.values():
         if hasattr(model, "use_protocol"):
@@ -159,7 +164,7 @@ def run_protocol(cfg: ProtocolConfig, embedder: Embedder, entries: list[MotionEn
         for task in cfg.tasks:
             progress.set_postfix(task=task)
             named: dict[str, Any] = tokenizers if task == "reconstruction" else generators
-            candidates = [(REAL_ROW, None if task == "reconstruction" else real, True)]
+            candidates = [(REAL_ROW, None if task == "reconstruction" else real, True)] if embedder is not None else []
             candidates += [(name, model, False) for name, model in named.items()]
             for name, model, is_real in candidates:
                 if task != "reconstruction" and hasattr(model, "set_seed"):
@@ -172,6 +177,7 @@ def run_protocol(cfg: ProtocolConfig, embedder: Embedder, entries: list[MotionEn
     decoding = {name: model.decoding_report(cfg.tasks) for name, model in generators.items()
                 if hasattr(model, "decoding_report")}
     protocol = {**asdict(cfg), "num_samples": len(first), "num_motions": len(entries), "skeleton": skeleton,
-                "short_generated_motions": embedder.short_motions, "decoding": decoding, **dict(info or {})}
+                "short_generated_motions": embedder.short_motions if embedder is not None else 0,
+                "with_evaluator": embedder is not None, "decoding": decoding, **dict(info or {})}
     protocol.pop("show_progress")
     return {"protocol": protocol, "results": results}

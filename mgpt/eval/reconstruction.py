@@ -2,7 +2,8 @@
 
 MPJPE, PA-MPJPE and ACCL in millimetres on the joints recovered from the features, FID and
 Diversity of the reconstructions in the evaluator's space, codebook perplexity and used codes
-over the split. Reconstruction is deterministic; replications differ only in the clips the
+over the split (FID and Diversity need an evaluator and are left empty without one).
+Reconstruction is deterministic; replications differ only in the clips the
 caption draw selects and in the Diversity pairs.
 """
 
@@ -68,7 +69,7 @@ class Reconstructor:
 def reconstruction(ctx: TaskContext, tokenizer: Reconstructor | None, samples: list[EvalSample]) -> Values:
     """Table 8 row of `tokenizer`; None scores the real motions themselves (the Real row)."""
     emb = ctx.embedder
-    real = emb.motions([s.features for s in samples])
+    real = emb.motions([s.features for s in samples]) if emb is not None else None
     if tokenizer is None:
         return {"mpjpe": None, "pa_mpjpe": None, "accl": None, **_distribution(ctx, real, real),
                 "perplexity": None, "used_codes": None}
@@ -87,6 +88,9 @@ def reconstruction(ctx: TaskContext, tokenizer: Reconstructor | None, samples: l
         usage.update(torch.as_tensor(codes, dtype=torch.long))
     perplexity, used = usage.compute()[:2]
     out: Values = {"mpjpe": float(mpjpe.compute()), "pa_mpjpe": float(pa.compute()), "accl": float(accl.compute())}
-    out.update(_distribution(ctx, real, emb.motions([r for r, _ in results])))
+    if emb is not None:
+        out.update(_distribution(ctx, real, emb.motions([r for r, _ in results])))
+    else:  # FID and Diversity live in an evaluator's embedding space
+        out.update({"fid": None, "diversity": None})
     out.update({"perplexity": float(perplexity), "used_codes": float(used)})
     return out

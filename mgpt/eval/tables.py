@@ -106,6 +106,8 @@ def caption(report: dict[str, Any], tasks: list[str]) -> str:
             parts.append(f"{name} decoding: " + "; ".join(shown))
     if tasks == ["reconstruction"]:
         parts.append("Tokenizer encode/decode, no language-model decoding")
+        if not p.get("with_evaluator", True):
+            parts.append("FID and Diversity need an evaluator ('-': none was given)")
     return "*" + ". ".join(parts) + ".*"
 
 
