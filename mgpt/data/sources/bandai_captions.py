@@ -9,6 +9,7 @@ labels always give the same captions. Unknown labels fall back to their words.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 from mgpt.data.records import Caption
@@ -42,6 +43,34 @@ _ACTIONS = {
     "raise-up-left-hand": "raises the left hand",
     "raise-up-right-hand": "raises the right hand",
 }
+
+# The action word of a content label: the verb its captions are built on (lemma), which a caption
+# of the motion must name to name the action ("walk-turn-left" -> "walk", "byebye" -> "wave").
+ACTION_WORDS = {
+    "walk": "walk", "run": "run", "dash": "dash", "walk-back": "walk", "walk-left": "walk", "walk-right": "walk",
+    "walk-turn-left": "walk", "walk-turn-right": "walk", "bow": "bow", "bye": "wave", "byebye": "wave",
+    "guide": "gesture", "respond": "answer", "call": "call", "punch": "punch", "kick": "kick", "slash": "slash",
+    "dance-short": "dance", "dance-long": "dance", "wave-both-hands": "wave", "wave-left-hand": "wave",
+    "wave-right-hand": "wave", "raise-up-both-hands": "raise", "raise-up-left-hand": "raise",
+    "raise-up-right-hand": "raise",
+}  # fmt: skip
+# Bandai file names: dataset-<n>_<content>_<style>_<take>.bvh
+_BANDAI_STEM = re.compile(r"dataset-\d+_([^_/]+)_([^_/]+)_\d+")
+
+
+def labels_from_id(sample_id: str) -> tuple[str, str] | None:
+    """(content, style) of a Bandai sample id (any folder prefix, window suffix), or None."""
+    match = _BANDAI_STEM.search(sample_id)
+    return (match.group(1), match.group(2)) if match else None
+
+
+def names_action(caption: str, action_word: str) -> bool:
+    """Whether a caption uses the action word in some inflection ("bows", "waving", "danced")."""
+    stem = action_word[:-1] if action_word.endswith("e") else action_word
+    forms = {action_word, action_word + "s", action_word + "es", action_word + "d", stem + "ing", stem + "ed",
+             stem + stem[-1] + "ing", stem + stem[-1] + "ed"}
+    return any(w in forms for w in re.findall(r"[a-z]+", caption.lower()))
+
 
 # style -> (manner phrase, adjective for the person); "normal" has neither
 _STYLES = {

@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# The quickstart's stages on real mocap: BVH folders (default: both Bandai Namco sets in
+# ../shared/data/bvh) -> shards with a held-out split by performance (every take of a content x
+# style pair on one side) -> tokenizer -> tokens -> pre-training -> instruction tuning ->
+# evaluator -> bundle -> mgpt-eval (paper protocol) on the held-out split -> report with GIFs.
+#
+#   bash launch/real_mocap.sh [BVH folder ...]        # tiny models, CPU
+#   SIZE=smoke bash launch/real_mocap.sh              # a few steps per stage (the slow test)
+#
+# Every size can also be set on its own from the environment (VQ_STEPS=..., as in quickstart.sh).
+set -euo pipefail
+OUT=${OUT:-runs/real_mocap}
+if [ "$#" -eq 0 ]; then
+  SHARED=${MGPT_SHARED_DATA:-../shared/data}
+  for set in bandai_dataset1 bandai_dataset2_part; do
+    [ -d "$SHARED/bvh/$set" ] && set -- "$@" "$SHARED/bvh/$set"
+  done
+  [ "$#" -gt 0 ] || { echo "real_mocap.sh: no BVH folder given and none found in $SHARED/bvh" >&2; exit 2; }
+fi
+if [ "${SIZE:-full}" = smoke ]; then
+  : "${VQ_STEPS:=20}" "${PRETRAIN_STEPS:=20}" "${INSTRUCT_STEPS:=20}" "${EVALUATOR_STEPS:=20}" "${REPLICATIONS:=1}"
+  : "${EVAL_SIZES:=--group-size 8 --diversity-pairs 8 --mm-captions 2 --mm-generations 3 --mm-pairs 2}"
+  : "${REPORT_SIZES:=--gifs 1 --prompts 1 --captions 6}"
+fi
+VQ_STEPS=${VQ_STEPS:-3000}
+PRETRAIN_STEPS=${PRETRAIN_STEPS:-1000}
+INSTRUCT_STEPS=${INSTRUCT_STEPS:-1500}
+EVALUATOR_STEPS=${EVALUATOR_STEPS:-1000}
+REPLICATIONS=${REPLICATIONS:-3}
+# The held-out split holds about 60 clips (30 takes and their mirrors): R-Precision in groups of
+# 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.
+EVAL_SIZES=${EVAL_SIZES:---diversity-pairs 50 --mm-captions 10 --mm-generations 10 --mm-pairs 5}
+REPORT_SIZES=${REPORT_SIZES:---gifs 4 --prompts 4}
+TRAIN="mgpt-train experiment=quickstart trainer.enable_progress_bar=${PROGRESS:-true}"
+LM_TINY="model.lm.dropout_rate=0.0"
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+
+SOURCES=()
+for folder in "$@"; do SOURCES+=(--source "bvh:$folder"); done
+
+echo "== 1/9 motion shards from $# BVH folder(s), held out by performance"
+# Takes shorter than 24 frames (1.2 s, KIT-ML's minimum) are quarantined; 40 would reject 7 % of
+# Bandai's; long takes are cut into 9.6 s windows. Group key: the file name without its take
+# number (dataset-1_bow_active_001 -> dataset-1_bow_active).
+python -m data_pipelines.build_motion_shards "${SOURCES[@]}" --out "$OUT/shards" --overwrite --mirror \
+  --min-frames 24 --split-ratios 0.8,0.1,0.1 --split-group '(.+)_[0-9]+' --seed 0
+
+echo "== 2/9 motion tokenizer (VQ-VAE)"
+$TRAIN stage=vqvae data.shards="$OUT/shards" data.batch_size=64 optim.lr=2e-3 \
+  trainer.max_steps="$VQ_STEPS" trainer.val_every_steps="$VQ_STEPS" hydra.run.dir="$OUT/vqvae"
+
+echo "== 3/9 token shards"
+python -m data_pipelines.build_token_shards --motion-shards "$OUT/shards" --tokenizer "$OUT/vqvae" --out "$OUT/tokens" --overwrite
+
+echo "== 4/9 LM pre-training (span corruption + translation)"
+$TRAIN stage=pretrain data.shards="$OUT/tokens" data.batch_size=32 optim.lr=3e-3 $LM_TINY \
+  trainer.max_steps="$PRETRAIN_STEPS" trainer.val_every_steps="$PRETRAIN_STEPS" hydra.run.dir="$OUT/pretrain"
+
+echo "== 5/9 instruction tuning"
+$TRAIN stage=instruct init_from="$OUT/pretrain" tokenizer_ckpt="$OUT/vqvae" data.shards="$OUT/tokens" \
+  data.batch_size=32 optim.lr=3e-3 $LM_TINY trainer.max_steps="$INSTRUCT_STEPS" trainer.val_every_steps="$INSTRUCT_STEPS" \
+  hydra.run.dir="$OUT/instruct"
+
+echo "== 6/9 text-motion evaluator (captions tagged by the shipped tagger: BVH labels carry no tokens)"
+$TRAIN stage=evaluator data.shards="$OUT/shards" data.batch_size=32 optim.lr=1e-3 \
+  trainer.max_steps="$EVALUATOR_STEPS" trainer.val_every_steps="$EVALUATOR_STEPS" hydra.run.dir="$OUT/evaluator"
+
+echo "== 7/9 export the inference bundle"
+mgpt export "$OUT/instruct" --vq "$OUT/vqvae" -o "$OUT/bundle" --force
+
+echo "== 8/9 evaluation on the held-out split (paper protocol)"
+# shellcheck disable=SC2086  # EVAL_SIZES is a list of options
+mgpt-eval --shards "$OUT/shards" --evaluator "$OUT/evaluator" --bundle "$OUT/bundle" --tokenizer "$OUT/vqvae" \
+  --protocol paper --split test --replications "$REPLICATIONS" $EVAL_SIZES --no-progress --out "$OUT/eval"
+
+echo "== 9/9 report (tables, GIFs of held-out clips and generated motions, captions)"
+# shellcheck disable=SC2086
+python launch/real_mocap_report.py --bundle "$OUT/bundle" --shards "$OUT/shards" --tables "$OUT/eval/tables.md" \
+  $REPORT_SIZES --out "$OUT/report"
+echo "done: $OUT/report/README.md"

@@ -1,0 +1,52 @@
+"""launch/real_mocap.sh at smoke size on real Bandai Namco BVH: every stage runs, the held-out
+split is by performance, and the report holds the tables, GIFs and scored captions."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from mgpt.data.splits import SplitRule
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.slow
+def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
+    bvh = shared_data / "bvh" / "bandai_dataset2_part"  # one set keeps the smoke run short
+    if not bvh.is_dir():
+        pytest.skip(f"{bvh} is absent")
+    env = {k: v for k, v in os.environ.items() if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE")}
+    env.update(SIZE="smoke", PROGRESS="false", OUT=str(tmp_path / "rm"),
+               VQ_STEPS="10", PRETRAIN_STEPS="10", INSTRUCT_STEPS="10", EVALUATOR_STEPS="10",
+               PATH=f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}")
+    proc = subprocess.run(["bash", "launch/real_mocap.sh", str(bvh)], cwd=REPO, env=env, capture_output=True,
+                          text=True, timeout=400)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
+    out = tmp_path / "rm"
+    manifest = json.loads((out / "shards" / "manifest.json").read_text())
+    rule = manifest["source"]["split_rule"]
+    assert rule["rule"] == "hash" and rule["group_pattern"] == "(.+)_[0-9]+"
+    # Held out by performance: no content x style pair has takes on both sides.
+    groups: dict[str, set[str]] = {}
+    split_rule = SplitRule(ratios=tuple(rule["ratios"].values()), group_pattern=rule["group_pattern"])
+    for line in (bvh / "data").glob("*.bvh"):
+        groups.setdefault(split_rule.group_of(f"data/{line.stem}"), set()).add(split_rule.split_of(f"data/{line.stem}"))
+    assert all(len(s) == 1 for s in groups.values()) and manifest["splits"]["test"]["samples"] > 0
+
+    report = (out / "report" / "README.md").read_text()
+    assert "## Table 2" in report and "| Real |" in report and "## Table 8" in report
+    assert report.count("*Protocol: paper (") >= 7
+    gifs = sorted((out / "report" / "media").glob("*.gif"))
+    assert {g.name for g in gifs} == {"recon_0.gif", "t2m_0.gif"} and all(f"media/{g.name}" in report for g in gifs)
+    assert Image.open(gifs[0]).n_frames > 1
+    quality = json.loads((out / "report" / "quality.json").read_text())
+    assert quality["action_scored"] == 6 and 0 <= quality["action_accuracy"] <= 1
+    assert f"{quality['action_named']} of 6 captions name the action" in report
+    assert report.count("| data/dataset-2_") == 6  # the scored held-out clips, by id
