@@ -3,8 +3,9 @@
   python -m data_pipelines.build_humanml3d --amass AMASS/ --body-models body_models/ \\
       --index index.csv [--texts texts/] --out HumanML3D/ [--workers N] [--to-shards]
 
-Without --index, every .npz under --amass becomes a motion (whole, or windows with
---window-seconds/--stride-seconds), captioned from --captions (CSV or JSON, e.g. KIT-ML's
+Without --index, every .npz under --amass becomes a motion, sequences longer than
+--window-seconds (default 9.6 s) cut into windows `<id>@<start frame>` every --stride-seconds
+(--no-window keeps them whole), captioned from --captions (CSV or JSON, e.g. KIT-ML's
 annotations.json). A second run skips what is done and verified. Errors in the inputs (missing
 body model, bad index) print one message and exit with status 2.
 """
@@ -18,6 +19,7 @@ from pathlib import Path
 
 from mgpt.data.amass import AmassError, BuildConfig, build
 from mgpt.data.amass.engine import SIDECAR_DIR
+from mgpt.data.sources.windows import DEFAULT_WINDOW_SECONDS
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -35,12 +37,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--no-mirror", action="store_true", help="do not write the mirrored M<id> copies")
     parser.add_argument("--min-frames", type=int, default=40, help="report motions shorter than this")
     parser.add_argument("--max-frames", type=int, default=196, help="report motions longer than this")
-    parser.add_argument("--window-seconds", type=float, help="own subsets: cut windows of this length")
+    parser.add_argument("--window-seconds", type=float,
+                        help=f"own subsets: cut sequences into windows of this length (default {DEFAULT_WINDOW_SECONDS} s)")
+    parser.add_argument("--no-window", action="store_true", help="own subsets: keep every sequence whole")
     parser.add_argument("--stride-seconds", type=float, help="own subsets: hop between windows (default: window)")
     parser.add_argument("--captions", help="own subsets: CSV (path,text[,start,end]) or JSON captions")
     parser.add_argument("--to-shards", action="store_true", help="then build motion shards from the folder")
     parser.add_argument("--shards-out", help="shard folder for --to-shards (default: <out>/shards)")
     return parser.parse_args(argv)
+
+
+def _window_seconds(args: argparse.Namespace) -> float | None:
+    """Own subsets are cut into windows unless --no-window; index builds keep the index's cuts."""
+    if args.no_window or args.index:
+        return args.window_seconds if args.index else None
+    return args.window_seconds if args.window_seconds is not None else DEFAULT_WINDOW_SECONDS
 
 
 def config_from_args(args: argparse.Namespace) -> BuildConfig:
@@ -56,7 +67,7 @@ def config_from_args(args: argparse.Namespace) -> BuildConfig:
         mirror=not args.no_mirror,
         min_frames=args.min_frames,
         max_frames=args.max_frames,
-        window_seconds=args.window_seconds,
+        window_seconds=_window_seconds(args),
         stride_seconds=args.stride_seconds,
         captions=args.captions,
     )

@@ -49,10 +49,12 @@ def test_windows_cut_the_sequence_and_its_caption_segments(inputs):
     report = build(inputs)
     joints = read_amass_file(f"{inputs.amass}/KIT/4/Walk01_poses.npz", BodyModelBank(inputs.body_models)).joints.copy()
     joints[..., 0] *= -1
-    windows = sorted(p.stem for p in (Path(inputs.out) / "new_joint_vecs").glob("00007_w*.npy"))
-    assert windows == ["00007_w000", "00007_w001", "00007_w002", "00007_w003"]  # starts 0, 2, 4, 6 s
-    for number, name in enumerate(windows):
-        start = 40 * number
+    windows = sorted((p.stem for p in (Path(inputs.out) / "new_joint_vecs").glob("00007@*.npy")),
+                     key=lambda name: int(name.split("@")[1]))
+    # starts 0, 2, 4, 6 s, and the 2 s remainder (40 frames, the minimum) as a last, shorter window
+    assert windows == ["00007@0", "00007@40", "00007@80", "00007@120", "00007@160"]
+    for name in windows:
+        start = int(name.split("@")[1])
         np.testing.assert_allclose(
             np.load(f"{inputs.out}/new_joint_vecs/{name}.npy"),
             joints_to_features(joints[start : start + 80]),
@@ -62,20 +64,21 @@ def test_windows_cut_the_sequence_and_its_caption_segments(inputs):
     def lines(name):
         return open(f"{inputs.out}/texts/{name}.txt").read().splitlines()
 
-    assert lines("00007_w000") == ["a person walks forward.##0.0#0.0", "a person waves the left hand.##1.0#3.0"]
-    assert lines("00007_w001") == ["a person walks forward.##0.0#0.0", "a person waves the left hand.##0.0#1.0"]
-    assert lines("00007_w002") == ["a person walks forward.##0.0#0.0"]
-    assert lines("M00007_w000")[1] == "a person waves the right hand.##1.0#3.0"
+    assert lines("00007@0") == ["a person walks forward.##0.0#0.0", "a person waves the left hand.##1.0#3.0"]
+    assert lines("00007@40") == ["a person walks forward.##0.0#0.0", "a person waves the left hand.##0.0#1.0"]
+    assert lines("00007@80") == ["a person walks forward.##0.0#0.0"]
+    assert lines("M00007@0")[1] == "a person waves the right hand.##1.0#3.0"
     counts = report.subdatasets
-    assert counts["KIT"].read == 4 and counts["KIT"].written == 4
-    # run (5 s): one full window; the shape-only file: one clip, rejected
-    assert counts["ACCAD"].read == 2 and counts["ACCAD"].rejected == {"no_pose_data": 1}
-    assert counts["ACCAD"].missing_text == 1 and report.unmatched_captions == 1
+    assert counts["KIT"].read == 5 and counts["KIT"].written == 5
+    # run (5 s, 100 frames): one full window and the 60-frame remainder (>= 40); the shape-only
+    # file: one clip, rejected
+    assert counts["ACCAD"].read == 3 and counts["ACCAD"].rejected == {"no_pose_data": 1}
+    assert counts["ACCAD"].missing_text == 2 and report.unmatched_captions == 1
     assert report.totals()["accounted"]
 
 
 def test_whole_sequences_named_by_the_annotation_id_or_the_path(inputs):
-    report = build(inputs)
+    report = build(inputs)  # BuildConfig keeps sequences whole unless window_seconds is set
     out = Path(inputs.out)
     assert (out / "new_joint_vecs" / "00007.npy").exists()
     assert np.load(out / "new_joint_vecs" / "ACCAD__Male1__run_poses.npy").shape == (99, 263)
@@ -120,3 +123,17 @@ def test_bad_window_or_mixed_modes_are_refused(inputs, capsys):
     assert "at least 2 frames" in capsys.readouterr().err
     assert main([*base, "--index", "index.csv", "--window-seconds", "2"]) == 2
     assert "builds without --index" in capsys.readouterr().err
+
+
+def test_the_command_cuts_windows_by_default_and_keeps_short_remainders_out(inputs):
+    from data_pipelines.build_humanml3d import main
+
+    base = ["--amass", inputs.amass, "--body-models", inputs.body_models, "--captions", inputs.captions]
+    assert main([*base, "--out", inputs.out]) == 0
+    names = {p.stem for p in (Path(inputs.out) / "new_joint_vecs").glob("*.npy")}
+    # Walk01: 200 frames -> a 192-frame window (9.6 s), the 8-frame remainder < 40 is left out;
+    # run: 100 frames fit in one window and keep their id.
+    assert {"00007@0", "ACCAD__Male1__run_poses"} <= names and not any(n.startswith("00007@1") for n in names)
+    whole = str(Path(inputs.out).parent / "whole")
+    assert main([*base, "--out", whole, "--no-window"]) == 0
+    assert (Path(whole) / "new_joint_vecs" / "00007.npy").exists()

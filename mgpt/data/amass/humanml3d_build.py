@@ -58,7 +58,9 @@ class BuildConfig:
     max_frames: int = 196
     bone_std_tolerance: float = 1e-4  # metres; bone lengths must be constant over a motion
     # own subsets only
-    window_seconds: float | None = None  # cut sequences into windows of this length
+    # Cut sequences longer than this into windows (None = keep them whole); builds with an index
+    # take the index's cuts and no windows (data_pipelines/build_humanml3d.py defaults it accordingly).
+    window_seconds: float | None = None
     stride_seconds: float | None = None  # hop between windows (default: window_seconds)
     captions: str | None = None  # CSV or JSON captions (e.g. KIT-ML annotations.json)
 

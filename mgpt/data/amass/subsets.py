@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mgpt.data.sources.windows import WINDOW_SEPARATOR, window_spans
+
 from .body_model import AmassError
 from .engine import BuildUnit, ClipSpec, unit_key
 from .reader import amass_stride, iter_amass_files
@@ -127,10 +129,6 @@ def caption_lines(
     return lines
 
 
-def _window_starts(frames: int, window: int, stride: int) -> list[int]:
-    return list(range(0, frames - window + 1, stride)) if frames >= window else []
-
-
 def clip_id(rel: str, captions: list[SegmentCaption]) -> str:
     """The annotation file's id when it has one, else the path with separators made safe."""
     keys = sorted({c.key for c in captions if c.key})
@@ -147,7 +145,10 @@ def units_from_folder(cfg) -> tuple[list[BuildUnit], int]:
     """One unit per `.npz` under cfg.amass (the whole sequence, or windows of cfg.window_seconds),
     and the number of captioned sequences of cfg.captions that the folder lacks.
 
-    Windows start every stride; the frames after the last full window are not output.
+    Windows follow the rule of every uncut source (mgpt/data/sources/windows.py, here in joint
+    frames at cfg.fps): a sequence of at most one window stays whole under its id, a longer one
+    becomes `<id>@<start frame>` windows every stride, and the remainder is kept as a shorter
+    last window when it holds at least cfg.min_frames frames.
     """
     root = Path(cfg.amass)
     captions = read_captions(cfg.captions) if cfg.captions else {}
@@ -162,11 +163,13 @@ def units_from_folder(cfg) -> tuple[list[BuildUnit], int]:
             clips = [ClipSpec(base, 0, -1, caption_lines(notes, 0.0, end) or None)]
         else:
             window, stride = window_frames(cfg)
-            starts = _window_starts(frames, window, stride) or [0]  # a short file: one clip, checked later
+            spans, _ = window_spans(frames, window, stride, cfg.min_frames)
+            whole = spans == [(0, frames)]
             clips = []
-            for number, start in enumerate(starts):
-                lines = caption_lines(notes, start / cfg.fps, (start + window) / cfg.fps)
-                clips.append(ClipSpec(f"{base}_w{number:03d}", start, start + window, lines or None))
+            for start, end in spans:
+                lines = caption_lines(notes, start / cfg.fps, end / cfg.fps)
+                name = base if whole else f"{base}{WINDOW_SEPARATOR}{start}"
+                clips.append(ClipSpec(name, start, -1 if whole else end, lines or None))
         units.append(BuildUnit(unit_key(rel), rel, rel.split("/", 1)[0], str(path), "amass", clips))
     present = {u.source for u in units}
     return units, sum(1 for rel in captions if rel not in present)
