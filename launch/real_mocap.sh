@@ -27,6 +27,7 @@ PRETRAIN_STEPS=${PRETRAIN_STEPS:-1000}
 INSTRUCT_STEPS=${INSTRUCT_STEPS:-1500}
 EVALUATOR_STEPS=${EVALUATOR_STEPS:-1000}
 REPLICATIONS=${REPLICATIONS:-3}
+SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the performances
 # The held-out split holds about 60 clips (30 takes and their mirrors): R-Precision in groups of
 # 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.
 EVAL_SIZES=${EVAL_SIZES:---diversity-pairs 50 --mm-captions 10 --mm-generations 10 --mm-pairs 5}
@@ -43,7 +44,7 @@ echo "== 1/9 motion shards from $# BVH folder(s), held out by performance"
 # Bandai's; long takes are cut into 9.6 s windows. Group key: the file name without its take
 # number (dataset-1_bow_active_001 -> dataset-1_bow_active).
 python -m data_pipelines.build_motion_shards "${SOURCES[@]}" --out "$OUT/shards" --overwrite --mirror \
-  --min-frames 24 --split-ratios 0.8,0.1,0.1 --split-group '(.+)_[0-9]+' --seed 0
+  --min-frames 24 --split-ratios "$SPLIT_RATIOS" --split-group '(.+)_[0-9]+' --seed 0
 
 echo "== 2/9 motion tokenizer (VQ-VAE)"
 $TRAIN stage=vqvae data.shards="$OUT/shards" data.batch_size=64 optim.lr=2e-3 \

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
 from mgpt.data.records import Caption, MotionRecord
+from mgpt.data.schema import decode_json, decode_npy
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
+from mgpt.data.tario import iter_shard
 
 DIM = 263  # humanml3d features, so the writer's feature-size check applies
 FPS = 20.0
@@ -34,3 +37,16 @@ def small_options(**overrides) -> ShardBuildOptions:
 
 def build(out: Path, records, **overrides) -> dict:
     return build_motion_shards(records, out, small_options(**overrides), source={"kind": "fake"}, command=["test"])
+
+
+def read_samples(out: Path) -> dict[str, dict]:
+    """Every written sample by id: meta, captions, frame count."""
+    manifest = json.loads((out / "manifest.json").read_text())
+    samples = {}
+    for split in manifest["splits"].values():
+        for shard in split["shards"]:
+            for sample in iter_shard(str(out / shard["path"])):
+                meta = decode_json(sample["meta.json"])
+                samples[meta["id"]] = {"meta": meta, "captions": decode_json(sample["captions.json"]),
+                                       "frames": decode_npy(sample["features.npy"]).shape[0]}
+    return samples

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -12,33 +14,43 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from mgpt.data.splits import SplitRule
+from shard_fakes import read_samples
 
 REPO = Path(__file__).resolve().parents[1]
+ACTIONS = ("walk", "wave-right-hand", "run")
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)  # about 90 s on 2 idle cores; the limit leaves room for a loaded machine
 def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
-    bvh = shared_data / "bvh" / "bandai_dataset2_part"  # one set keeps the smoke run short
-    if not bvh.is_dir():
-        pytest.skip(f"{bvh} is absent")
+    source = shared_data / "bvh" / "bandai_dataset2_part"
+    if not source.is_dir():
+        pytest.skip(f"{source} is absent")
+    # A third of the set keeps the smoke run short: 3 actions x 7 styles x 3 takes, outside the repository.
+    bvh = tmp_path / "bandai_small"
+    shutil.copytree(source / "cfg", bvh / "cfg")
+    (bvh / "data").mkdir()
+    for path in sorted((source / "data").iterdir()):
+        if path.stem.split("_")[1] in ACTIONS:
+            shutil.copy(path, bvh / "data" / path.name)
     env = {k: v for k, v in os.environ.items() if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE")}
-    env.update(SIZE="smoke", PROGRESS="false", OUT=str(tmp_path / "rm"),
+    env.update(SIZE="smoke", PROGRESS="false", OUT=str(tmp_path / "rm"), SPLIT_RATIOS="0.6,0.1,0.3",
                VQ_STEPS="10", PRETRAIN_STEPS="10", INSTRUCT_STEPS="10", EVALUATOR_STEPS="10",
                PATH=f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}")
     proc = subprocess.run(["bash", "launch/real_mocap.sh", str(bvh)], cwd=REPO, env=env, capture_output=True,
-                          text=True, timeout=400)
+                          text=True, timeout=580)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     out = tmp_path / "rm"
     manifest = json.loads((out / "shards" / "manifest.json").read_text())
     rule = manifest["source"]["split_rule"]
     assert rule["rule"] == "hash" and rule["group_pattern"] == "(.+)_[0-9]+"
-    # Held out by performance: no content x style pair has takes on both sides.
+    # Held out by performance: no content x style pair has takes (or windows, or mirrors) on both sides.
     groups: dict[str, set[str]] = {}
-    split_rule = SplitRule(ratios=tuple(rule["ratios"].values()), group_pattern=rule["group_pattern"])
-    for line in (bvh / "data").glob("*.bvh"):
-        groups.setdefault(split_rule.group_of(f"data/{line.stem}"), set()).add(split_rule.split_of(f"data/{line.stem}"))
-    assert all(len(s) == 1 for s in groups.values()) and manifest["splits"]["test"]["samples"] > 0
+    for sample_id, sample in read_samples(out / "shards").items():
+        take = sample["meta"]["mirror_of"] or sample_id
+        groups.setdefault(re.sub(r"_[0-9]+(@[0-9]+)?$", "", take), set()).add(sample["meta"]["split"])
+    assert len(groups) == 21 and all(len(s) == 1 for s in groups.values())
+    assert {"train", "test"} <= {s for splits in groups.values() for s in splits}
 
     report = (out / "report" / "README.md").read_text()
     assert "## Table 2" in report and "| Real |" in report and "## Table 8" in report

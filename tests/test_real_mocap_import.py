@@ -7,13 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shard_fakes import read_samples
 
 from data_pipelines.build_motion_shards import main as build_main
 from mgpt.data.records import Caption, MotionRecord
-from mgpt.data.schema import decode_json, decode_npy
 from mgpt.data.sources.windows import WindowRule, cut_windows, window_spans
 from mgpt.data.splits import SplitRule, SplitRuleError
-from mgpt.data.tario import iter_shard
 from mgpt.motion.bvh import skeleton_from_offsets, write_bvh
 from mgpt.motion.skeleton import get_skeleton
 
@@ -43,19 +42,6 @@ def write_walk_bvh(path: Path, frames: int, seed: int = 0) -> None:
     quats[..., 0], quats[..., 1] = np.cos(half[..., 0]), np.sin(half[..., 0])
     root = np.stack([np.zeros(frames), np.full(frames, 0.95), 1.2 * t], axis=1)
     write_bvh(path, sk, quats, root, 1.0 / BVH_FPS)
-
-
-def read_samples(out: Path) -> dict[str, dict]:
-    """Every written sample by id: meta, captions, frame count."""
-    manifest = json.loads((out / "manifest.json").read_text())
-    samples = {}
-    for split in manifest["splits"].values():
-        for shard in split["shards"]:
-            for sample in iter_shard(str(out / shard["path"])):
-                meta = decode_json(sample["meta.json"])
-                samples[meta["id"]] = {"meta": meta, "captions": decode_json(sample["captions.json"]),
-                                       "frames": decode_npy(sample["features.npy"]).shape[0]}
-    return samples
 
 
 # --------------------------------------------------------------------------- windowing
