@@ -8,6 +8,8 @@ Kinds: "humanml3d", "kit" (the same folder layout, KIT skeleton), "kitml_json" (
 JSON + joint arrays), "joints" (AMASS-style joint arrays), "bvh" (BVH folders through a joint
 map). Options are the fields of each kind's options dataclass; unknown or bad options raise
 SourceConfigError before any item is read. Problems with single items become `Rejected`.
+The uncut kinds (kitml_json, joints, bvh) cut long takes into windows (sources/windows.py);
+several sources are read as one stream with sources/merged.py.
 """
 
 from __future__ import annotations
