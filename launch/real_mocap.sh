@@ -22,10 +22,10 @@ if [ "${SIZE:-full}" = smoke ]; then
   : "${EVAL_SIZES:=--group-size 8 --diversity-pairs 8 --mm-captions 2 --mm-generations 3 --mm-pairs 2}"
   : "${REPORT_SIZES:=--gifs 1 --prompts 1 --captions 6}"
 fi
-VQ_STEPS=${VQ_STEPS:-3000}
-PRETRAIN_STEPS=${PRETRAIN_STEPS:-1000}
-INSTRUCT_STEPS=${INSTRUCT_STEPS:-1500}
-EVALUATOR_STEPS=${EVALUATOR_STEPS:-1000}
+VQ_STEPS=${VQ_STEPS:-2000}
+PRETRAIN_STEPS=${PRETRAIN_STEPS:-800}
+INSTRUCT_STEPS=${INSTRUCT_STEPS:-1200}
+EVALUATOR_STEPS=${EVALUATOR_STEPS:-800}
 REPLICATIONS=${REPLICATIONS:-3}
 SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the performances
 # The held-out split holds about 60 clips (30 takes and their mirrors): R-Precision in groups of
