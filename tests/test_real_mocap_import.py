@@ -234,3 +234,13 @@ def test_built_splits_by_ratio_and_by_list(tmp_path):
     assert build_main([*base, "--out", str(listed), "--split-file", f"test={tmp_path / 'test.txt'}"]) == 0
     splits = {i: s["meta"]["split"] for i, s in read_samples(listed).items()}
     assert {i for i, s in splits.items() if s == "test"} == {"take1@0", "take1@192", "take2"}
+
+
+def test_caption_subclips_are_not_counted_as_windows(tmp_path):
+    folder, rig = _bvh_folder(tmp_path, {"take": 150})
+    (folder / "take.txt").write_text("a person walks.\na person waves.##1.0#3.5\n")
+    out = tmp_path / "shards"
+    assert build_main(["--source", f"bvh:{folder}", "--option", f"rig={rig}", "--out", str(out)]) == 0
+    samples = read_samples(out)
+    assert sorted(samples) == ["take", "take#20_70"] and samples["take#20_70"]["meta"]["parent"] == "take"
+    assert json.loads((out / "manifest.json").read_text())["windows"]["samples"] == 0

@@ -222,7 +222,7 @@ def _build(items: Iterable[MotionRecord | Rejected], output: StagedOutput, opts:
             if origin is not None:
                 by_origin[origin]["read"] += 1
             if isinstance(item, MotionRecord):
-                if "parent" in item.meta and "clip_frames" in item.meta:
+                if item.meta.get("window"):
                     windows["parents"].add(item.meta["parent"])
                     windows["samples"] += 1
                     windows["remainder_frames_dropped"] += int(item.meta.get("remainder_frames_dropped", 0))

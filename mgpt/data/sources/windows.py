@@ -5,8 +5,8 @@ round(stride_seconds * fps)`, stride defaulting to the window):
 
 * a record of at most `window` frames is kept whole under its own id;
 * a longer one becomes windows starting at frames 0, stride, 2*stride, ... while a full window
-  fits; each is a sample `<id>@<start frame>` with the record's captions, meta['parent'] = <id>
-  and meta['clip_frames'] = (start, end) in the parent;
+  fits; each is a sample `<id>@<start frame>` with the record's captions, meta['parent'] = <id>,
+  meta['clip_frames'] = (start, end) in the parent and meta['window'] = True;
 * the remainder, the next window cut at the end of the take, is kept as a shorter last sample
   when it holds at least `min_frames` frames; otherwise its frames are dropped and counted in
   the last window's meta['remainder_frames_dropped'] (the manifest sums them under 'windows').
@@ -99,7 +99,7 @@ def cut_windows(record: MotionRecord, rule: WindowRule) -> list[MotionRecord]:
         return [record]
     out = []
     for number, (first, last) in enumerate(spans):
-        meta = dict(record.meta, parent=record.id, clip_frames=(first, last))
+        meta = dict(record.meta, parent=record.id, clip_frames=(first, last), window=True)
         if dropped and number == len(spans) - 1:
             meta["remainder_frames_dropped"] = dropped
         out.append(
