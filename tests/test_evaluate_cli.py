@@ -249,3 +249,24 @@ def test_the_bundle_model_card_gets_the_results(inputs, evaluated):
     assert len(fid) == 1
     assert fid[0].metric_value == pytest.approx(report["results"]["t2m"]["MotionGPT"]["fid"]["mean"], abs=1e-6)
     assert "## Evaluation" in card.text and "| MotionGPT |" in card.text
+
+
+def test_reconstruction_runs_without_an_evaluator(inputs, tmp_path, capsys):
+    shards, evaluator, bundle = inputs
+    base = ["--shards", str(shards), "--bundle", str(bundle), "--tasks", "reconstruction", *SMALL]
+    assert main([*base, "--out", str(tmp_path / "bare")]) == 0
+    printed = capsys.readouterr().out
+    assert "FID and Diversity need an evaluator" in printed
+    bare = json.loads((tmp_path / "bare" / "metrics.json").read_text())
+    row = bare["results"]["reconstruction"]["MotionGPT"]
+    assert REAL_ROW not in bare["results"]["reconstruction"] and bare["protocol"]["evaluator"] is None
+    assert row["fid"] is None and row["diversity"] is None
+    assert all(row[m]["mean"] > 0 for m in ("mpjpe", "pa_mpjpe", "accl", "perplexity", "used_codes"))
+    table = (tmp_path / "bare" / "tables.md").read_text()
+    assert "| MotionGPT |" in table and "| - | - |" in table
+    # With an evaluator the same clips give the same joint errors, plus FID and Diversity.
+    assert main([*base, "--evaluator", str(evaluator), "--out", str(tmp_path / "full")]) == 0
+    full = json.loads((tmp_path / "full" / "metrics.json").read_text())["results"]["reconstruction"]["MotionGPT"]
+    assert full["mpjpe"]["mean"] == pytest.approx(row["mpjpe"]["mean"]) and full["fid"] is not None
+    # The generation tasks still need one.
+    assert main([*base[:-len(SMALL)], "--tasks", "t2m,reconstruction", "--out", str(tmp_path / "x"), *SMALL]) == 2
