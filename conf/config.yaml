@@ -5,6 +5,9 @@ defaults:
   - base_config
   - stage: vqvae
   - model/vq: tiny
+  # Quantizer kind and vocabulary (conf/model/codes/), on top of the architecture; none = the
+  # architecture preset's own EMA codebook.
+  - optional model/codes: null
   - model/lm: tiny
   - model/evaluator: tiny
   - data: procedural

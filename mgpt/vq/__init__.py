@@ -1,20 +1,26 @@
-"""Motion tokenizer: 1-D conv VQ-VAE with an EMA codebook (see model.py for the public API)."""
+"""Motion tokenizer: 1-D conv VQ-VAE with an EMA, FSQ or residual quantizer (public API: model.py)."""
 
-from mgpt.vq.config import VQ_PRESETS, VQConfig, vq_config_from_preset
+from mgpt.vq.config import CODE_PRESETS, VQ_PRESETS, VQConfig, vq_config_from_preset
 from mgpt.vq.errors import VQConfigError, VQError, VQInputError, VQStateError
-from mgpt.vq.model import PAD_CODE, MotionVQVAE, codes_to_list, pad_codes
+from mgpt.vq.fsq import FiniteScalarQuantizer
+from mgpt.vq.model import PAD_CODE, MotionVQVAE, build_quantizer, codes_to_list, pad_codes
 from mgpt.vq.quantizer import EMAVectorQuantizer
+from mgpt.vq.rvq import ResidualVectorQuantizer
 
 __all__ = [
+    "CODE_PRESETS",
     "PAD_CODE",
     "VQ_PRESETS",
     "EMAVectorQuantizer",
+    "FiniteScalarQuantizer",
     "MotionVQVAE",
     "VQConfig",
     "VQConfigError",
     "VQError",
     "VQInputError",
     "VQStateError",
+    "ResidualVectorQuantizer",
+    "build_quantizer",
     "codes_to_list",
     "pad_codes",
     "vq_config_from_preset",

@@ -1,13 +1,16 @@
 """Motion tokenizer (VQ-VAE) settings. Presets in conf/model/vq/ only change these values.
 
-`VQ_PRESETS` is the single table of preset values; conf/model/vq/{base,tiny}.yaml carry the same
-numbers for Hydra (tests/test_vq_model.py checks that the two agree).
+`VQ_PRESETS` is the single table of architecture presets; conf/model/vq/{base,tiny}.yaml carry the
+same numbers for Hydra (tests/test_vq_model.py checks that the two agree). `CODE_PRESETS` is the
+table of quantizer presets (kind and vocabulary size, conf/model/codes/*.yaml), which combine with
+any architecture preset.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+import math
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from mgpt.vq.errors import VQConfigError
@@ -16,6 +19,8 @@ ACTIVATIONS = ("relu", "gelu", "silu")
 NORMS = ("none", "layer")
 CODEBOOK_INITS = ("kmeans++", "random")
 RESET_POLICIES = ("random_latent", "none")
+QUANTIZERS = ("ema", "fsq", "rvq")
+_LIST_FIELDS = ("fsq_levels", "rvq_codebook_sizes")
 
 
 @dataclass
@@ -27,8 +32,20 @@ class VQConfig:
     depth: int = 3  # residual blocks per level
     dilation_growth: int = 3  # dilations 1, 3, 9, ... inside a level
     down_t: int = 2  # stride-2 levels: temporal downsampling 2**down_t = 4
+    # ema: one EMA codebook of codebook_size codes; fsq: finite scalar quantization with
+    # fsq_levels; rvq: residual EMA codebooks of rvq_codebook_sizes. Whatever the kind, a time
+    # step is one integer code in [0, codebook_size) (the LM's motion vocabulary), so fsq and rvq
+    # need codebook_size == the product of their levels / layer sizes.
+    quantizer: str = "ema"
     codebook_size: int = 512
     code_dim: int = 512
+    # fsq: levels per scalar dimension (each >= 2); e.g. [8, 5, 5, 5] = 1,000 codes.
+    fsq_levels: list[int] = field(default_factory=lambda: [8, 8, 8])
+    # rvq: codes of each residual EMA layer, coarse first; e.g. [32, 16] = 512 joint codes.
+    rvq_codebook_sizes: list[int] = field(default_factory=lambda: [32, 16])
+    # rvq: chance that a training step quantises with only the first n layers (n uniform in
+    # 1..layers-1), so the first layers learn to reconstruct on their own.
+    rvq_dropout: float = 0.5
     # relu | gelu | silu; all map 0 to 0, which keeps padded frames at zero between layers.
     activation: str = "relu"
     # none | layer (LayerNorm over channels of each frame; per frame so padding cannot leak in).
@@ -78,6 +95,19 @@ VQ_PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+# Quantizer presets at the paper's vocabulary size (~512) and at 1,024; each combines with any
+# architecture preset (conf/model/codes/*.yaml carry the same values).
+CODE_PRESETS: dict[str, dict[str, Any]] = {
+    "ema-512": {"quantizer": "ema", "codebook_size": 512},
+    "ema-1024": {"quantizer": "ema", "codebook_size": 1024},
+    "fsq-512": {"quantizer": "fsq", "codebook_size": 512, "fsq_levels": [8, 8, 8]},
+    # The levels the FSQ paper recommends for ~2^10 codes: 1,000, the nearest to 1,024 it lists.
+    "fsq-1024": {"quantizer": "fsq", "codebook_size": 1000, "fsq_levels": [8, 5, 5, 5]},
+    "rvq-512": {"quantizer": "rvq", "codebook_size": 512, "rvq_codebook_sizes": [32, 16]},
+    "rvq-1024": {"quantizer": "rvq", "codebook_size": 1024, "rvq_codebook_sizes": [32, 32]},
+}
+
+
 def vq_config_from_preset(name: str, **overrides: Any) -> VQConfig:
     """A VQConfig with the preset's values, then `overrides` (any VQConfig field) on top."""
     if name not in VQ_PRESETS:
@@ -99,6 +129,9 @@ def as_vq_config(cfg: VQConfig | Mapping[str, Any]) -> VQConfig:
         unknown = sorted(set(values) - known)
         if unknown:
             raise VQConfigError(f"unknown VQConfig fields {unknown}; known: {sorted(known)}")
+        for name in _LIST_FIELDS:  # a Hydra ListConfig would not serialise to JSON
+            if name in values and values[name] is not None and not isinstance(values[name], (str, bytes)):
+                values[name] = [int(v) for v in values[name]]
         cfg = VQConfig(**values)
     validate_vq_config(cfg)
     return cfg
@@ -132,3 +165,16 @@ def validate_vq_config(cfg: VQConfig) -> None:
         _require(values[name] in allowed, f"VQConfig.{name}={values[name]!r}; use one of {allowed}")
     for name in ("w_features", "w_joints", "w_commit"):
         _require(values[name] >= 0.0, f"VQConfig.{name} must be >= 0, got {values[name]}")
+    _require(cfg.quantizer in QUANTIZERS, f"VQConfig.quantizer={cfg.quantizer!r}; use one of {QUANTIZERS}")
+    for name, minimum in (("fsq_levels", 2), ("rvq_codebook_sizes", 1)):
+        sizes = values[name]
+        _require(isinstance(sizes, list) and len(sizes) >= 1 and all(int(v) >= minimum for v in sizes),
+                 f"VQConfig.{name} must be a non-empty list of integers >= {minimum}, got {sizes}")
+    _require(0.0 <= cfg.rvq_dropout <= 1.0, f"rvq_dropout must be in [0, 1], got {cfg.rvq_dropout}")
+    if cfg.quantizer in ("fsq", "rvq"):
+        name = "fsq_levels" if cfg.quantizer == "fsq" else "rvq_codebook_sizes"
+        product = math.prod(values[name])
+        _require(product == cfg.codebook_size,
+                 f"quantizer={cfg.quantizer}: codebook_size ({cfg.codebook_size}) must equal the product of "
+                 f"{name} {values[name]} = {product} (one integer code per time step); pick a preset of "
+                 f"conf/model/codes/ or set both")

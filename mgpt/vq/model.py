@@ -1,4 +1,7 @@
-"""The motion tokenizer: encoder -> EMA quantizer -> decoder, with its losses.
+"""The motion tokenizer: encoder -> quantizer (ema | fsq | rvq) -> decoder, with its losses.
+
+Every quantizer kind gives one integer code in [0, codebook_size) per time step and maps codes
+back to decoder inputs (`lookup`), so encode/decode, token shards and the LM do not depend on it.
 
 Frames per code f = 2**down_t (4 in both presets). A clip of T frames keeps its first
 (T // f) * f frames and gets T // f codes; the remainder frames (at most f - 1, i.e. under 0.2 s
@@ -22,7 +25,9 @@ from mgpt.vq.decoder import MotionDecoder
 from mgpt.vq.encoder import MotionEncoder
 from mgpt.vq.errors import VQInputError, VQStateError
 from mgpt.vq.losses import VQLoss
+from mgpt.vq.fsq import FiniteScalarQuantizer
 from mgpt.vq.quantizer import EMAVectorQuantizer
+from mgpt.vq.rvq import ResidualVectorQuantizer
 
 # Value of the padded positions of a (B, T') code tensor; never a valid code index.
 PAD_CODE = -1
@@ -49,12 +54,21 @@ def codes_to_list(codes: torch.Tensor, code_lengths: torch.Tensor) -> list[torch
     return [codes[i, : int(n)].clone() for i, n in enumerate(code_lengths.tolist())]
 
 
+Quantizer = EMAVectorQuantizer | FiniteScalarQuantizer | ResidualVectorQuantizer
+_QUANTIZERS = {"ema": EMAVectorQuantizer, "fsq": FiniteScalarQuantizer, "rvq": ResidualVectorQuantizer}
+
+
+def build_quantizer(cfg: VQConfig) -> Quantizer:
+    """The quantizer `cfg.quantizer` names, built from the config."""
+    return _QUANTIZERS[cfg.quantizer].from_config(cfg)
+
+
 class MotionVQVAE(nn.Module):
     def __init__(self, cfg: VQConfig | Mapping[str, Any]) -> None:
         super().__init__()
         self.cfg = as_vq_config(cfg)
         self.encoder = MotionEncoder(self.cfg)
-        self.quantizer = EMAVectorQuantizer.from_config(self.cfg)
+        self.quantizer = build_quantizer(self.cfg)
         self.decoder = MotionDecoder(self.cfg)
         self.loss_fn = VQLoss(self.cfg)
 
@@ -73,6 +87,7 @@ class MotionVQVAE(nn.Module):
         """What a checkpoint manifest and the LM vocabulary need to know about the codes."""
         return {
             "preset": self.cfg.preset,
+            "quantizer": self.cfg.quantizer,
             "feature_dim": self.cfg.feature_dim,
             "codebook_size": self.cfg.codebook_size,
             "code_dim": self.cfg.code_dim,
@@ -154,7 +169,7 @@ class MotionVQVAE(nn.Module):
             raise VQInputError(
                 f"codes must be a (B, T') integer tensor, got {codes.dtype} {tuple(codes.shape)}"
             )
-        codes = codes.to(device=self.quantizer.codebook.device, dtype=torch.long)
+        codes = codes.to(device=next(self.decoder.parameters()).device, dtype=torch.long)
         if code_lengths is None:
             code_lengths = torch.full((codes.shape[0],), codes.shape[1], device=codes.device)
         code_lengths = code_lengths.to(device=codes.device, dtype=torch.long)

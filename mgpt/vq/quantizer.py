@@ -32,6 +32,8 @@ from mgpt.vq.errors import VQConfigError, VQInputError
 class QuantizerOutput:
     quantized: torch.Tensor  # (N, C) straight-through: forward = code, gradient -> latent
     indices: torch.Tensor  # (N,) long
+    # (N, C) float32, detached: the vectors this step quantised to (before this step's update).
+    codes: torch.Tensor
     commit_loss: torch.Tensor  # scalar, mean squared distance of valid latents to their codes
     perplexity: torch.Tensor  # scalar, exp(entropy) of the code usage of this rank's batch
     used_codes: torch.Tensor  # scalar long, distinct codes used by this rank's batch
@@ -163,7 +165,7 @@ class EMAVectorQuantizer(nn.Module):
             else:
                 commit_loss = rows.sum() * 0.0
             counts = torch.bincount(valid_indices, minlength=self.codebook_size).float()
-            perplexity, used = _usage_stats(counts)
+            perplexity, used = usage_stats(counts)
             reset = torch.zeros((), dtype=torch.long, device=rows.device)
             if self.training and self.is_initialised:
                 with torch.no_grad():
@@ -175,6 +177,7 @@ class EMAVectorQuantizer(nn.Module):
         return QuantizerOutput(
             quantized=quantized.to(latents.dtype),
             indices=indices,
+            codes=codes.detach(),
             commit_loss=commit_loss,
             perplexity=perplexity,
             used_codes=used,
@@ -242,7 +245,7 @@ class EMAVectorQuantizer(nn.Module):
         return torch.tensor(num_dead, device=rows.device)
 
 
-def _usage_stats(counts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def usage_stats(counts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     total = counts.sum()
     probs = counts / total.clamp(min=1.0)
     entropy = -(probs * torch.log(probs.clamp(min=1e-12))).sum()
