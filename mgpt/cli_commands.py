@@ -249,7 +249,8 @@ def info(args: argparse.Namespace) -> int:
     lines = [
         f"bundle      {folder}",
         f"skeleton    {spec.skeleton} ({spec.feature_dim}-d features, {spec.fps:g} fps)",
-        f"tokenizer   {spec.vq.preset}: {spec.codebook_size} codes, {spec.frames_per_code} frames per code",
+        f"tokenizer   {spec.vq.preset}, {spec.vq.quantizer} quantizer: {spec.codebook_size} codes, "
+        f"{spec.frames_per_code} frames per code",
         f"language    T5 {spec.lm.preset} ({spec.stage or 'stage unknown'})",
         f"decoding    {_decoding_summary(spec)}",
         f"durations   {spec.min_seconds:g} .. {spec.max_seconds:g} s",
