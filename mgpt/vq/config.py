@@ -45,7 +45,7 @@ class VQConfig:
     rvq_codebook_sizes: list[int] = field(default_factory=lambda: [32, 16])
     # rvq: chance that a training step quantises with only the first n layers (n uniform in
     # 1..layers-1), so the first layers learn to reconstruct on their own.
-    rvq_dropout: float = 0.5
+    rvq_dropout: float = 0.2
     # relu | gelu | silu; all map 0 to 0, which keeps padded frames at zero between layers.
     activation: str = "relu"
     # none | layer (LayerNorm over channels of each frame; per frame so padding cannot leak in).

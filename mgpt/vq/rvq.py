@@ -31,7 +31,7 @@ from mgpt.vq.quantizer import EMAVectorQuantizer, QuantizerOutput, usage_stats
 
 
 class ResidualVectorQuantizer(nn.Module):
-    def __init__(self, codebook_sizes: list[int], code_dim: int, dropout: float = 0.5, **ema: object) -> None:
+    def __init__(self, codebook_sizes: list[int], code_dim: int, dropout: float = 0.2, **ema: object) -> None:
         super().__init__()
         if len(codebook_sizes) == 0 or any(int(k) < 1 for k in codebook_sizes):
             raise VQConfigError(f"RVQ layer sizes must be a non-empty list of integers >= 1, got {codebook_sizes}")
