@@ -64,7 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rig", default="bandai_namco", help="joint map of the BVH rig (default bandai_namco)")
     p.add_argument("--min-frames", type=int, default=40, help="at 20 fps (default 40)")
     p.add_argument("--max-frames", type=int, default=600, help="at 20 fps (default 600: the long dances stay)")
-    p.add_argument("--max-bad-fraction", type=float, default=0.05, help="share of rejected inputs that fails the build")
+    p.add_argument("--max-bad-fraction", type=float, default=0.05,
+                   help="share of rejected inputs that fails the build (default 0.05)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--overwrite", action="store_true", help="replace an existing shard set in --out")
     return p
@@ -81,8 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sources = [open_source("bvh", path=path, rig=args.rig) for path in args.source]
         options = ShardBuildOptions(seed=args.seed, min_frames=args.min_frames, max_frames=args.max_frames,
-                                    require_captions=True, max_bad_fraction=args.max_bad_fraction, shards_per_split=1, rule=ShardRule(),
-                                    overwrite=args.overwrite)  # fmt: skip
+                                    require_captions=True, max_bad_fraction=args.max_bad_fraction,
+                                    shards_per_split=1, rule=ShardRule(), overwrite=args.overwrite)  # fmt: skip
         counts: Counter = Counter()
         info = {"kind": "bvh", "paths": [str(Path(p).resolve()) for p in args.source],
                 "held_out": "content x style performances", "val_fraction": args.val_fraction,

@@ -1,6 +1,7 @@
 """Summarise a Hydra multirun of the tokenizer: one row per run folder, as markdown and CSV.
 
     mgpt-train --multirun stage=vqvae model.vq.codebook_size=256,512,1024
+    mgpt-train --multirun stage=vqvae model/codes=ema-512,fsq-512,rvq-512   (quantizer kinds)
     mgpt-sweep-report runs/sweeps/vqvae/2026-12-12_10-00-00
     (or: python -m data_pipelines.sweep_report MULTIRUN_DIR)
 
@@ -33,7 +34,7 @@ METRIC_COLUMNS = (
     ("perplexity", "val/perplexity", 1),
     ("used_codes", "val/used_codes", 0),
 )
-COLUMNS = ("run", "swept", "K", *(c for c, _, _ in METRIC_COLUMNS), "steps", "wall_time_s", "status")
+COLUMNS = ("run", "swept", "K", "quantizer", *(c for c, _, _ in METRIC_COLUMNS), "steps", "wall_time_s", "status")
 
 
 class SweepReportError(ValueError):
@@ -44,6 +45,7 @@ class SweepReportError(ValueError):
 class RunRow:
     run: str
     codebook_size: int | None
+    quantizer: str
     metrics: dict[str, float | None]
     steps: int | None
     wall_time_s: float | None
@@ -52,7 +54,8 @@ class RunRow:
     swept: str = ""
 
     def values(self) -> dict[str, Any]:
-        return {"run": self.run, "swept": self.swept, "K": self.codebook_size, **self.metrics, "steps": self.steps,
+        return {"run": self.run, "swept": self.swept, "K": self.codebook_size, "quantizer": self.quantizer,
+                **self.metrics, "steps": self.steps,
                 "wall_time_s": self.wall_time_s, "status": self.status}
 
 
@@ -68,15 +71,18 @@ def _read_yaml(path: Path) -> dict[str, Any]:
 
 def read_run(folder: Path, root: Path) -> RunRow:
     config = _read_yaml(folder / "config.yaml")
-    size = ((config.get("model") or {}).get("vq") or {}).get("codebook_size")
+    vq = (config.get("model") or {}).get("vq") or {}
+    size = vq.get("codebook_size")
+    # Runs from before the quantizer kinds had the EMA codebook only.
+    quantizer = str(vq.get("quantizer", "ema"))
     name = str(folder.relative_to(root)) if folder != root else folder.name
     overrides_path = folder / ".hydra" / "overrides.yaml"
     overrides = yaml.safe_load(overrides_path.read_text()) if overrides_path.is_file() else []
     overrides = [str(o) for o in overrides or []]
     metrics_path = folder / "metrics.json"
     if not metrics_path.is_file():
-        return RunRow(name, size, dict.fromkeys((c for c, _, _ in METRIC_COLUMNS)), None, None, "no metrics.json",
-                      overrides)
+        return RunRow(name, size, quantizer, dict.fromkeys((c for c, _, _ in METRIC_COLUMNS)), None, None,
+                      "no metrics.json", overrides)
     try:
         summary = json.loads(metrics_path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
@@ -85,7 +91,7 @@ def read_run(folder: Path, root: Path) -> RunRow:
     metrics = {column: (float(values[key]) if key in values else None) for column, key, _ in METRIC_COLUMNS}
     missing = [key for column, key, _ in METRIC_COLUMNS if metrics[column] is None]
     status = "ok" if not missing else f"missing {', '.join(missing)}"
-    return RunRow(name, size, metrics, summary.get("steps"), summary.get("wall_time_s"), status, overrides)
+    return RunRow(name, size, quantizer, metrics, summary.get("steps"), summary.get("wall_time_s"), status, overrides)
 
 
 def find_runs(root: Path) -> list[RunRow]:
@@ -97,7 +103,7 @@ def find_runs(root: Path) -> list[RunRow]:
         raise SweepReportError(f"no run folders (config.yaml + run.json) under {root}; is it a multirun folder?")
     rows = [read_run(folder, root) for folder in folders]
     mark_swept(rows)
-    return sorted(rows, key=lambda r: (r.codebook_size is None, r.codebook_size or 0, r.run))
+    return sorted(rows, key=lambda r: (r.codebook_size is None, r.codebook_size or 0, r.quantizer, r.run))
 
 
 def mark_swept(rows: list[RunRow]) -> None:
@@ -122,8 +128,8 @@ def _cell(value: Any, digits: int | None = None) -> str:
 
 def render_markdown(rows: list[RunRow], root: Path) -> str:
     digits = {column: d for column, _, d in METRIC_COLUMNS}
-    head = ["run", "swept", "K", "MPJPE (mm)", "PA-MPJPE (mm)", "ACCL (mm)", "perplexity", "used codes", "steps",
-            "wall time (s)", "status"]
+    head = ["run", "swept", "K", "quantizer", "MPJPE (mm)", "PA-MPJPE (mm)", "ACCL (mm)", "perplexity", "used codes",
+            "steps", "wall time (s)", "status"]
     lines = [f"# Tokenizer sweep: {root}", "", f"{len(rows)} runs; validation on whole motions (lower is better "
              "for the errors).", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
@@ -133,7 +139,8 @@ def render_markdown(rows: list[RunRow], root: Path) -> str:
     finished = [r for r in rows if r.metrics["mpjpe_mm"] is not None]
     if finished:
         best = min(finished, key=lambda r: r.metrics["mpjpe_mm"])
-        lines += ["", f"Lowest MPJPE: K = {best.codebook_size} ({best.metrics['mpjpe_mm']:.1f} mm, run `{best.run}`)."]
+        lines += ["", f"Lowest MPJPE: K = {best.codebook_size}, {best.quantizer} ({best.metrics['mpjpe_mm']:.1f} mm, "
+                  f"run `{best.run}`)."]
     return "\n".join(lines) + "\n"
 
 

@@ -49,7 +49,8 @@ def shards(tmp_path_factory):
 @pytest.mark.parametrize("kind", sorted(KINDS))
 def test_every_kind_serves_generate_through_token_shards_and_the_lm(kind, shards, tmp_path, capsys):
     run(_compose("stage=vqvae", f"data.shards={shards}", *SMALL_VQ, *KINDS[kind], "data.batch_size=8",
-                 "optim.warmup_steps=1", "trainer.max_steps=3", "trainer.val_every_steps=3"), run_dir=tmp_path / "vq")  # fmt: skip
+                 "optim.warmup_steps=1", "trainer.max_steps=3", "trainer.val_every_steps=3"),
+        run_dir=tmp_path / "vq")  # fmt: skip
     description = json.loads((latest_checkpoint(tmp_path / "vq" / "checkpoints") / "tokenizer.json").read_text())
     assert description["vq"]["quantizer"] == kind
     assert build_token_shards_main(["--motion-shards", str(shards), "--tokenizer", str(tmp_path / "vq"),

@@ -52,9 +52,10 @@ def test_multirun_over_codebook_sizes_produces_the_report(tmp_path):
     assert "| 0 | model.vq.codebook_size=16 | 16 |" in markdown and "Lowest MPJPE" in markdown
 
 
-def _fake_run(folder: Path, k: int, metrics: dict | None) -> None:
+def _fake_run(folder: Path, k: int, metrics: dict | None, quantizer: str | None = None) -> None:
     folder.mkdir(parents=True)
-    (folder / "config.yaml").write_text(f"model:\n  vq:\n    codebook_size: {k}\n")
+    kind = f"    quantizer: {quantizer}\n" if quantizer else ""
+    (folder / "config.yaml").write_text(f"model:\n  vq:\n    codebook_size: {k}\n{kind}")
     (folder / "run.json").write_text("{}")
     if metrics is not None:
         (folder / "metrics.json").write_text(json.dumps({"steps": 10, "wall_time_s": 1.5, "metrics": metrics}))
@@ -73,8 +74,22 @@ def test_unfinished_runs_are_listed_and_an_empty_folder_is_an_error(tmp_path, ca
     assert sorted(rows, key=int) == ["256", "512", "1024"]  # checkpoint folders are not runs
     assert rows["256"]["status"] == "no metrics.json" and rows["256"]["mpjpe_mm"] == ""
     assert rows["1024"]["status"].startswith("missing val/pa_mpjpe")
-    assert "K = 512 (50.0 mm" in (tmp_path / "sweep_report.md").read_text()
+    assert rows["512"]["quantizer"] == "ema"  # a run from before the quantizer kinds
+    assert "K = 512, ema (50.0 mm" in (tmp_path / "sweep_report.md").read_text()
     empty = tmp_path / "empty"
     empty.mkdir()
     assert sweep_report_main([str(empty)]) == 2
     assert "no run folders" in capsys.readouterr().err
+
+
+def test_quantizer_kinds_are_a_column_and_sort_within_each_vocabulary(tmp_path):
+    metrics = {"val/mpjpe": 0.0, "val/pa_mpjpe": 1.0, "val/accl": 1.0, "val/perplexity": 9.0, "val/used_codes": 9.0}
+    for i, (k, kind, mpjpe) in enumerate([(1024, "rvq", 70.0), (512, "fsq", 55.0), (512, "ema", 60.0),
+                                          (1000, "fsq", 65.0)]):
+        _fake_run(tmp_path / str(i), k, {**metrics, "val/mpjpe": mpjpe}, kind)
+    assert sweep_report_main([str(tmp_path)]) == 0
+    with open(tmp_path / "sweep_report.csv") as f:
+        rows = [(r["K"], r["quantizer"]) for r in csv.DictReader(f)]
+    assert rows == [("512", "ema"), ("512", "fsq"), ("1000", "fsq"), ("1024", "rvq")]
+    markdown = (tmp_path / "sweep_report.md").read_text()
+    assert "| 1 |  | 512 | fsq | 55.0 |" in markdown and "K = 512, fsq (55.0 mm, run `1`)" in markdown
