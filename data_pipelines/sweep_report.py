@@ -9,7 +9,9 @@ A run folder is any folder under MULTIRUN_DIR holding the `config.yaml` and `run
 `mgpt-train` writes at the start of a run;
 its `metrics.json` (written at the end of training) gives the numbers. A run without
 `metrics.json` (still running, crashed) is listed with its status, never left out. Writes
-`sweep_report.md` and `sweep_report.csv` into MULTIRUN_DIR (or --out).
+`sweep_report.md` and `sweep_report.csv` into MULTIRUN_DIR (or --out). When a run folder holds the
+`code_usage.json` of data_pipelines/sweep_code_usage.py, its codes used over a whole split (the
+training split by default) are a column too.
 """
 
 from __future__ import annotations
@@ -34,7 +36,9 @@ METRIC_COLUMNS = (
     ("perplexity", "val/perplexity", 1),
     ("used_codes", "val/used_codes", 0),
 )
-COLUMNS = ("run", "swept", "K", "quantizer", *(c for c, _, _ in METRIC_COLUMNS), "steps", "wall_time_s", "status")
+COLUMNS = ("run", "swept", "K", "quantizer", *(c for c, _, _ in METRIC_COLUMNS), "split_used_codes", "steps",
+           "wall_time_s", "status")
+USAGE_FILE = "code_usage.json"
 
 
 class SweepReportError(ValueError):
@@ -52,10 +56,12 @@ class RunRow:
     status: str
     overrides: list[str]
     swept: str = ""
+    split_used_codes: int | None = None  # from code_usage.json
+    usage_split: str | None = None
 
     def values(self) -> dict[str, Any]:
         return {"run": self.run, "swept": self.swept, "K": self.codebook_size, "quantizer": self.quantizer,
-                **self.metrics, "steps": self.steps,
+                **self.metrics, "split_used_codes": self.split_used_codes, "steps": self.steps,
                 "wall_time_s": self.wall_time_s, "status": self.status}
 
 
@@ -94,14 +100,32 @@ def read_run(folder: Path, root: Path) -> RunRow:
     return RunRow(name, size, quantizer, metrics, summary.get("steps"), summary.get("wall_time_s"), status, overrides)
 
 
-def find_runs(root: Path) -> list[RunRow]:
+def read_usage(row: RunRow, folder: Path) -> None:
+    path = folder / USAGE_FILE
+    if not path.is_file():
+        return
+    try:
+        usage = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise SweepReportError(f"cannot read {path}: {exc}") from None
+    row.split_used_codes, row.usage_split = int(usage["used_codes"]), str(usage["split"])
+
+
+def find_run_folders(root: Path) -> list[Path]:
     if not root.is_dir():
         raise SweepReportError(f"{root} is not a folder")
     # run.json marks a run folder (checkpoint folders hold a config.yaml too, but no run.json).
     folders = sorted({p.parent for p in root.rglob("run.json") if (p.parent / "config.yaml").is_file()})
     if not folders:
         raise SweepReportError(f"no run folders (config.yaml + run.json) under {root}; is it a multirun folder?")
-    rows = [read_run(folder, root) for folder in folders]
+    return folders
+
+
+def find_runs(root: Path) -> list[RunRow]:
+    rows = []
+    for folder in find_run_folders(root):
+        rows.append(read_run(folder, root))
+        read_usage(rows[-1], folder)
     mark_swept(rows)
     return sorted(rows, key=lambda r: (r.codebook_size is None, r.codebook_size or 0, r.quantizer, r.run))
 
@@ -128,8 +152,10 @@ def _cell(value: Any, digits: int | None = None) -> str:
 
 def render_markdown(rows: list[RunRow], root: Path) -> str:
     digits = {column: d for column, _, d in METRIC_COLUMNS}
+    splits = sorted({r.usage_split for r in rows if r.usage_split})
+    whole = f"used codes ({'/'.join(splits)} split)" if splits else "used codes (whole split)"
     head = ["run", "swept", "K", "quantizer", "MPJPE (mm)", "PA-MPJPE (mm)", "ACCL (mm)", "perplexity", "used codes",
-            "steps", "wall time (s)", "status"]
+            whole, "steps", "wall time (s)", "status"]
     lines = [f"# Tokenizer sweep: {root}", "", f"{len(rows)} runs; validation on whole motions (lower is better "
              "for the errors).", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:

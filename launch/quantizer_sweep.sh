@@ -14,6 +14,6 @@ TRAIN=${TRAIN:-mgpt-train}
 $TRAIN --multirun stage=vqvae model/vq=tiny \
   model/codes=ema-512,fsq-512,rvq-512,ema-1024,fsq-1024,rvq-1024 \
   data.shards="$SHARDS" data.batch_size=32 data.num_workers=0 optim.lr=1e-3 optim.warmup_steps=50 \
-  trainer.max_steps=1000 trainer.val_every_steps=500 trainer.log_every_steps=100 trainer.checkpoint_every_steps=0 \
+  trainer.max_steps=1000 trainer.val_every_steps=500 trainer.log_every_steps=100 trainer.checkpoint_every_steps=1000 trainer.keep_last_checkpoints=1 \
   trainer.enable_progress_bar=false hydra.sweep.dir="$OUT" "$@"
 python -m data_pipelines.sweep_report "$OUT"

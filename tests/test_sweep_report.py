@@ -93,3 +93,41 @@ def test_quantizer_kinds_are_a_column_and_sort_within_each_vocabulary(tmp_path):
     assert rows == [("512", "ema"), ("512", "fsq"), ("1000", "fsq"), ("1024", "rvq")]
     markdown = (tmp_path / "sweep_report.md").read_text()
     assert "| 1 |  | 512 | fsq | 55.0 |" in markdown and "K = 512, fsq (55.0 mm, run `1`)" in markdown
+
+
+def test_whole_split_code_usage_is_read_from_each_run(tmp_path):
+    metrics = {"val/mpjpe": 50.0, "val/pa_mpjpe": 1.0, "val/accl": 1.0, "val/perplexity": 9.0, "val/used_codes": 9.0}
+    _fake_run(tmp_path / "0", 512, metrics, "fsq")
+    _fake_run(tmp_path / "1", 512, metrics, "ema")
+    (tmp_path / "0" / "code_usage.json").write_text(json.dumps({"split": "train", "used_codes": 512}))
+    assert sweep_report_main([str(tmp_path)]) == 0
+    with open(tmp_path / "sweep_report.csv") as f:
+        usage = {r["quantizer"]: r["split_used_codes"] for r in csv.DictReader(f)}
+    assert usage == {"fsq": "512", "ema": ""}
+    markdown = (tmp_path / "sweep_report.md").read_text()
+    assert "used codes (train split)" in markdown and "| fsq | 50.0 | 1.0 | 1.00 | 9.0 | 9 | 512 |" in markdown
+
+
+def test_code_usage_counts_every_code_of_the_split(tmp_path):
+    import numpy as np
+
+    from data_pipelines.sweep_code_usage import main as code_usage_main
+    from data_pipelines.sweep_code_usage import split_features
+    from mgpt.tasks.tokenizer_io import load_tokenizer
+    from mgpt.train.run import run
+    from vq_testing import compose_vqvae
+
+    shards = procedural_shards(tmp_path, num_motions=24)
+    small = [o for o in SMALL_VQ if "codebook_size" not in o]
+    cfg = compose_vqvae(shards, [*small, "model/codes=fsq-512", "data.batch_size=4", "trainer.max_steps=2",
+                                 "trainer.val_every_steps=2", "trainer.checkpoint_every_steps=2"])  # fmt: skip
+    run(cfg, tmp_path / "sweep" / "0")
+    _fake_run(tmp_path / "sweep" / "1", 512, None)  # no checkpoint: skipped
+    assert code_usage_main([str(tmp_path / "sweep"), "--shards", str(shards)]) == 0
+    usage = json.loads((tmp_path / "sweep" / "0" / "code_usage.json").read_text())
+    features = split_features(shards, "train")
+    codes = np.concatenate(load_tokenizer(tmp_path / "sweep" / "0").encode_features(features))
+    assert usage["split"] == "train" and usage["codebook_size"] == 512 and usage["motions"] == len(features)
+    assert usage["codes"] == len(codes) and usage["used_codes"] == len(np.unique(codes))
+    assert not (tmp_path / "sweep" / "1" / "code_usage.json").exists()
+    assert code_usage_main([str(tmp_path / "sweep"), "--shards", str(shards), "--split", "nope"]) == 2
