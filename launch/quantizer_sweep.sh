@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Tokenizer kind x vocabulary sweep (ema | fsq | rvq at 512 and ~1,024 codes) on one shard set,
-# then its report. Tiny architecture, one CPU process per run, runs one after another.
+# Tokenizer kind x vocabulary sweep (ema | fsq | rvq at 512 and ~1,024 codes) on one shard set:
+# the Hydra multirun (tiny architecture, one CPU process per run, one run after another), the
+# codes each tokenizer uses over the whole training split, then the sweep report.
 #   launch/quantizer_sweep.sh SHARDS OUT [extra Hydra overrides...]
 # e.g. launch/quantizer_sweep.sh data/bandai/shards runs/sweeps/quantizers trainer.max_steps=300
 set -euo pipefail
@@ -14,6 +15,8 @@ TRAIN=${TRAIN:-mgpt-train}
 $TRAIN --multirun stage=vqvae model/vq=tiny \
   model/codes=ema-512,fsq-512,rvq-512,ema-1024,fsq-1024,rvq-1024 \
   data.shards="$SHARDS" data.batch_size=32 data.num_workers=0 optim.lr=1e-3 optim.warmup_steps=50 \
-  trainer.max_steps=1000 trainer.val_every_steps=500 trainer.log_every_steps=100 trainer.checkpoint_every_steps=1000 trainer.keep_last_checkpoints=1 \
-  trainer.enable_progress_bar=false hydra.sweep.dir="$OUT" "$@"
+  trainer.max_steps=1000 trainer.val_every_steps=500 trainer.log_every_steps=100 \
+  trainer.checkpoint_every_steps=1000 trainer.keep_last_checkpoints=1 trainer.enable_progress_bar=false \
+  hydra.sweep.dir="$OUT" "$@"
+python -m data_pipelines.sweep_code_usage "$OUT" --shards "$SHARDS"
 python -m data_pipelines.sweep_report "$OUT"
