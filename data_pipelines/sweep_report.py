@@ -11,7 +11,8 @@ its `metrics.json` (written at the end of training) gives the numbers. A run wit
 `metrics.json` (still running, crashed) is listed with its status, never left out. Writes
 `sweep_report.md` and `sweep_report.csv` into MULTIRUN_DIR (or --out). When a run folder holds the
 `code_usage.json` of data_pipelines/sweep_code_usage.py, its codes used over a whole split (the
-training split by default) are a column too.
+training split by default) are a column too, and when it holds `eval/metrics.json` (`mgpt-eval
+--tasks reconstruction --tokenizer <run> --out <run>/eval`), the FID of its reconstructions.
 """
 
 from __future__ import annotations
@@ -36,9 +37,10 @@ METRIC_COLUMNS = (
     ("perplexity", "val/perplexity", 1),
     ("used_codes", "val/used_codes", 0),
 )
-COLUMNS = ("run", "swept", "K", "quantizer", *(c for c, _, _ in METRIC_COLUMNS), "split_used_codes", "steps",
-           "wall_time_s", "status")
+COLUMNS = ("run", "swept", "K", "quantizer", *(c for c, _, _ in METRIC_COLUMNS), "fid", "split_used_codes",
+           "steps", "wall_time_s", "status")
 USAGE_FILE = "code_usage.json"
+EVAL_FILE = Path("eval") / "metrics.json"
 
 
 class SweepReportError(ValueError):
@@ -58,10 +60,11 @@ class RunRow:
     swept: str = ""
     split_used_codes: int | None = None  # from code_usage.json
     usage_split: str | None = None
+    fid: float | None = None  # from eval/metrics.json
 
     def values(self) -> dict[str, Any]:
         return {"run": self.run, "swept": self.swept, "K": self.codebook_size, "quantizer": self.quantizer,
-                **self.metrics, "split_used_codes": self.split_used_codes, "steps": self.steps,
+                **self.metrics, "fid": self.fid, "split_used_codes": self.split_used_codes, "steps": self.steps,
                 "wall_time_s": self.wall_time_s, "status": self.status}
 
 
@@ -111,6 +114,20 @@ def read_usage(row: RunRow, folder: Path) -> None:
     row.split_used_codes, row.usage_split = int(usage["used_codes"]), str(usage["split"])
 
 
+def read_eval(row: RunRow, folder: Path) -> None:
+    path = folder / EVAL_FILE
+    if not path.is_file():
+        return
+    try:
+        results = json.loads(path.read_text())["results"]["reconstruction"]
+    except (OSError, json.JSONDecodeError, KeyError) as exc:
+        raise SweepReportError(f"cannot read the reconstruction results of {path}: {exc}") from None
+    model = next((v for name, v in results.items() if name != "Real"), None)
+    if model is None or not model.get("fid"):
+        raise SweepReportError(f"{path} holds no tokenizer row with an FID")
+    row.fid = float(model["fid"]["mean"])
+
+
 def find_run_folders(root: Path) -> list[Path]:
     if not root.is_dir():
         raise SweepReportError(f"{root} is not a folder")
@@ -126,6 +143,7 @@ def find_runs(root: Path) -> list[RunRow]:
     for folder in find_run_folders(root):
         rows.append(read_run(folder, root))
         read_usage(rows[-1], folder)
+        read_eval(rows[-1], folder)
     mark_swept(rows)
     return sorted(rows, key=lambda r: (r.codebook_size is None, r.codebook_size or 0, r.quantizer, r.run))
 
@@ -151,11 +169,11 @@ def _cell(value: Any, digits: int | None = None) -> str:
 
 
 def render_markdown(rows: list[RunRow], root: Path) -> str:
-    digits = {column: d for column, _, d in METRIC_COLUMNS}
+    digits = {**{column: d for column, _, d in METRIC_COLUMNS}, "fid": 3}
     splits = sorted({r.usage_split for r in rows if r.usage_split})
     whole = f"used codes ({'/'.join(splits)} split)" if splits else "used codes (whole split)"
     head = ["run", "swept", "K", "quantizer", "MPJPE (mm)", "PA-MPJPE (mm)", "ACCL (mm)", "perplexity", "used codes",
-            whole, "steps", "wall time (s)", "status"]
+            "FID", whole, "steps", "wall time (s)", "status"]
     lines = [f"# Tokenizer sweep: {root}", "", f"{len(rows)} runs; validation on whole motions (lower is better "
              "for the errors).", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:

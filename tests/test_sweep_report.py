@@ -95,17 +95,24 @@ def test_quantizer_kinds_are_a_column_and_sort_within_each_vocabulary(tmp_path):
     assert "| 1 |  | 512 | fsq | 55.0 |" in markdown and "K = 512, fsq (55.0 mm, run `1`)" in markdown
 
 
-def test_whole_split_code_usage_is_read_from_each_run(tmp_path):
+def test_whole_split_code_usage_and_the_eval_fid_are_read_from_each_run(tmp_path):
     metrics = {"val/mpjpe": 50.0, "val/pa_mpjpe": 1.0, "val/accl": 1.0, "val/perplexity": 9.0, "val/used_codes": 9.0}
     _fake_run(tmp_path / "0", 512, metrics, "fsq")
     _fake_run(tmp_path / "1", 512, metrics, "ema")
     (tmp_path / "0" / "code_usage.json").write_text(json.dumps({"split": "train", "used_codes": 512}))
+    (tmp_path / "1" / "eval").mkdir()
+    fid = {"mean": 0.0461, "ci95": 0.0, "n": 1, "values": [0.0461]}
+    (tmp_path / "1" / "eval" / "metrics.json").write_text(json.dumps(
+        {"results": {"reconstruction": {"Real": {"fid": {"mean": 0.0}}, "MotionGPT": {"fid": fid}}}}))
     assert sweep_report_main([str(tmp_path)]) == 0
     with open(tmp_path / "sweep_report.csv") as f:
-        usage = {r["quantizer"]: r["split_used_codes"] for r in csv.DictReader(f)}
-    assert usage == {"fsq": "512", "ema": ""}
+        rows = {r["quantizer"]: (r["split_used_codes"], r["fid"]) for r in csv.DictReader(f)}
+    assert rows == {"fsq": ("512", ""), "ema": ("", "0.0461")}
     markdown = (tmp_path / "sweep_report.md").read_text()
-    assert "used codes (train split)" in markdown and "| fsq | 50.0 | 1.0 | 1.00 | 9.0 | 9 | 512 |" in markdown
+    assert "used codes (train split)" in markdown and "| fsq | 50.0 | 1.0 | 1.00 | 9.0 | 9 | - | 512 |" in markdown
+    assert "| ema | 50.0 | 1.0 | 1.00 | 9.0 | 9 | 0.046 | - |" in markdown
+    (tmp_path / "1" / "eval" / "metrics.json").write_text("{}")
+    assert sweep_report_main([str(tmp_path)]) == 2
 
 
 def test_code_usage_counts_every_code_of_the_split(tmp_path):
