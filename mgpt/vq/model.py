@@ -107,7 +107,8 @@ class MotionVQVAE(nn.Module):
         each end), code_lengths (B,), mask (B, T4) (valid frames after cropping), perplexity,
         used_codes (this rank's batch), active_codes (EMA usage >= threshold, identical on all
         ranks) and reset_codes (codes revived by this step).
-        In train() mode the quantizer updates its codebook (EMA and dead-code reset).
+        In train() mode an EMA or residual quantizer updates its codebooks (EMA and dead-code reset);
+        the FSQ grid has nothing to update.
         """
         self._check_features(features)
         lengths = self._lengths_from_mask(features, mask)
