@@ -4,8 +4,9 @@
 # codes each tokenizer uses over the whole training split, with EVALUATOR set (a stage=evaluator
 # run trained on the same shards) the FID of each tokenizer's reconstructions of the val split,
 # then the sweep report.
-#   [EVALUATOR=runs/evaluator] launch/quantizer_sweep.sh SHARDS OUT [extra Hydra overrides...]
+#   [EVALUATOR=runs/evaluator] [CODES=ema-512,fsq-512] launch/quantizer_sweep.sh SHARDS OUT [overrides...]
 # e.g. launch/quantizer_sweep.sh data/bandai/shards runs/sweeps/quantizers trainer.max_steps=300
+# (later overrides win over the defaults below; CODES picks the conf/model/codes presets).
 set -euo pipefail
 if [ $# -lt 2 ]; then
   echo "usage: [EVALUATOR=DIR] $0 SHARDS OUT [overrides...]" >&2
@@ -14,10 +15,11 @@ fi
 SHARDS=$1 OUT=$2
 shift 2
 TRAIN=${TRAIN:-mgpt-train}
+CODES=${CODES:-ema-512,fsq-512,rvq-512,ema-1024,fsq-1024,rvq-1024}
 # Diversity pairs: the val split of a small set holds fewer motions than the paper's 300.
 EVAL_ARGS=${EVAL_ARGS:---split val --replications 1 --diversity-pairs 60}
 $TRAIN --multirun stage=vqvae model/vq=tiny \
-  model/codes=ema-512,fsq-512,rvq-512,ema-1024,fsq-1024,rvq-1024 \
+  model/codes="$CODES" \
   data.shards="$SHARDS" data.batch_size=32 data.num_workers=0 optim.lr=1e-3 optim.warmup_steps=50 \
   trainer.max_steps=1000 trainer.val_every_steps=500 trainer.log_every_steps=100 \
   trainer.checkpoint_every_steps=1000 trainer.keep_last_checkpoints=1 trainer.enable_progress_bar=false \
