@@ -24,8 +24,8 @@ from mgpt.vq.config import VQConfig, as_vq_config
 from mgpt.vq.decoder import MotionDecoder
 from mgpt.vq.encoder import MotionEncoder
 from mgpt.vq.errors import VQInputError, VQStateError
-from mgpt.vq.losses import VQLoss
 from mgpt.vq.fsq import FiniteScalarQuantizer
+from mgpt.vq.losses import VQLoss
 from mgpt.vq.quantizer import EMAVectorQuantizer
 from mgpt.vq.rvq import ResidualVectorQuantizer
 
