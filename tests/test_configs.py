@@ -13,7 +13,7 @@ from omegaconf import OmegaConf
 import mgpt.train.app  # noqa: F401  (registers the structured base config)
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
-GROUPS = ["stage", "model/vq", "model/lm", "model/evaluator", "data", "trainer", "logger", "recipe", "experiment"]
+GROUPS = ["stage", "model/vq", "model/codes", "model/lm", "model/evaluator", "data", "trainer", "logger", "recipe", "experiment"]
 
 
 def _options(group: str) -> list[str]:
@@ -37,7 +37,9 @@ def test_every_config_option_composes(group, option):
         cfg = compose(config_name="config", overrides=[f"{group}={option}"])
     # Resolving everything catches bad interpolations; the structured schema catches bad keys/types.
     OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
-    assert OmegaConf.select(cfg, group.replace("/", ".")) is not None or group in ("stage", "experiment", "recipe")
+    assert OmegaConf.select(cfg, group.replace("/", ".")) is not None or group in ("stage", "experiment", "recipe", "model/codes")
+    if group == "model/codes":  # package model.vq: the preset lands in the tokenizer's settings
+        assert cfg.model.vq.quantizer == option.split("-")[0]
 
 
 def test_unknown_key_is_rejected():
