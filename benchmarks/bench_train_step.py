@@ -68,7 +68,7 @@ def step_time(ends: list[tuple[float, float]], warmup: int) -> tuple[float, floa
 
 def config(tokens: Path, preset: str, batch: int, steps: int):
     GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(REPO / "mgpt" / "conf"), version_base="1.3"):
         cfg = compose(config_name="config", overrides=[
             "stage=pretrain", "trainer=cpu", f"model/lm={preset}", "model.lm.pretrained=none",
             f"data.shards={tokens}", f"data.batch_size={batch}", "data.num_workers=0",

@@ -21,7 +21,7 @@ from mgpt.vq.model import MotionVQVAE
 from mgpt.vq.quantizer import EMAVectorQuantizer
 from mgpt.vq.rvq import ResidualVectorQuantizer
 
-CODES_DIR = Path(__file__).resolve().parent.parent / "conf" / "model" / "codes"
+CODES_DIR = Path(__file__).resolve().parent.parent / "mgpt" / "conf" / "model" / "codes"
 # Tiny architecture with each kind at a small vocabulary: 64 codes.
 KIND_SETTINGS = {
     "ema": {"quantizer": "ema", "codebook_size": 64},
