@@ -1,14 +1,18 @@
 """Shard sets given as URLs (`pipe:cat .../{}`): the tokenizer stage trains from them through the
-streaming reader with the same number of batches on 2 ranks, the stream's position resumes
-exactly, and the stages that need random access say so in one line."""
+streaming reader with the same number of batches on 2 ranks and the stream's position resumes
+exactly; the LM and evaluator stages read each shard whole and train as from the folder, and a
+damaged remote shard is named."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import lightning as L
 import pytest
@@ -75,8 +79,11 @@ def test_a_url_shard_set_reads_like_the_folder(motion_shards):
     assert batches == [b["ids"] for b in make_loader(local, "train", batch_size=4, window=16, seed=3)]
     with pytest.raises(RemoteShardError, match=r"needs \{\}"):
         member_url("pipe:cat /data/shards", "manifest.json")
-    with pytest.raises(ShardSetError, match="random access, from a local folder only"):
-        ShardIndexDataset(remote, "train", ExampleSpec())
+    # The map-style view reads each shard of a URL whole: the same items in the same order.
+    held, indexed = ShardIndexDataset(remote, "train", ExampleSpec()), ShardIndexDataset(local, "train", ExampleSpec())
+    assert len(held) == len(indexed) == 23
+    assert all({k: bytes(v) for k, v in held.raw(i).items() if k != "__key__"}
+               == {k: bytes(v) for k, v in indexed.raw(i).items() if k != "__key__"} for i in range(len(held)))
 
 
 def test_a_resumed_stream_continues_with_the_next_batch(motion_shards):
@@ -165,3 +172,65 @@ def test_the_lm_stage_trains_from_token_shard_urls(tmp_path):
     from_folder = run(_cfg("pretrain", tokens, *steps), run_dir=tmp_path / "folder")
     assert from_url["steps"] == 2
     assert from_url["metrics"]["train/loss"] == from_folder["metrics"]["train/loss"]
+
+
+def _evaluator_cfg(shards: str | Path, *extra: str):
+    from test_evaluator_stage import _cfg
+
+    return _cfg(shards, "data.batch_size=4", "data.val_split=test", "trainer.val_every_steps=100",
+                "trainer.checkpoint_every_steps=2", *extra)  # fmt: skip
+
+
+def _evaluator_weights(run_dir: Path) -> dict[str, torch.Tensor]:
+    from mgpt.eval.evaluator_io import load_evaluator
+
+    return load_evaluator(run_dir).model.state_dict()
+
+
+def test_the_evaluator_stage_trains_and_resumes_from_motion_shard_urls(motion_shards, tmp_path):
+    """Read whole like token shards, the evaluator's pairs are those of the folder: same loss, same
+    weights, and a run stopped after step 2 and resumed from the URL ends as the straight run."""
+    from mgpt.tasks.evaluator_data import EvaluatorDataModule
+    from mgpt.train.run import run
+
+    url = f"'{_pipe(motion_shards)}'"
+    from_url = run(_evaluator_cfg(url, "trainer.max_steps=4"), run_dir=tmp_path / "url")
+    from_folder = run(_evaluator_cfg(motion_shards, "trainer.max_steps=4"), run_dir=tmp_path / "folder")
+    assert from_url["steps"] == from_folder["steps"] == 4
+    assert from_url["metrics"]["train/loss"] == from_folder["metrics"]["train/loss"]
+    straight = _evaluator_weights(tmp_path / "url")
+    folder = _evaluator_weights(tmp_path / "folder")
+    assert all(torch.equal(straight[k], folder[k]) for k in straight)
+
+    run(_evaluator_cfg(url, "trainer.max_steps=4", "callbacks=[{_target_:test_remote_shards.StopAt,step:2}]"),
+        run_dir=tmp_path / "stopped")  # fmt: skip
+    summary = run(_evaluator_cfg(url, "trainer.max_steps=4", "resume=auto"), run_dir=tmp_path / "stopped")
+    assert summary["resumed_from"].endswith("step-00000002")
+    resumed = _evaluator_weights(tmp_path / "stopped")
+    assert all(torch.equal(straight[k], resumed[k]) for k in straight)
+
+    # Two ranks: the same batches from the URL as from the folder, full-sized on both ranks.
+    cfg = _evaluator_cfg(url)
+    remote = EvaluatorDataModule(cfg.data, cfg.model.evaluator)
+    local = EvaluatorDataModule(_evaluator_cfg(motion_shards).data, cfg.model.evaluator)
+    for rank in (0, 1):
+        batches = []
+        for module in (remote, local):
+            module.trainer = SimpleNamespace(global_rank=rank, world_size=2)
+            batches.append([b["ids"] for b in itertools.islice(module.train_dataloader(), 8)])
+        assert batches[0] == batches[1]
+        assert [len(ids) for ids in batches[0]] == [4] * 8
+
+
+def test_a_damaged_remote_motion_shard_is_named(motion_shards, tmp_path):
+    from mgpt.tasks.evaluator_data import EvaluatorDataModule
+
+    copy = tmp_path / "shards"
+    shutil.copytree(motion_shards, copy)
+    damaged = copy / "train" / "shard-000001.tar"
+    data = bytearray(damaged.read_bytes())
+    data[600] ^= 0xFF  # inside the first member's data: same size, other bytes
+    damaged.write_bytes(bytes(data))
+    cfg = _evaluator_cfg(f"'{_pipe(copy)}'")
+    with pytest.raises(ShardSetError, match=r"train/shard-000001\.tar is damaged"):
+        EvaluatorDataModule(cfg.data, cfg.model.evaluator)

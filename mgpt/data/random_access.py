@@ -10,6 +10,12 @@ Opening the view checks every shard of the split against the manifest (SHA-256 a
 count), in the process that builds it, before training starts; loader workers forked from it
 inherit that and do not hash again.
 
+A shard set given as a URL (mgpt.data.remote) cannot be read by ranges, so each shard of the split
+is read whole through webdataset's gopen when the view opens (`read_shard_samples`: checked
+against the manifest's SHA-256 and sample count, as the LM stages read token shards) and its
+samples stay in memory; item i is then the same sample, in the same order, as from the folder,
+so samplers, resume and per-rank batch counts do not change. Memory: the split's shards once.
+
 Use with ``mgpt.data.sampler.ResumableDistributedSampler`` or torchdata's
 ``StatefulDistributedSampler`` + ``StatefulDataLoader``, and ``collate_fn=dataset.collate_fn()``.
 Items hold un-normalised features; the collate function normalises them into the batch.
@@ -25,25 +31,31 @@ from typing import Any
 import numpy as np
 from torch.utils.data import Dataset
 
-from mgpt.data.integrity import ShardSetError, check_count, read_index, verify_once
+from mgpt.data.integrity import check_count, read_index, verify_once
 from mgpt.data.loader import ShardSet
 from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats, make_example
 from mgpt.data.schema import decode_motion_sample
-from mgpt.data.tario import index_samples, read_range
+from mgpt.data.tario import index_samples, read_range, read_shard_samples
 
 
 class ShardIndexDataset(Dataset):
     def __init__(self, shard_set: ShardSet, split: str, spec: ExampleSpec, *, seed: int = 0, normalize: bool = True) -> None:
-        if getattr(shard_set, "remote", False):
-            raise ShardSetError(f"{shard_set.root}: this stage reads shards by random access, from a local folder "
-                                "only; shard URLs are read by stage=vqvae's streaming reader and, for token "
-                                "shards, by the LM stages (copy the set to a local folder for stage=evaluator)")  # fmt: skip
         self.spec, self.seed, self.epoch = spec, seed, 0
         self.normalizer = shard_set.normalizer() if normalize else None
         self.urls: list[str] = []
         self.sha256: list[str | None] = []
         self.index: list[list[Any]] = []  # per shard: [[key, {member: [offset, size]}], ...]
+        self.held: list[list[dict[str, Any]]] | None = [] if shard_set.remote else None  # a URL's samples, per shard
+        sizes: list[int] = []
         for entry in shard_set.shards(split):
+            if self.held is not None:
+                # Members copied out of the shard's buffer as bytes, so the view pickles (spawned
+                # loader workers) like the folder's.
+                samples = read_shard_samples(entry.url, entry.sha256, entry.samples)
+                self.held.append([{k: bytes(v) if isinstance(v, memoryview) else v for k, v in sample.items()}
+                                  for sample in samples])  # fmt: skip
+                sizes.append(len(samples))
+                continue
             verify_once(entry.url, entry.sha256)
             if entry.index_url:
                 rows = read_index(entry.index_url, entry.samples, entry.index_sha256)
@@ -53,7 +65,8 @@ class ShardIndexDataset(Dataset):
             self.urls.append(entry.url)
             self.sha256.append(entry.sha256)
             self.index.append(rows)
-        self.starts = np.cumsum([0] + [len(rows) for rows in self.index]).tolist()
+            sizes.append(len(rows))
+        self.starts = np.cumsum([0] + sizes).tolist()
 
     def collate_fn(self) -> Callable[[list[dict[str, Any]]], dict[str, Any]]:
         """Batches like the streaming loader's: padded, masked and normalised (items are raw)."""
@@ -67,10 +80,12 @@ class ShardIndexDataset(Dataset):
         return self.starts[-1]
 
     def raw(self, i: int) -> dict[str, Any]:
-        """{'__key__': key, member: bytes} of item i, read with one ranged read."""
+        """{'__key__': key, member: bytes} of item i, read with one ranged read (or held, for a URL)."""
         if not 0 <= i < len(self):
             raise IndexError(f"item {i} is outside 0..{len(self) - 1}")
         shard = bisect.bisect_right(self.starts, i) - 1
+        if self.held is not None:
+            return dict(self.held[shard][i - self.starts[shard]])
         verify_once(self.urls[shard], self.sha256[shard])  # a set lookup, unless a spawned worker reads it first
         key, members = self.index[shard][i - self.starts[shard]]
         first = min(off for off, _ in members.values())

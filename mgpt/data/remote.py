@@ -7,8 +7,10 @@
 Every file of the set (the manifest, the statistics, the shards) is opened through webdataset's
 gopen (`pipe:`, `http(s)://` through curl, `gs://` ...). webdataset 1.0.2 has no `s3://` scheme, so
 s3 URLs go through the AWS command line as a pipe. Remote shards are hashed while they stream and
-checked against the manifest at their end. Motion shards are read by the streaming reader (no
-index, no seeking: the tokenizer stage); token and pair shards are read whole (the LM stages).
+checked against the manifest (mgpt.data.integrity). The tokenizer stage streams its motion shards
+(mgpt.data.loader: no index, no seeking); the stages that need random access read each shard
+whole (mgpt.data.tario.read_shard_samples): token and pair shards for the LM stages, motion
+shards for the evaluator stage (mgpt.data.random_access).
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from mgpt.data.integrity import ShardSetError, check_count, verify_once
+from mgpt.data.integrity import ShardSetError, check_count, read_verified, verify_once
 
 BLOCK = 512
 _ZERO_BLOCK = bytes(BLOCK)
@@ -204,6 +204,17 @@ def iter_samples(stream: IO[bytes] | memoryview) -> Iterator[dict[str, Any]]:
         current[member] = data
     if current is not None:
         yield current
+
+
+def read_shard_samples(url: str | Path, sha256: str | None, samples: int,
+                       error: type[ValueError] = ShardSetError) -> list[dict[str, Any]]:  # fmt: skip
+    """Every sample of one shard, read whole (a URL through webdataset's gopen) and checked against
+    the manifest's SHA-256 and sample count: how shard sets given as URLs are read where a stage
+    needs more than one pass in order (token and pair shards, the evaluator's motion shards).
+    Member values are views into the shard's bytes."""
+    found = list(iter_samples(memoryview(read_verified(url, sha256, error))))
+    check_count(url, len(found), samples, error)
+    return found
 
 
 def is_local(url: str) -> bool:

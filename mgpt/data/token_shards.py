@@ -13,10 +13,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from mgpt.data.integrity import ShardSetError, read_shard_manifest, read_verified
+from mgpt.data.integrity import ShardSetError, read_shard_manifest
 from mgpt.data.remote import UrlRoot, is_remote, read_remote_manifest
 from mgpt.data.schema import TokenSample, decode_token_sample
-from mgpt.data.tario import iter_samples
+from mgpt.data.tario import read_shard_samples
 
 TOKEN_SHARDS_KIND = "token_shards"
 
@@ -59,12 +59,8 @@ class TokenShardSet:
     def iter_split(self, split: str) -> Iterator[TokenSample]:
         """Every sample of the split in shard order; checks each shard's count against the manifest."""
         for entry, path in zip(self.manifest["splits"][split]["shards"], self.shard_paths(split), strict=True):
-            count = 0
-            for members in iter_samples(memoryview(read_verified(path, entry.get("sha256"), TokenShardError))):
-                count += 1
+            for members in read_shard_samples(path, entry.get("sha256"), int(entry["samples"]), TokenShardError):
                 yield decode_token_sample(members)
-            if count != int(entry["samples"]):
-                raise TokenShardError(f"{path} holds {count} samples, the manifest says {entry['samples']}")
 
     def read_split(self, split: str) -> list[TokenSample]:
         return list(self.iter_split(split))

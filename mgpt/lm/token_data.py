@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mgpt.data.integrity import read_shard_manifest, read_verified
+from mgpt.data.integrity import read_shard_manifest
 from mgpt.data.remote import UrlRoot, is_remote, read_remote_manifest
 from mgpt.data.records import Caption
 from mgpt.data.schema import PairSample, decode_pair_sample
 from mgpt.data.token_shards import TOKEN_SHARDS_KIND, TokenShardError, TokenShardSet
-from mgpt.data.tario import iter_samples
+from mgpt.data.tario import read_shard_samples
 from mgpt.lm.templates import PLACEHOLDERS, Template, TemplateError, TemplateSample, load_templates, split_for_task
 
 TOKEN_KIND = TOKEN_SHARDS_KIND
@@ -79,13 +79,7 @@ def _split_members(root: Path, manifest: dict, split: str):
     if split not in splits:
         raise TokenDataError(f"split {split!r} is not in {root} (has {', '.join(sorted(splits)) or 'none'})")
     for shard in splits[split]["shards"]:
-        path = root / shard["path"]
-        count = 0
-        data = read_verified(path, shard.get("sha256"), TokenDataError)
-        for count, members in enumerate(iter_samples(memoryview(data)), start=1):
-            yield members
-        if count != shard["samples"]:
-            raise TokenDataError(f"{path} holds {count} samples, the manifest says {shard['samples']}")
+        yield from read_shard_samples(root / shard["path"], shard.get("sha256"), shard["samples"], TokenDataError)
 
 
 def codebook_size_of(manifest: dict) -> int | None:
