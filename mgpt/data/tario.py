@@ -209,8 +209,8 @@ def iter_samples(stream: IO[bytes] | memoryview) -> Iterator[dict[str, Any]]:
 def read_shard_samples(url: str | Path, sha256: str | None, samples: int,
                        error: type[ValueError] = ShardSetError) -> list[dict[str, Any]]:  # fmt: skip
     """Every sample of one shard, read whole (a URL through webdataset's gopen) and checked against
-    the manifest's SHA-256 and sample count: how shard sets given as URLs are read where a stage
-    needs more than one pass in order (token and pair shards, the evaluator's motion shards).
+    the manifest's SHA-256 and sample count. The stages that pick samples by index read URL shard
+    sets this way (token and pair shards, the evaluator's motion shards; local token shards too).
     Member values are views into the shard's bytes."""
     found = list(iter_samples(memoryview(read_verified(url, sha256, error))))
     check_count(url, len(found), samples, error)
