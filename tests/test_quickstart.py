@@ -26,6 +26,7 @@ SMOKE = {
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)  # 90 s on 2 idle cores; several times that when the cores are shared
 def test_quickstart_pipeline_writes_its_report_and_the_bundle_serves(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE")}
     env.update(SMOKE, OUT=str(tmp_path / "qs"), PATH=f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}")
