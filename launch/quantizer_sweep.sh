@@ -6,6 +6,7 @@
 # then the sweep report.
 #   [EVALUATOR=runs/evaluator] [CODES=ema-512,fsq-512] launch/quantizer_sweep.sh SHARDS OUT [overrides...]
 # e.g. launch/quantizer_sweep.sh data/bandai/shards runs/sweeps/quantizers trainer.max_steps=300
+# (data/bandai/shards: the shard set of launch/real_mocap.sh, built as in docs/tokenizers.md)
 # (later overrides win over the defaults below; CODES picks the mgpt/conf/model/codes presets).
 set -euo pipefail
 if [ $# -lt 2 ]; then
