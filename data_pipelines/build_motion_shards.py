@@ -213,7 +213,16 @@ def main(argv: list[str] | None = None) -> int:
     cut = f"; {windows['parents']} long takes cut into {windows['samples']} windows" if windows["samples"] else ""
     print(f"build_motion_shards: read {total['read']}, wrote {total['written']} (+{total['mirrors_added']} mirrors), "
           f"quarantined {bad}{cut}; {per_split} -> {args.out}")
+    for split in empty_ratio_splits(rule, manifest):
+        print(f"build_motion_shards: warning: split {split!r} got no sample: too few groups (--split-group) for "
+              f"--split-ratios {args.split_ratios}; a stage that reads {split!r} will find nothing", file=sys.stderr)
     return 0
+
+
+def empty_ratio_splits(rule: SplitRule, manifest: dict[str, Any]) -> list[str]:
+    """Splits given a share by --split-ratios that hold no sample. A warning, not a refusal: asking
+    for a tiny share of a small source is legitimate, but validating on a missing split is not."""
+    return [name for name, ratio in zip(rule.names, rule.ratios) if ratio > 0 and name not in manifest["splits"]]
 
 
 if __name__ == "__main__":

@@ -236,6 +236,20 @@ def test_built_splits_by_ratio_and_by_list(tmp_path):
     assert {i for i, s in splits.items() if s == "test"} == {"take1@0", "take1@192", "take2"}
 
 
+def test_a_ratio_split_left_empty_is_named(tmp_path, capsys):
+    # One take is one group: it lands in one split, the other two ratio splits stay empty.
+    folder, rig = _bvh_folder(tmp_path, {"take0": 100})
+    out = tmp_path / "one"
+    assert build_main(["--source", f"bvh:{folder}", "--option", f"rig={rig}", "--out", str(out),
+                       "--split-ratios", "0.5,0.25,0.25"]) == 0  # fmt: skip
+    written = set(json.loads((out / "manifest.json").read_text())["splits"])
+    err = capsys.readouterr().err
+    assert len(written) == 1
+    for split in {"train", "val", "test"} - written:
+        assert f"warning: split {split!r} got no sample" in err
+    assert f"split {written.pop()!r}" not in err
+
+
 def test_caption_subclips_are_not_counted_as_windows(tmp_path):
     folder, rig = _bvh_folder(tmp_path, {"take": 150})
     (folder / "take.txt").write_text("a person walks.\na person waves.##1.0#3.5\n")
