@@ -14,37 +14,15 @@ REPLICATIONS=${REPLICATIONS:-3}
 # paper's protocol); length: the true length in the prompt (not comparable with the paper).
 PROTOCOL=${PROTOCOL:-paper}
 EVAL_SIZES=${EVAL_SIZES:---diversity-pairs 100 --mm-captions 10 --mm-generations 10 --mm-pairs 5}
-TRAIN="mgpt-train experiment=quickstart trainer.enable_progress_bar=${PROGRESS:-true}"
-# A tiny LM on a thousand motions underfits long before it overfits: no dropout.
-LM_TINY="model.lm.dropout_rate=0.0"
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}   # one thread per process is fastest on small CPUs
+# shellcheck source=launch/tiny_stages.sh
+source "$(dirname "$0")/tiny_stages.sh"
 
 echo "== 1/9 procedural dataset ($N motions) and motion shards"
 python -m data_pipelines.build_procedural --out "$OUT/procedural" --num-motions "$N" --seed 0 --overwrite
 python -m data_pipelines.build_motion_shards --kind humanml3d --source "$OUT/procedural" --out "$OUT/shards" --overwrite
 
-echo "== 2/9 motion tokenizer (VQ-VAE)"
-$TRAIN stage=vqvae data.shards="$OUT/shards" data.batch_size=64 optim.lr=2e-3 \
-  trainer.max_steps="$VQ_STEPS" trainer.val_every_steps="$VQ_STEPS" hydra.run.dir="$OUT/vqvae"
-
-echo "== 3/9 token shards"
-python -m data_pipelines.build_token_shards --motion-shards "$OUT/shards" --tokenizer "$OUT/vqvae" --out "$OUT/tokens" --overwrite
-
-echo "== 4/9 LM pre-training (span corruption + translation)"
-$TRAIN stage=pretrain data.shards="$OUT/tokens" data.batch_size=32 optim.lr=3e-3 $LM_TINY \
-  trainer.max_steps="$PRETRAIN_STEPS" trainer.val_every_steps="$PRETRAIN_STEPS" hydra.run.dir="$OUT/pretrain"
-
-echo "== 5/9 instruction tuning"
-$TRAIN stage=instruct init_from="$OUT/pretrain" tokenizer_ckpt="$OUT/vqvae" data.shards="$OUT/tokens" \
-  data.batch_size=32 optim.lr=3e-3 $LM_TINY trainer.max_steps="$INSTRUCT_STEPS" trainer.val_every_steps="$INSTRUCT_STEPS" \
-  hydra.run.dir="$OUT/instruct"
-
-echo "== 6/9 text-motion evaluator"
-$TRAIN stage=evaluator data.shards="$OUT/shards" data.batch_size=32 optim.lr=1e-3 \
-  trainer.max_steps="$EVALUATOR_STEPS" trainer.val_every_steps="$EVALUATOR_STEPS" hydra.run.dir="$OUT/evaluator"
-
-echo "== 7/9 export the inference bundle"
-mgpt export "$OUT/instruct" --vq "$OUT/vqvae" -o "$OUT/bundle" --force
+train_tiny_stages
 
 echo "== 8/9 evaluation (paper-shaped tables, protocol $PROTOCOL)"
 # shellcheck disable=SC2086  # EVAL_SIZES is a list of options

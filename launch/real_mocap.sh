@@ -32,9 +32,9 @@ SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the perfo
 # 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.
 EVAL_SIZES=${EVAL_SIZES:---diversity-pairs 50 --mm-captions 10 --mm-generations 10 --mm-pairs 5}
 REPORT_SIZES=${REPORT_SIZES:---gifs 4 --prompts 4}
-TRAIN="mgpt-train experiment=quickstart trainer.enable_progress_bar=${PROGRESS:-true}"
-LM_TINY="model.lm.dropout_rate=0.0"
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+# shellcheck source=launch/tiny_stages.sh
+source "$(dirname "$0")/tiny_stages.sh"
 
 SOURCES=()
 for folder in "$@"; do SOURCES+=(--source "bvh:$folder"); done
@@ -46,28 +46,7 @@ echo "== 1/9 motion shards from $# BVH folder(s), held out by performance"
 python -m data_pipelines.build_motion_shards "${SOURCES[@]}" --out "$OUT/shards" --overwrite --mirror \
   --min-frames 24 --split-ratios "$SPLIT_RATIOS" --split-group '(.+)_[0-9]+' --seed 0
 
-echo "== 2/9 motion tokenizer (VQ-VAE)"
-$TRAIN stage=vqvae data.shards="$OUT/shards" data.batch_size=64 optim.lr=2e-3 \
-  trainer.max_steps="$VQ_STEPS" trainer.val_every_steps="$VQ_STEPS" hydra.run.dir="$OUT/vqvae"
-
-echo "== 3/9 token shards"
-python -m data_pipelines.build_token_shards --motion-shards "$OUT/shards" --tokenizer "$OUT/vqvae" --out "$OUT/tokens" --overwrite
-
-echo "== 4/9 LM pre-training (span corruption + translation)"
-$TRAIN stage=pretrain data.shards="$OUT/tokens" data.batch_size=32 optim.lr=3e-3 $LM_TINY \
-  trainer.max_steps="$PRETRAIN_STEPS" trainer.val_every_steps="$PRETRAIN_STEPS" hydra.run.dir="$OUT/pretrain"
-
-echo "== 5/9 instruction tuning"
-$TRAIN stage=instruct init_from="$OUT/pretrain" tokenizer_ckpt="$OUT/vqvae" data.shards="$OUT/tokens" \
-  data.batch_size=32 optim.lr=3e-3 $LM_TINY trainer.max_steps="$INSTRUCT_STEPS" trainer.val_every_steps="$INSTRUCT_STEPS" \
-  hydra.run.dir="$OUT/instruct"
-
-echo "== 6/9 text-motion evaluator (captions tagged by the shipped tagger: BVH labels carry no tokens)"
-$TRAIN stage=evaluator data.shards="$OUT/shards" data.batch_size=32 optim.lr=1e-3 \
-  trainer.max_steps="$EVALUATOR_STEPS" trainer.val_every_steps="$EVALUATOR_STEPS" hydra.run.dir="$OUT/evaluator"
-
-echo "== 7/9 export the inference bundle"
-mgpt export "$OUT/instruct" --vq "$OUT/vqvae" -o "$OUT/bundle" --force
+train_tiny_stages
 
 echo "== 8/9 evaluation on the held-out split (paper protocol)"
 # shellcheck disable=SC2086  # EVAL_SIZES is a list of options

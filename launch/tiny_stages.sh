@@ -1,0 +1,33 @@
+# Stages 2-7 of the pipeline at tiny size, shared by quickstart.sh and real_mocap.sh (sourced, not
+# run): tokenizer, token shards, LM pre-training, instruction tuning, evaluator and bundle, from the
+# motion shards in $OUT/shards. Reads OUT, VQ_STEPS, PRETRAIN_STEPS, INSTRUCT_STEPS,
+# EVALUATOR_STEPS and PROGRESS from the calling script.
+train_tiny_stages() {
+  local train="mgpt-train experiment=quickstart trainer.enable_progress_bar=${PROGRESS:-true}"
+  # A tiny LM on a thousand motions underfits long before it overfits: no dropout.
+  local lm_tiny="model.lm.dropout_rate=0.0"
+
+  echo "== 2/9 motion tokenizer (VQ-VAE)"
+  $train stage=vqvae data.shards="$OUT/shards" data.batch_size=64 optim.lr=2e-3 \
+    trainer.max_steps="$VQ_STEPS" trainer.val_every_steps="$VQ_STEPS" hydra.run.dir="$OUT/vqvae"
+
+  echo "== 3/9 token shards"
+  python -m data_pipelines.build_token_shards --motion-shards "$OUT/shards" --tokenizer "$OUT/vqvae" --out "$OUT/tokens" --overwrite
+
+  echo "== 4/9 LM pre-training (span corruption + translation)"
+  $train stage=pretrain data.shards="$OUT/tokens" data.batch_size=32 optim.lr=3e-3 $lm_tiny \
+    trainer.max_steps="$PRETRAIN_STEPS" trainer.val_every_steps="$PRETRAIN_STEPS" hydra.run.dir="$OUT/pretrain"
+
+  echo "== 5/9 instruction tuning"
+  $train stage=instruct init_from="$OUT/pretrain" tokenizer_ckpt="$OUT/vqvae" data.shards="$OUT/tokens" \
+    data.batch_size=32 optim.lr=3e-3 $lm_tiny trainer.max_steps="$INSTRUCT_STEPS" \
+    trainer.val_every_steps="$INSTRUCT_STEPS" hydra.run.dir="$OUT/instruct"
+
+  # Captions without word/POS tokens (BVH labels) are tagged by the package's default tagger.
+  echo "== 6/9 text-motion evaluator"
+  $train stage=evaluator data.shards="$OUT/shards" data.batch_size=32 optim.lr=1e-3 \
+    trainer.max_steps="$EVALUATOR_STEPS" trainer.val_every_steps="$EVALUATOR_STEPS" hydra.run.dir="$OUT/evaluator"
+
+  echo "== 7/9 export the inference bundle"
+  mgpt export "$OUT/instruct" --vq "$OUT/vqvae" -o "$OUT/bundle" --force
+}
