@@ -20,8 +20,8 @@ import torch
 from torch import nn
 
 from mgpt.vq.config import VQConfig
-from mgpt.vq.errors import VQConfigError, VQInputError
-from mgpt.vq.quantizer import QuantizerOutput, usage_stats
+from mgpt.vq.errors import VQConfigError
+from mgpt.vq.quantizer import QuantizerOutput, checked_rows, usage_stats
 
 # Keeps tanh's open range just wide enough that the outermost level survives rounding.
 _BOUND_EPS = 1e-3
@@ -90,12 +90,7 @@ class FiniteScalarQuantizer(nn.Module):
         return self.project_out(self.codes_to_grid(indices) / self._half_width())
 
     def forward(self, latents: torch.Tensor, valid: torch.Tensor | None = None) -> QuantizerOutput:
-        if latents.dim() != 2 or latents.shape[1] != self.code_dim:
-            raise VQInputError(
-                f"quantizer expects latents of shape (N, {self.code_dim}), got {tuple(latents.shape)}"
-            )
-        if valid is None:
-            valid = torch.ones(latents.shape[0], dtype=torch.bool, device=latents.device)
+        valid = checked_rows(latents, valid, self.code_dim)
         with torch.autocast(device_type=latents.device.type, enabled=False):
             grid = self._grid(latents)
             indices = self.grid_to_codes(grid.detach())

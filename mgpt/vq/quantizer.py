@@ -144,13 +144,7 @@ class EMAVectorQuantizer(nn.Module):
 
     def forward(self, latents: torch.Tensor, valid: torch.Tensor | None = None) -> QuantizerOutput:
         """latents (N, C); valid (N,) bool marks the rows that count (padding rows do not)."""
-        if latents.dim() != 2 or latents.shape[1] != self.code_dim:
-            raise VQInputError(
-                f"quantizer expects latents of shape (N, {self.code_dim}), "
-                f"got {tuple(latents.shape)}"
-            )
-        if valid is None:
-            valid = torch.ones(latents.shape[0], dtype=torch.bool, device=latents.device)
+        valid = checked_rows(latents, valid, self.code_dim)
         with torch.autocast(device_type=latents.device.type, enabled=False):
             rows = latents.float()
             if self.training:
@@ -243,6 +237,16 @@ class EMAVectorQuantizer(nn.Module):
         self.ema_embed_sum[dead] = candidates * revived_usage
         self.ema_cluster_size[dead] = revived_usage
         return torch.tensor(num_dead, device=rows.device)
+
+
+def checked_rows(latents: torch.Tensor, valid: torch.Tensor | None, code_dim: int) -> torch.Tensor:
+    """The row mask every quantizer's forward takes (all rows when None), after checking that the
+    latents are (N, code_dim)."""
+    if latents.dim() != 2 or latents.shape[1] != code_dim:
+        raise VQInputError(f"quantizer expects latents of shape (N, {code_dim}), got {tuple(latents.shape)}")
+    if valid is None:
+        return torch.ones(latents.shape[0], dtype=torch.bool, device=latents.device)
+    return valid
 
 
 def usage_stats(counts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

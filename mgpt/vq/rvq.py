@@ -26,8 +26,8 @@ from torch import nn
 
 from mgpt.vq.config import VQConfig
 from mgpt.vq.distributed import broadcast_from_rank0_, rank
-from mgpt.vq.errors import VQConfigError, VQInputError
-from mgpt.vq.quantizer import EMAVectorQuantizer, QuantizerOutput, usage_stats
+from mgpt.vq.errors import VQConfigError
+from mgpt.vq.quantizer import EMAVectorQuantizer, QuantizerOutput, checked_rows, usage_stats
 
 
 class ResidualVectorQuantizer(nn.Module):
@@ -89,12 +89,7 @@ class ResidualVectorQuantizer(nn.Module):
         return int(broadcast_from_rank0_(chosen).item())
 
     def forward(self, latents: torch.Tensor, valid: torch.Tensor | None = None) -> QuantizerOutput:
-        if latents.dim() != 2 or latents.shape[1] != self.code_dim:
-            raise VQInputError(
-                f"quantizer expects latents of shape (N, {self.code_dim}), got {tuple(latents.shape)}"
-            )
-        if valid is None:
-            valid = torch.ones(latents.shape[0], dtype=torch.bool, device=latents.device)
+        valid = checked_rows(latents, valid, self.code_dim)
         used_layers = self._layers_this_step(latents.device)
         with torch.autocast(device_type=latents.device.type, enabled=False):
             rows = latents.float()
