@@ -29,7 +29,6 @@ from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.sampler import ResumableDataModule, StridedSampler
 from mgpt.data.schema import decode_motion_sample
 from mgpt.lm.stage_data import EpochTaggedSampler, split_key
-from mgpt.motion.normalizer import Normalizer
 from mgpt.tasks.vqvae_stream import StreamedWholeMotions
 
 
@@ -46,10 +45,10 @@ def _example(sample_id: str, features: np.ndarray) -> dict[str, Any]:
 class WindowDataset(Dataset):
     """Random windows of `window` frames, un-normalised float32 views; keyed by `(index, epoch)`
     or a bare index. A motion shorter than the window comes whole (the batch mask marks its
-    padding). `normalizer` is kept for the callers that normalise single items."""
+    padding)."""
 
-    def __init__(self, shards: ShardIndexDataset, window: int, normalizer: Normalizer, seed: int) -> None:
-        self.shards, self.window, self.normalizer, self.seed = shards, window, normalizer, seed
+    def __init__(self, shards: ShardIndexDataset, window: int, seed: int) -> None:
+        self.shards, self.window, self.seed = shards, window, seed
 
     def __len__(self) -> int:
         return len(self.shards)
@@ -67,8 +66,8 @@ class WindowDataset(Dataset):
 class WholeMotionDataset(Dataset):
     """Every motion of a split, un-normalised, its first `max_frames` frames (all when None)."""
 
-    def __init__(self, shards: ShardIndexDataset, normalizer: Normalizer, max_frames: int | None) -> None:
-        self.shards, self.normalizer, self.max_frames = shards, normalizer, max_frames
+    def __init__(self, shards: ShardIndexDataset, max_frames: int | None) -> None:
+        self.shards, self.max_frames = shards, max_frames
 
     def __len__(self) -> int:
         return len(self.shards)
@@ -116,8 +115,8 @@ class TokenizerDataModule(ResumableDataModule, L.LightningDataModule):
         if self.shard_set.remote:
             return  # streamed: the loaders read the shards themselves
         if self._train is None:
-            self._train = WindowDataset(self._index(self.cfg.train_split), self.cfg.window, self.normalizer, self.cfg.seed)
-            self._val = WholeMotionDataset(self._index(self.cfg.val_split), self.normalizer, self.cfg.max_frames)
+            self._train = WindowDataset(self._index(self.cfg.train_split), self.cfg.window, self.cfg.seed)
+            self._val = WholeMotionDataset(self._index(self.cfg.val_split), self.cfg.max_frames)
 
     def _rank_world(self) -> tuple[int, int]:
         trainer = getattr(self, "trainer", None)
