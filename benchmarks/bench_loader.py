@@ -48,10 +48,10 @@ from mgpt.data.integrity import _VERIFIED
 from mgpt.data.loader import make_loader
 from mgpt.data.motion_batch import collate_examples
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
-from mgpt.eval.config import EvaluatorConfig
+from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.motion.normalizer import Normalizer
-from mgpt.tasks.evaluator_data import EvaluatorDataModule
-from mgpt.tasks.vqvae_data import TokenizerDataModule
+from mgpt.stages.evaluator_data import EvaluatorDataModule
+from mgpt.stages.vqvae_data import TokenizerDataModule
 
 FPS = 20.0
 WINDOW = 64  # the tokenizer stage's window (stage=vqvae)

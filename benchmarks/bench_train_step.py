@@ -40,7 +40,7 @@ from lm_stage_fakes import tiny_token_set  # noqa: E402
 
 import mgpt.train.app  # noqa: E402, F401  (registers the structured base config)
 from mgpt.lm.objective import seq2seq_loss  # noqa: E402
-from mgpt.tasks.optim import build_optimizer_and_schedule, decay_groups  # noqa: E402
+from mgpt.stages.optim import build_optimizer_and_schedule, decay_groups  # noqa: E402
 from mgpt.train.run import fit, prepare_run  # noqa: E402
 
 

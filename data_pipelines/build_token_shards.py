@@ -42,7 +42,7 @@ from mgpt.data.tario import iter_samples, write_tar
 from mgpt.data.token_shards import TOKEN_SHARDS_KIND
 from mgpt.devices import DeviceError, resolve_device
 from mgpt.hashing import sha256_file
-from mgpt.tasks.tokenizer_io import LoadedTokenizer, TokenizerLoadError, checkpoint_sha256, load_tokenizer
+from mgpt.stages.tokenizer_io import LoadedTokenizer, TokenizerLoadError, checkpoint_sha256, load_tokenizer
 from mgpt.progress import progress
 
 MANIFEST = "manifest.json"

@@ -9,12 +9,12 @@ import torch
 from mgpt.data.loader import ShardSet
 from mgpt.data.procedural import ProceduralConfig, iter_records
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
-from mgpt.eval.config import EvaluatorConfig
-from mgpt.eval.evaluator import EvaluatorModel
-from mgpt.eval.evaluator_io import LoadedEvaluator
-from mgpt.eval.pos_tagger import CaptionTagger
+from mgpt.evaluator.config import EvaluatorConfig
+from mgpt.evaluator.model import EvaluatorModel
+from mgpt.evaluator.checkpoint import LoadedEvaluator
+from mgpt.evaluator.pos_tagger import CaptionTagger
 from mgpt.eval.protocol_data import load_split
-from mgpt.tasks.evaluator_data import learned_vocabulary
+from mgpt.stages.evaluator_data import learned_vocabulary
 
 
 def procedural_shards(out: Path, num_motions: int, seed: int = 0,

@@ -28,10 +28,10 @@ from mgpt.checkpoint.dcp import ALLOWED_GLOBALS, load_state
 from mgpt.checkpoint.digests import file_digests, read_digests, write_complete
 from mgpt.checkpoint.folders import COMPLETE_MARKER, CheckpointError, latest_checkpoint
 from mgpt.cli import main as mgpt_main
-from mgpt.eval.evaluator_io import EVALUATOR_FILE, EvaluatorLoadError, load_evaluator
+from mgpt.evaluator.checkpoint import EVALUATOR_FILE, EvaluatorLoadError, load_evaluator
 from mgpt.lm.config import LMConfig
-from mgpt.tasks.lm_setup import init_model, init_vocab
-from mgpt.tasks.vqvae import TOKENIZER_FILE, tokenizer_description
+from mgpt.stages.lm_setup import init_model, init_vocab
+from mgpt.stages.vqvae import TOKENIZER_FILE, tokenizer_description
 from mgpt.train.checkpoint import load_model_weights, load_sharded, save_sharded
 from mgpt.train.environment import build_strategy
 

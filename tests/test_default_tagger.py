@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from mgpt.eval.default_tagger import DEFAULT_TAGGER_PATH, agreement, default_tagger, fit_default, main
+from mgpt.evaluator.default_tagger import DEFAULT_TAGGER_PATH, agreement, default_tagger, fit_default, main
 
 
 def test_shipped_tagger_loads_and_tags_in_the_dataset_convention():

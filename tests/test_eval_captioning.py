@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from mgpt.eval.metrics import CIDErD, bleu_score, cider_d, normalize_caption, rouge_l
-from mgpt.eval.pos_tagger import CaptionTagger, TaggerError, surface_words
+from mgpt.evaluator.pos_tagger import CaptionTagger, TaggerError, surface_words
 
 PREDS = [
     "a man walks forward and then turns around",
@@ -177,9 +177,9 @@ def test_tagger_lemmatises_unseen_forms_and_reports_misuse(tmp_path) -> None:
 
 
 def test_generated_caption_reaches_the_evaluator(shared_data) -> None:
-    from mgpt.eval.config import EvaluatorConfig
-    from mgpt.eval.evaluator import EvaluatorModel
-    from mgpt.eval.words import WordVocabulary, encode_captions
+    from mgpt.evaluator.config import EvaluatorConfig
+    from mgpt.evaluator.model import EvaluatorModel
+    from mgpt.evaluator.words import WordVocabulary, encode_captions
 
     tagger, _ = CaptionTagger.from_caption_files(shared_data / "humanml3d_mini" / "texts")
     vocab = WordVocabulary.from_folder(shared_data / "glove_vocab")

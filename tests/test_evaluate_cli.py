@@ -10,7 +10,7 @@ from bundle_testing import tiny_motiongpt
 from eval_fakes import procedural_shards, random_evaluator
 
 from mgpt.eval.app import main
-from mgpt.eval.evaluator_io import save_evaluator
+from mgpt.evaluator.checkpoint import save_evaluator
 from mgpt.eval.protocol import REAL_ROW
 from mgpt.eval.tables import TABLE2_COLUMNS
 
@@ -147,7 +147,7 @@ def test_bad_inputs_exit_2_with_one_line(inputs, tmp_path, capsys, case, message
 
 
 def test_an_evaluator_without_tagger_gets_one_fitted_on_the_train_split(inputs, tmp_path):
-    from mgpt.eval.evaluator_io import load_evaluator
+    from mgpt.evaluator.checkpoint import load_evaluator
 
     shards, evaluator, _ = inputs
     model, vocab, normalizer, _ = _parts(load_evaluator(evaluator))
@@ -176,9 +176,9 @@ def _official_files(folder: Path, normalizer) -> Path:
     import numpy as np
     import torch
 
-    from mgpt.eval.config import EvaluatorConfig
-    from mgpt.eval.evaluator import EvaluatorModel
-    from mgpt.eval.official import OFFICIAL_NAME_MAP
+    from mgpt.evaluator.config import EvaluatorConfig
+    from mgpt.evaluator.model import EvaluatorModel
+    from mgpt.evaluator.official import OFFICIAL_NAME_MAP
 
     words = ["sos", "eos", "unk", "a", "person", "walk", "kick", "left", "right", "jump"]
     folder.mkdir()
@@ -201,7 +201,7 @@ def _official_files(folder: Path, normalizer) -> Path:
 
 def test_official_evaluator_with_its_own_statistics(inputs, tmp_path):
     from mgpt.data.loader import ShardSet
-    from mgpt.eval.evaluator_io import load_official_bundle
+    from mgpt.evaluator.checkpoint import load_official_bundle
 
     shards, evaluator, _ = inputs
     official = _official_files(tmp_path / "official", ShardSet(shards).normalizer())
@@ -220,7 +220,7 @@ def test_tokenizer_checkpoint_gives_table8(inputs, tmp_path):
     import torch
     from bundle_testing import tiny_normalizer, tiny_vq
 
-    from mgpt.tasks.vqvae import TOKENIZER_FILE, tokenizer_description
+    from mgpt.stages.vqvae import TOKENIZER_FILE, tokenizer_description
     from mgpt.train.checkpoint import save_sharded
 
     shards, evaluator, _ = inputs

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from mgpt.eval.config import EvaluatorConfig
-from mgpt.eval.contrastive import margin_contrastive_loss, shifted_negatives
-from mgpt.eval.evaluator import EvaluatorModel
+from mgpt.evaluator.config import EvaluatorConfig
+from mgpt.evaluator.contrastive import margin_contrastive_loss, shifted_negatives
+from mgpt.evaluator.model import EvaluatorModel
 from mgpt.eval.metrics.retrieval import RPrecision
-from mgpt.eval.official import OfficialCheckpointError, load_official_evaluator, load_official_weights
-from mgpt.eval.words import (
+from mgpt.evaluator.official import OfficialCheckpointError, load_official_evaluator, load_official_weights
+from mgpt.evaluator.words import (
     POS_INDEX,
     WordFileError,
     WordVocabulary,

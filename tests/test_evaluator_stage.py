@@ -13,14 +13,14 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 import mgpt.train.app  # noqa: F401  (registers the structured base config)
-from mgpt.eval.default_tagger import default_tagger
+from mgpt.evaluator.default_tagger import default_tagger
 from mgpt.data.records import Caption, MotionRecord
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
-from mgpt.eval.embedding import Embedder
-from mgpt.eval.evaluator_io import EVALUATOR_FILE, TAGGER_FILE, load_evaluator
+from mgpt.evaluator.embedding import Embedder
+from mgpt.evaluator.checkpoint import EVALUATOR_FILE, TAGGER_FILE, load_evaluator
 from mgpt.eval.metrics import RPrecision
 from mgpt.eval.protocol_data import draw_samples, load_split
-from mgpt.tasks import evaluator as stage
+from mgpt.stages import evaluator as stage
 from mgpt.train.run import run
 
 CONF = Path(__file__).resolve().parents[1] / "mgpt" / "conf"

@@ -26,7 +26,7 @@ from mgpt.lm.stage_vocab import build_stage_vocab, vocab_fingerprint
 from mgpt.lm.templates import task_names
 from mgpt.lm.token_data import TokenDataError, load_pair_split, load_token_split
 from mgpt.lm.vocab import VocabError
-from mgpt.tasks.optim import build_optimizer_and_schedule, lr_factor
+from mgpt.stages.optim import build_optimizer_and_schedule, lr_factor
 
 LM = LMConfig(preset="tiny", text_vocab_size=300, dropout_rate=0.0)
 ALL = {name: 1.0 for name in PRETRAIN_OBJECTIVES}

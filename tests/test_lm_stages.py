@@ -19,8 +19,8 @@ from lm_stage_fakes import tiny_token_set
 from mgpt.lm.stage_config import PRETRAIN_OBJECTIVES
 from mgpt.lm.templates import task_names
 from mgpt.lm.vocab import MotionVocab
-from mgpt.tasks import instruct
-from mgpt.tasks.lm_setup import InitFromError
+from mgpt.stages import instruct
+from mgpt.stages.lm_setup import InitFromError
 from mgpt.train.run import run
 
 CONF = Path(__file__).resolve().parents[1] / "mgpt" / "conf"

@@ -11,7 +11,7 @@ import torch
 from bundle_testing import tiny_vq
 from eval_fakes import procedural_shards, random_evaluator
 
-from mgpt.eval.embedding import Embedder
+from mgpt.evaluator.embedding import Embedder
 from mgpt.eval.generators import GroundTruthGenerator, NoiseGenerator
 from mgpt.eval.protocol import REAL_ROW, ProtocolConfig, interval, run_protocol, summarize
 from mgpt.eval.protocol_data import ProtocolInputError, completion_window, draw_samples, load_split

@@ -135,7 +135,7 @@ def test_a_run_resumes_exactly(motion_shards, tmp_path, remote):
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    from mgpt.tasks.tokenizer_io import load_tokenizer
+    from mgpt.stages.tokenizer_io import load_tokenizer
     from mgpt.train.app import CONF_DIR
     from mgpt.train.run import run
 
@@ -182,7 +182,7 @@ def _evaluator_cfg(shards: str | Path, *extra: str):
 
 
 def _evaluator_weights(run_dir: Path) -> dict[str, torch.Tensor]:
-    from mgpt.eval.evaluator_io import load_evaluator
+    from mgpt.evaluator.checkpoint import load_evaluator
 
     return load_evaluator(run_dir).model.state_dict()
 
@@ -190,7 +190,7 @@ def _evaluator_weights(run_dir: Path) -> dict[str, torch.Tensor]:
 def test_the_evaluator_stage_trains_and_resumes_from_motion_shard_urls(motion_shards, tmp_path):
     """Read whole like token shards, the evaluator's pairs are those of the folder: same loss, same
     weights, and a run stopped after step 2 and resumed from the URL ends as the straight run."""
-    from mgpt.tasks.evaluator_data import EvaluatorDataModule
+    from mgpt.stages.evaluator_data import EvaluatorDataModule
     from mgpt.train.run import run
 
     url = f"'{_pipe(motion_shards)}'"
@@ -223,7 +223,7 @@ def test_the_evaluator_stage_trains_and_resumes_from_motion_shard_urls(motion_sh
 
 
 def test_a_damaged_remote_motion_shard_is_named(motion_shards, tmp_path):
-    from mgpt.tasks.evaluator_data import EvaluatorDataModule
+    from mgpt.stages.evaluator_data import EvaluatorDataModule
 
     copy = tmp_path / "shards"
     shutil.copytree(motion_shards, copy)

@@ -24,7 +24,7 @@ from mgpt.data.shards import file_entry
 from mgpt.data.tario import iter_samples, write_tar
 from mgpt.lm.pair_shards import build_pairs, write_pair_shards
 from mgpt.lm.token_data import TokenDataError, load_pair_split, load_token_split
-from mgpt.tasks.vqvae_data import TokenizerDataModule
+from mgpt.stages.vqvae_data import TokenizerDataModule
 
 
 @pytest.fixture()

@@ -36,7 +36,7 @@ VQ_STAGE = "vqvae"
 TRANSLATION_TASKS = ("t2m", "m2t")
 # The files of a statistics folder (mgpt.motion.Normalizer.from_folder reads these).
 STATS_NAMES = ("Mean.npy", "Std.npy", "mean.npy", "std.npy")
-# Written into every tokenizer checkpoint by mgpt/tasks/vqvae.py (not imported: it needs Lightning).
+# Written into every tokenizer checkpoint by mgpt/stages/vqvae.py (not imported: it needs Lightning).
 TOKENIZER_FILE = "tokenizer.json"
 TOKENIZER_FORMAT = "mgpt-vq-tokenizer/1"
 

@@ -1,1 +1,1 @@
-"""eval."""
+"""The evaluation protocol: generators, repeated replications, metrics and report tables."""

@@ -102,7 +102,7 @@ def _without_evaluator(args: argparse.Namespace, tasks: list[str]) -> bool:
 
 
 def _load_evaluator(args: argparse.Namespace):
-    from mgpt.eval.evaluator_io import load_evaluator, load_official_bundle
+    from mgpt.evaluator.checkpoint import load_evaluator, load_official_bundle
 
     if args.official_evaluator:
         official = _existing(args.official_evaluator, "--official-evaluator")
@@ -116,7 +116,7 @@ def _load_evaluator(args: argparse.Namespace):
 
 
 def _tagger(args: argparse.Namespace, evaluator: Any, shards: Path, needs_tagger: bool):
-    from mgpt.eval.pos_tagger import CaptionTagger
+    from mgpt.evaluator.pos_tagger import CaptionTagger
     from mgpt.eval.protocol_data import load_split
 
     if args.tagger:
@@ -126,7 +126,7 @@ def _tagger(args: argparse.Namespace, evaluator: Any, shards: Path, needs_tagger
     entries, _ = load_split(shards, "train", keep_features=False)
     tagged = [(c.text, c.tokens) for e in entries for c in e.captions if c.tokens]
     if not tagged:  # nothing to fit a dataset tagger on: the one shipped with mgpt
-        from mgpt.eval.default_tagger import default_tagger
+        from mgpt.evaluator.default_tagger import default_tagger
 
         return default_tagger()
     return CaptionTagger.fit(tagged, seed=args.seed)[0]
@@ -150,7 +150,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     resolve_device(args.device)  # a bad --device fails before anything is loaded
 
     from mgpt.data.loader import ShardSet
-    from mgpt.eval.embedding import Embedder
+    from mgpt.evaluator.embedding import Embedder
     from mgpt.eval.generators import BundleGenerator
     from mgpt.eval.protocol import ProtocolConfig, run_protocol
     from mgpt.eval.protocol_data import load_split
@@ -177,7 +177,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         if tokenizer_path is None:
             tokenizers[args.name] = Reconstructor.from_bundle(bundle)
     if tokenizer_path is not None and "reconstruction" in tasks:
-        from mgpt.tasks.tokenizer_io import load_tokenizer
+        from mgpt.stages.tokenizer_io import load_tokenizer
 
         tokenizers[args.name] = Reconstructor.from_tokenizer(load_tokenizer(tokenizer_path, args.device))
     bertscore = None
@@ -225,15 +225,15 @@ def _input_errors() -> tuple[type[BaseException], ...]:
     from mgpt.data.loader import ShardSetError
     from mgpt.devices import DeviceError
     from mgpt.data.schema import SchemaError
-    from mgpt.eval.embedding import EmbeddingError
-    from mgpt.eval.evaluator_io import EvaluatorLoadError
+    from mgpt.evaluator.embedding import EmbeddingError
+    from mgpt.evaluator.checkpoint import EvaluatorLoadError
     from mgpt.eval.generators import GeneratorError
-    from mgpt.eval.official import OfficialCheckpointError
-    from mgpt.eval.pos_tagger import TaggerError
+    from mgpt.evaluator.official import OfficialCheckpointError
+    from mgpt.evaluator.pos_tagger import TaggerError
     from mgpt.eval.protocol_data import ProtocolInputError
-    from mgpt.eval.words import WordFileError
+    from mgpt.evaluator.words import WordFileError
     from mgpt.motion.errors import MotionError
-    from mgpt.tasks.tokenizer_io import TokenizerLoadError
+    from mgpt.stages.tokenizer_io import TokenizerLoadError
 
     return (EvalInputError, BundleError, ShardSetError, SchemaError, EmbeddingError, EvaluatorLoadError,
             GeneratorError, OfficialCheckpointError, TaggerError, ProtocolInputError, WordFileError, MotionError,

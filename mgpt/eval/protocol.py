@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from mgpt.eval.embedding import Embedder
+from mgpt.evaluator.embedding import Embedder
 from mgpt.eval.generators import Generator, GroundTruthGenerator
 from mgpt.eval.protocol_data import MotionEntry, ProtocolInputError, draw_samples
 from mgpt.eval.protocol_tasks import TaskContext, Values, completion, motion_to_text, text_to_motion

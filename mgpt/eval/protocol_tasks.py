@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from mgpt.eval.embedding import Embedder
+from mgpt.evaluator.embedding import Embedder
 from mgpt.eval.generators import Generator, GeneratorError
 from mgpt.eval.metrics import (
     AverageDisplacementError,

@@ -19,7 +19,7 @@ from mgpt.eval.protocol_data import EvalSample
 from mgpt.eval.protocol_tasks import TaskContext, Values, _distribution
 from mgpt.motion import features_to_joints
 from mgpt.motion.normalizer import Normalizer
-from mgpt.tasks.vqvae_eval import CodeUsage, joints_scale_to_mm
+from mgpt.stages.vqvae_eval import CodeUsage, joints_scale_to_mm
 
 
 @dataclass
@@ -33,7 +33,7 @@ class Reconstructor:
 
     @classmethod
     def from_tokenizer(cls, loaded) -> "Reconstructor":
-        """From `mgpt.tasks.tokenizer_io.load_tokenizer(...)`."""
+        """From `mgpt.stages.tokenizer_io.load_tokenizer(...)`."""
         return cls(loaded.model, loaded.normalizer, loaded.skeleton)
 
     @classmethod

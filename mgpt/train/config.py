@@ -11,7 +11,7 @@ from enum import StrEnum
 from typing import Any
 
 from mgpt.data.config import DataConfig
-from mgpt.eval.config import EvaluatorConfig
+from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.lm.config import LMConfig
 from mgpt.lm.stage_config import InstructConfig, PretrainConfig, RecipeConfig
 from mgpt.vq.config import VQConfig

@@ -10,10 +10,10 @@ import importlib
 from typing import Any
 
 STAGES = {
-    "vqvae": "mgpt.tasks.vqvae",
-    "pretrain": "mgpt.tasks.pretrain",
-    "instruct": "mgpt.tasks.instruct",
-    "evaluator": "mgpt.tasks.evaluator",
+    "vqvae": "mgpt.stages.vqvae",
+    "pretrain": "mgpt.stages.pretrain",
+    "instruct": "mgpt.stages.instruct",
+    "evaluator": "mgpt.stages.evaluator",
 }
 
 

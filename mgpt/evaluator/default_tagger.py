@@ -6,11 +6,11 @@ used: a `CaptionTagger` fitted offline on the captions of mgpt's procedural gram
 (mgpt/data/procedural/captions.py), whose words and tags the project wrote itself and may
 redistribute. It is plain JSON in the package (`default_tagger.json`); refit it with
 
-    python -m mgpt.eval.default_tagger fit            # writes mgpt/eval/default_tagger.json
+    python -m mgpt.evaluator.default_tagger fit            # writes mgpt/evaluator/default_tagger.json
 
 and measure how often its tokens equal real HumanML3D tokens (word and POS both) with
 
-    python -m mgpt.eval.default_tagger check ../shared/data/humanml3d_mini/texts
+    python -m mgpt.evaluator.default_tagger check ../shared/data/humanml3d_mini/texts
 
 spaCy is not needed; a user who has it and a model can pass any tagger of their own
 (`model.evaluator.tagger=...`, `mgpt-eval --tagger ...`).
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-from mgpt.eval.pos_tagger import CaptionTagger, TaggerError
+from mgpt.evaluator.pos_tagger import CaptionTagger, TaggerError
 
 DEFAULT_TAGGER_PATH = Path(__file__).with_name("default_tagger.json")
 # Enough procedural motions for every family, parameter and phrasing of the grammar to occur
@@ -82,7 +82,7 @@ def agreement(tagger: CaptionTagger, texts_dir: str | Path) -> Agreement:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mgpt.eval.default_tagger", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m mgpt.evaluator.default_tagger", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     fit = sub.add_parser("fit", help="fit on the procedural grammar's captions and write the JSON")
     fit.add_argument("--out", default=str(DEFAULT_TAGGER_PATH))

@@ -17,9 +17,9 @@ import torch
 from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence
 
-from mgpt.eval.config import EvaluatorConfig
-from mgpt.eval.contrastive import evaluator_contrastive_loss
-from mgpt.eval.words import WordFileError, WordVocabulary
+from mgpt.evaluator.config import EvaluatorConfig
+from mgpt.evaluator.contrastive import evaluator_contrastive_loss
+from mgpt.evaluator.words import WordFileError, WordVocabulary
 
 
 def _embedding_head(width: int, out: int) -> nn.Sequential:
@@ -97,7 +97,7 @@ class EvaluatorModel(nn.Module):
     """Text and motion encoders into one embedding space.
 
     word_vectors: (V, word_dim) frozen vectors (GloVe) or None with `vocab_size` to learn them.
-    Batches address words by id (`mgpt.eval.words.encode_captions`); `encode_text` also takes
+    Batches address words by id (`mgpt.evaluator.words.encode_captions`); `encode_text` also takes
     ready word vectors.
     """
 

@@ -9,7 +9,7 @@ validation pass sees the same pairs.
 Captions reach the evaluator as "lemma/POS" tokens: the shard's own tokens (HumanML3D carries
 them) or, for captions without tokens, those of a `CaptionTagger` (`model.evaluator.tagger`, or
 one fitted here on the training captions that have tokens, or, when none has, the tagger shipped
-with mgpt, mgpt/eval/default_tagger.py). Word vectors come from a file
+with mgpt, mgpt/evaluator/default_tagger.py). Word vectors come from a file
 (`model.evaluator.word_vectors`: a folder like glove_vocab/ or an .npy next to
 `model.evaluator.word_list`) or are learned over the lemmas of the training captions.
 Motions without any caption cannot be paired and are left out (and counted).
@@ -35,10 +35,10 @@ from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.records import Caption
 from mgpt.data.sampler import ResumableDataModule, StridedSampler
 from mgpt.data.schema import decode_motion_sample
-from mgpt.eval.config import EvaluatorConfig
-from mgpt.eval.default_tagger import default_tagger
-from mgpt.eval.pos_tagger import CaptionTagger
-from mgpt.eval.words import END, START, UNKNOWN, WordFileError, WordVocabulary, encode_captions
+from mgpt.evaluator.config import EvaluatorConfig
+from mgpt.evaluator.default_tagger import default_tagger
+from mgpt.evaluator.pos_tagger import CaptionTagger
+from mgpt.evaluator.words import END, START, UNKNOWN, WordFileError, WordVocabulary, encode_captions
 from mgpt.lm.stage_data import EpochTaggedSampler, split_key
 
 WORD_FILES = ("our_vab_words.pkl", "our_vab_idx.pkl")

@@ -17,7 +17,7 @@ import torch
 from mgpt.lm.objective import per_task_sums, seq2seq_loss
 from mgpt.lm.stage_vocab import vocab_files, vocab_fingerprint
 from mgpt.lm.vocab import MotionVocab, VocabError
-from mgpt.tasks.optim import build_optimizer_and_schedule, decay_groups
+from mgpt.stages.optim import build_optimizer_and_schedule, decay_groups
 
 FINGERPRINT_KEY = "motion_vocab"
 

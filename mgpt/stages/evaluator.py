@@ -5,14 +5,14 @@
 
 Training: matched (caption, whole motion) pairs, motions normalised with the shard set's
 statistics (an evaluator of our own is trained and used with those, not with the official
-evaluator's mean/std), the margin loss of `mgpt.eval.contrastive` with shifted negatives drawn
-from the step-seeded torch generator. AdamW with warmup + cosine (mgpt/tasks/optim.py).
+evaluator's mean/std), the margin loss of `mgpt.evaluator.contrastive` with shifted negatives drawn
+from the step-seeded torch generator. AdamW with warmup + cosine (mgpt/stages/optim.py).
 
 Validation: R-Precision Top-1/2/3 (groups of 32, or the whole split when it is smaller) and
 MM Dist on the validation split, logged as `val/r_precision_top{1,2,3}` and `val/mm_dist`.
 
 Every checkpoint folder gets `evaluator.json` (config, words, statistics) and `tagger.json`; at the
-end of training rank 0 writes the portable folder `<run>/evaluator/` (mgpt/eval/evaluator_io.py),
+end of training rank 0 writes the portable folder `<run>/evaluator/` (mgpt/evaluator/checkpoint.py),
 which `mgpt-eval --evaluator` reads.
 """
 
@@ -27,15 +27,15 @@ import lightning as L
 import torch
 from omegaconf import OmegaConf
 
-from mgpt.eval.config import EvaluatorConfig
-from mgpt.eval.evaluator import EvaluatorModel
-from mgpt.eval.evaluator_io import EVALUATOR_FILE, EXPORT_DIR, TAGGER_FILE, evaluator_description, save_evaluator
+from mgpt.evaluator.config import EvaluatorConfig
+from mgpt.evaluator.model import EvaluatorModel
+from mgpt.evaluator.checkpoint import EVALUATOR_FILE, EXPORT_DIR, TAGGER_FILE, evaluator_description, save_evaluator
 from mgpt.eval.metrics import MultimodalDistance, RPrecision
-from mgpt.eval.pos_tagger import CaptionTagger
-from mgpt.eval.words import WordVocabulary
+from mgpt.evaluator.pos_tagger import CaptionTagger
+from mgpt.evaluator.words import WordVocabulary
 from mgpt.motion.normalizer import Normalizer
-from mgpt.tasks.evaluator_data import EvaluatorDataModule
-from mgpt.tasks.optim import build_optimizer_and_schedule
+from mgpt.stages.evaluator_data import EvaluatorDataModule
+from mgpt.stages.optim import build_optimizer_and_schedule
 
 GROUP_SIZE = 32
 BATCH_KEYS = ("word_ids", "pos_onehot", "text_lengths", "motion", "motion_lengths")

@@ -32,9 +32,9 @@ import torch
 
 from mgpt.checkpoint.folders import CheckpointError
 from mgpt.checkpoint.torch_file import load_weights_only
-from mgpt.eval.config import EvaluatorConfig
-from mgpt.eval.evaluator import EvaluatorModel
-from mgpt.eval.words import WordVocabulary
+from mgpt.evaluator.config import EvaluatorConfig
+from mgpt.evaluator.model import EvaluatorModel
+from mgpt.evaluator.words import WordVocabulary
 
 OFFICIAL_NETWORKS = ("text_encoder", "movement_encoder", "motion_encoder")
 

@@ -30,10 +30,10 @@ import torch
 from mgpt.checkpoint.dcp import read_tensors
 from mgpt.checkpoint.digests import verify_checkpoint
 from mgpt.checkpoint.folders import CheckpointError, is_complete, latest_checkpoint
-from mgpt.eval.config import EvaluatorConfig
-from mgpt.eval.evaluator import EvaluatorModel
-from mgpt.eval.pos_tagger import CaptionTagger, TaggerError
-from mgpt.eval.words import WordFileError, WordVocabulary
+from mgpt.evaluator.config import EvaluatorConfig
+from mgpt.evaluator.model import EvaluatorModel
+from mgpt.evaluator.pos_tagger import CaptionTagger, TaggerError
+from mgpt.evaluator.words import WordFileError, WordVocabulary
 from mgpt.motion.normalizer import Normalizer
 
 EVALUATOR_FILE = "evaluator.json"
@@ -179,7 +179,7 @@ def load_evaluator(path: str | Path) -> LoadedEvaluator:
 def load_official_bundle(checkpoint: str | Path, glove_dir: str | Path, eval_meta: str | Path,
                          vectors_name: str = "our_vab_data.npy", tagger: str | Path | None = None) -> LoadedEvaluator:
     """The official T2M evaluator with its own mean/std (`eval_meta/` holds mean.npy, std.npy)."""
-    from mgpt.eval.official import load_official_evaluator
+    from mgpt.evaluator.official import load_official_evaluator
 
     model, vocab = load_official_evaluator(checkpoint, glove_dir, vectors_name)
     try:

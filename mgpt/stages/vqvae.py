@@ -3,7 +3,7 @@
     mgpt-train stage=vqvae model/vq=base data.shards=data/humanml3d/shards
 
 Training: windows of `data.window` frames (normalised with the shard set's statistics), AdamW with
-warmup + cosine per step (mgpt/tasks/optim.py), loss weights from `model.vq`.
+warmup + cosine per step (mgpt/stages/optim.py), loss weights from `model.vq`.
 
 Validation (every `trainer.val_every_steps`, plus once after the first optimizer step as the
 baseline of the curve, plus once at the last step when the schedule would not validate there):
@@ -14,7 +14,7 @@ when those loggers are active.
 
 Every checkpoint folder also gets `tokenizer.json` (the VQ settings the weights were built with,
 the normalisation statistics and the skeleton), so the tokenizer can be rebuilt from the folder
-alone (mgpt/tasks/tokenizer_io.py).
+alone (mgpt/stages/tokenizer_io.py).
 """
 
 from __future__ import annotations
@@ -29,9 +29,9 @@ import torch
 from omegaconf import OmegaConf
 
 from mgpt.motion.normalizer import Normalizer
-from mgpt.tasks.optim import build_optimizer_and_schedule, decay_groups
-from mgpt.tasks.vqvae_data import TokenizerDataModule
-from mgpt.tasks.vqvae_eval import ReconstructionMetrics, save_code_histogram, save_reconstruction
+from mgpt.stages.optim import build_optimizer_and_schedule, decay_groups
+from mgpt.stages.vqvae_data import TokenizerDataModule
+from mgpt.stages.vqvae_eval import ReconstructionMetrics, save_code_histogram, save_reconstruction
 from mgpt.vq.model import MotionVQVAE
 
 TOKENIZER_FILE = "tokenizer.json"

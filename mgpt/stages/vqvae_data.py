@@ -29,7 +29,7 @@ from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.sampler import ResumableDataModule, StridedSampler
 from mgpt.data.schema import decode_motion_sample
 from mgpt.lm.stage_data import EpochTaggedSampler, split_key
-from mgpt.tasks.vqvae_stream import StreamedWholeMotions
+from mgpt.stages.vqvae_stream import StreamedWholeMotions
 
 
 class TokenizerDataError(ValueError):

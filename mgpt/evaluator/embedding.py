@@ -19,8 +19,8 @@ from collections import OrderedDict
 import numpy as np
 import torch
 
-from mgpt.eval.evaluator_io import LoadedEvaluator
-from mgpt.eval.words import encode_captions
+from mgpt.evaluator.checkpoint import LoadedEvaluator
+from mgpt.evaluator.words import encode_captions
 
 
 class EmbeddingError(ValueError):

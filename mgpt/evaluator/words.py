@@ -1,7 +1,7 @@
 """Caption tokens -> word vectors and part-of-speech one-hots, as the T2M evaluator reads them.
 
 A caption reaches the evaluator as HumanML3D-style tokens "lemma/POS" (see `Caption.tokens`, or
-`mgpt.eval.pos_tagger.CaptionTagger` for generated captions). Each token becomes the word's
+`mgpt.evaluator.pos_tagger.CaptionTagger` for generated captions). Each token becomes the word's
 vector and a 15-way one-hot: the universal POS tag, except that a fixed set of motion-relevant
 words (directions, body parts, objects, actions, manners) get a class of their own, and words
 outside the vocabulary become "unk" with class OTHER. A caption is framed by "sos"/"eos" and

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from mgpt.motion.normalizer import Normalizer
-from mgpt.tasks.vqvae import TOKENIZER_FILE, TOKENIZER_FORMAT
+from mgpt.stages.vqvae import TOKENIZER_FILE, TOKENIZER_FORMAT
 from mgpt.checkpoint.digests import verify_checkpoint
 from mgpt.checkpoint.folders import find_checkpoint
 from mgpt.train.checkpoint import load_model_weights

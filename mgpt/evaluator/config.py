@@ -26,7 +26,7 @@ class EvaluatorConfig:
     # Fitted caption tagger (CaptionTagger JSON) for captions that come without "word/POS"
     # tokens; None: the evaluator stage fits one on the training captions that have tokens.
     tagger: str | None = None
-    # One-hot part-of-speech classes (`mgpt.eval.words.POS_CATEGORIES`).
+    # One-hot part-of-speech classes (`mgpt.evaluator.words.POS_CATEGORIES`).
     pos_dim: int = 15
     text_hidden: int = 512
     # Captions keep at most this many words (plus the start/end markers).

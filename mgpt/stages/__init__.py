@@ -1,0 +1,1 @@
+"""The training stages (Lightning modules and their data), one module per stage."""
