@@ -32,20 +32,38 @@ def _fresh_hydra():
     GlobalHydra.instance().clear()
 
 
+def _package(group: str, text: str) -> str:
+    """Where an option file's values land: its `# @package` line, else the group's path."""
+    first = text.splitlines()[0] if text else ""
+    package = first.removeprefix("# @package ").strip() if first.startswith("# @package ") else group.replace("/", ".")
+    return "" if package == "_global_" else package
+
+
+def _leaves(node, prefix: str):
+    if isinstance(node, dict):
+        for key, value in node.items():
+            yield from _leaves(value, f"{prefix}.{key}" if prefix else str(key))
+    else:
+        yield prefix, node
+
+
 @pytest.mark.parametrize("group,option", CASES, ids=[f"{g}={o}" for g, o in CASES])
 def test_every_config_option_composes(group, option):
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose(config_name="config", overrides=[f"{group}={option}"])
     # Resolving everything catches bad interpolations; the structured schema catches bad keys/types.
     OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
-    assert OmegaConf.select(cfg, group.replace("/", ".")) is not None or group in ("stage", "experiment", "recipe", "model/codes")
-    if group == "model/codes":  # package model.vq: the preset lands in the tokenizer's settings
-        assert cfg.model.vq.quantizer == option.split("-")[0]
+    # Every value the option file sets is the composed value (nothing later in the merge order undoes it).
+    text = (CONF / group / f"{option}.yaml").read_text()
+    values = {k: v for k, v in OmegaConf.to_container(OmegaConf.create(text)).items() if k != "defaults"}
+    composed = dict(_leaves(OmegaConf.to_container(cfg, resolve=False), ""))  # interpolations unresolved
+    for path, value in _leaves(values, _package(group, text)):
+        assert composed[path] == value, path
 
 
 def test_unknown_key_is_rejected():
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        with pytest.raises(Exception, match="not_a_field"):
+        with pytest.raises(ConfigCompositionException, match="not_a_field"):
             compose(config_name="config", overrides=["trainer.not_a_field=1"])
 
 

@@ -6,10 +6,9 @@ from pathlib import Path
 
 import pytest
 import torch
-import yaml
 from omegaconf import OmegaConf
 
-from mgpt.vq.config import VQ_PRESETS, VQConfig, vq_config_from_preset
+from mgpt.vq.config import VQConfig, vq_config_from_preset
 from mgpt.vq.errors import VQConfigError, VQInputError, VQStateError
 from mgpt.vq.losses import VQLoss, joint_position_slice
 from mgpt.vq.model import PAD_CODE, MotionVQVAE, codes_to_list, pad_codes
@@ -207,12 +206,6 @@ def test_losses_ignore_padded_frames_and_follow_the_weights():
     assert clean["loss"].item() == pytest.approx(0.125 + 0.5 * 0.125 + 0.02 * 2.0)
 
 
-def test_presets_yaml_files_carry_the_preset_values():
-    for name, values in VQ_PRESETS.items():
-        from_yaml = yaml.safe_load((REPO / "mgpt" / "conf" / "model" / "vq" / f"{name}.yaml").read_text())
-        assert from_yaml == {"preset": name, **values}
-
-
 def test_yaml_merged_into_the_structured_config_builds_the_model():
     merged = OmegaConf.merge(
         OmegaConf.structured(VQConfig), OmegaConf.load(REPO / "mgpt/conf/model/vq/tiny.yaml")
@@ -232,7 +225,7 @@ def test_preset_errors_are_readable():
 
 
 def test_model_accepts_a_mapping_config():
-    model = MotionVQVAE({**VQ_PRESETS["tiny"], "preset": "tiny", "feature_dim": 251})
+    model = MotionVQVAE({"preset": "tiny", "width": 64, "feature_dim": 251})
     assert model.cfg.feature_dim == 251 and model.cfg.width == 64
 
 

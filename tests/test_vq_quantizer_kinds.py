@@ -6,22 +6,20 @@ from __future__ import annotations
 import math
 import os
 import socket
-from pathlib import Path
 
 import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
-import yaml
 
-from mgpt.vq.config import CODE_PRESETS, vq_config_from_preset
+from mgpt.conf import preset_names, preset_values
+from mgpt.vq.config import vq_config_from_preset
 from mgpt.vq.errors import VQConfigError
 from mgpt.vq.fsq import FiniteScalarQuantizer
 from mgpt.vq.model import MotionVQVAE
 from mgpt.vq.quantizer import EMAVectorQuantizer
 from mgpt.vq.rvq import ResidualVectorQuantizer
 
-CODES_DIR = Path(__file__).resolve().parent.parent / "mgpt" / "conf" / "model" / "codes"
 # Tiny architecture with each kind at a small vocabulary: 64 codes.
 KIND_SETTINGS = {
     "ema": {"quantizer": "ema", "codebook_size": 64},
@@ -155,14 +153,13 @@ def test_mismatched_vocabulary_and_unknown_kind_raise_readable_errors():
         vq_config_from_preset("tiny", quantizer="fsq", codebook_size=1, fsq_levels=[1])
 
 
-def test_code_presets_match_their_yaml_and_build():
-    files = {p.stem: yaml.safe_load(p.read_text()) for p in CODES_DIR.glob("*.yaml")}
-    assert files == CODE_PRESETS
-    for name, values in CODE_PRESETS.items():
+def test_code_presets_build():
+    presets = {name: preset_values("model/codes", name) for name in preset_names("model/codes")}
+    for name, values in presets.items():
         cfg = vq_config_from_preset("tiny", **values)
         model = MotionVQVAE(cfg)
         assert model.quantizer.codebook_size == cfg.codebook_size, name
-    sizes = {name: values["codebook_size"] for name, values in CODE_PRESETS.items()}
+    sizes = {name: values["codebook_size"] for name, values in presets.items()}
     assert all(math.isclose(sizes[f"{k}-512"], 512) for k in ("ema", "fsq", "rvq"))
     assert all(abs(sizes[f"{k}-1024"] - 1024) <= 24 for k in ("ema", "fsq", "rvq"))
 

@@ -2,12 +2,14 @@
 
 The defaults are the sizes of the official HumanML3D evaluator, so that its checkpoint loads into
 a model built from `EvaluatorConfig()` with `word_dim=300`. `EvaluatorConfig.tiny()` is the CPU
-test size.
+test size, read from its preset file.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+from mgpt.conf import preset_values
 
 
 @dataclass
@@ -50,18 +52,5 @@ class EvaluatorConfig:
 
     @classmethod
     def tiny(cls, **overrides: object) -> "EvaluatorConfig":
-        """A few thousand parameters: the size tests build."""
-        sizes: dict[str, object] = dict(
-            preset="tiny",
-            embed_dim=16,
-            word_dim=8,
-            text_hidden=16,
-            movement_hidden=16,
-            movement_latent=16,
-            motion_hidden=24,
-            # In a 16-d space a margin of 10 lets training settle on "every pair 5 apart";
-            # 2 keeps a tiny evaluator learning.
-            margin=2.0,
-        )
-        sizes.update(overrides)
-        return cls(**sizes)  # type: ignore[arg-type]
+        """A few thousand parameters: the size tests build (mgpt/conf/model/evaluator/tiny.yaml)."""
+        return cls(**{**preset_values("model/evaluator", "tiny"), **overrides})  # type: ignore[arg-type]

@@ -1,6 +1,6 @@
 """Motion tokenizer: 1-D conv VQ-VAE with an EMA, FSQ or residual quantizer (public API: model.py)."""
 
-from mgpt.vq.config import CODE_PRESETS, VQ_PRESETS, VQConfig, vq_config_from_preset
+from mgpt.vq.config import VQConfig, vq_config_from_preset
 from mgpt.vq.errors import VQConfigError, VQError, VQInputError, VQStateError
 from mgpt.vq.fsq import FiniteScalarQuantizer
 from mgpt.vq.model import PAD_CODE, MotionVQVAE, build_quantizer, codes_to_list, pad_codes
@@ -8,9 +8,7 @@ from mgpt.vq.quantizer import EMAVectorQuantizer
 from mgpt.vq.rvq import ResidualVectorQuantizer
 
 __all__ = [
-    "CODE_PRESETS",
     "PAD_CODE",
-    "VQ_PRESETS",
     "EMAVectorQuantizer",
     "FiniteScalarQuantizer",
     "MotionVQVAE",

@@ -1,9 +1,8 @@
-"""Motion tokenizer (VQ-VAE) settings. Presets in mgpt/conf/model/vq/ only change these values.
+"""Motion tokenizer (VQ-VAE) settings; the defaults are the paper's tokenizer.
 
-`VQ_PRESETS` is the single table of architecture presets; mgpt/conf/model/vq/{base,tiny}.yaml carry
-the same numbers for Hydra (tests/test_vq_model.py checks that the two agree). `CODE_PRESETS` is the
-table of quantizer presets (kind and vocabulary size, mgpt/conf/model/codes/*.yaml), which combine
-with any architecture preset.
+Presets only change these values, each written once in its YAML file: architectures in
+mgpt/conf/model/vq/ (`vq_config_from_preset` reads them), quantizer kinds and vocabulary sizes in
+mgpt/conf/model/codes/, which combine with any architecture.
 """
 
 from __future__ import annotations
@@ -13,6 +12,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from mgpt.conf import preset_names, preset_values
 from mgpt.vq.errors import VQConfigError
 
 ACTIVATIONS = ("relu", "gelu", "silu")
@@ -72,51 +72,17 @@ class VQConfig:
         return 2**self.down_t
 
 
-VQ_PRESETS: dict[str, dict[str, Any]] = {
-    # The paper's tokenizer: width 512, 3 dilated residual blocks per level, x4 downsampling,
-    # K = 512 codes of dimension 512.
-    "base": {
-        "width": 512,
-        "depth": 3,
-        "dilation_growth": 3,
-        "down_t": 2,
-        "codebook_size": 512,
-        "code_dim": 512,
-    },
-    # CPU-sized twin for tests and the quickstart: same structure, far fewer channels and codes.
-    "tiny": {
-        "width": 64,
-        "depth": 2,
-        "dilation_growth": 3,
-        "down_t": 2,
-        "codebook_size": 128,
-        "code_dim": 64,
-    },
-}
-
-
-# Quantizer presets at the paper's vocabulary size (~512) and at 1,024; each combines with any
-# architecture preset (mgpt/conf/model/codes/*.yaml carry the same values).
-CODE_PRESETS: dict[str, dict[str, Any]] = {
-    "ema-512": {"quantizer": "ema", "codebook_size": 512},
-    "ema-1024": {"quantizer": "ema", "codebook_size": 1024},
-    "fsq-512": {"quantizer": "fsq", "codebook_size": 512, "fsq_levels": [8, 8, 8]},
-    # The levels the FSQ paper recommends for ~2^10 codes: 1,000, the nearest to 1,024 it lists.
-    "fsq-1024": {"quantizer": "fsq", "codebook_size": 1000, "fsq_levels": [8, 5, 5, 5]},
-    "rvq-512": {"quantizer": "rvq", "codebook_size": 512, "rvq_codebook_sizes": [32, 16]},
-    "rvq-1024": {"quantizer": "rvq", "codebook_size": 1024, "rvq_codebook_sizes": [32, 32]},
-}
-
-
 def vq_config_from_preset(name: str, **overrides: Any) -> VQConfig:
-    """A VQConfig with the preset's values, then `overrides` (any VQConfig field) on top."""
-    if name not in VQ_PRESETS:
-        raise VQConfigError(f"unknown VQ preset {name!r}; known presets: {sorted(VQ_PRESETS)}")
+    """A VQConfig with the values of mgpt/conf/model/vq/<name>.yaml, then `overrides` (any VQConfig
+    field) on top."""
+    preset = preset_values("model/vq", name)
+    if preset is None:
+        raise VQConfigError(f"unknown VQ preset {name!r}; known presets: {preset_names('model/vq')}")
     known = {f.name for f in fields(VQConfig)}
     unknown = sorted(set(overrides) - known)
     if unknown:
         raise VQConfigError(f"unknown VQConfig fields {unknown}; known fields: {sorted(known)}")
-    cfg = VQConfig(**{**VQ_PRESETS[name], "preset": name, **overrides})
+    cfg = VQConfig(**{**preset, "preset": name, **overrides})
     validate_vq_config(cfg)
     return cfg
 

@@ -1,7 +1,6 @@
 # @package model.vq
 # Residual VQ, EMA layers of 32 and 16 codes: 512 joint codes per step.
-# Same values as mgpt.vq.config.CODE_PRESETS['rvq-512']; combines with any architecture
-# preset (model/vq=tiny|base).
+# Combines with any architecture preset (model/vq=tiny|base).
 quantizer: rvq
 codebook_size: 512
 rvq_codebook_sizes: [32, 16]

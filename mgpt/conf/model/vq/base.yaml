@@ -1,8 +1,3 @@
-# The paper's motion tokenizer (same values as mgpt.vq.config.VQ_PRESETS["base"]).
+# The paper's motion tokenizer (the VQConfig defaults): width 512, 3 dilated residual blocks per
+# level, x4 downsampling, K = 512 codes of dimension 512.
 preset: base
-width: 512
-depth: 3
-dilation_growth: 3
-down_t: 2
-codebook_size: 512
-code_dim: 512

@@ -1,8 +1,7 @@
-# CPU-sized tokenizer for tests and the quickstart (same values as VQ_PRESETS["tiny"]).
+# CPU-sized tokenizer for tests and the quickstart: the paper's structure and downsampling, far
+# fewer channels and codes.
 preset: tiny
 width: 64
 depth: 2
-dilation_growth: 3
-down_t: 2
 codebook_size: 128
 code_dim: 64
