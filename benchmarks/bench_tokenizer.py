@@ -23,9 +23,10 @@ import time
 import numpy as np
 import torch
 
+from mgpt.motion.skeleton import HUMANML3D
 from mgpt.vq import MotionVQVAE, vq_config_from_preset
 
-FEATURE_DIM = 263
+FEATURE_DIM = HUMANML3D.feature_dim
 
 
 def _sync(device: torch.device) -> None:
@@ -54,7 +55,7 @@ def train_throughput(model: MotionVQVAE, batch: int, window: int, steps: int, wa
 @torch.no_grad()
 def encode_throughput(model: MotionVQVAE, motions: int, encode_batch: int, device: torch.device) -> float:
     rng = np.random.default_rng(0)
-    lengths = np.sort(rng.integers(40, 197, size=motions))
+    lengths = np.sort(rng.integers(HUMANML3D.min_frames, HUMANML3D.max_frames + 1, size=motions))
     model.eval()
     model.encode(torch.randn(1, int(lengths[0]), FEATURE_DIM, device=device))  # warm-up
     _sync(device)

@@ -30,11 +30,9 @@ from typing import Any
 
 from mgpt.data.shards import ShardBuildError, ShardBuildOptions, ShardRule, build_motion_shards
 from mgpt.data.sources.merged import MergedSources, SourceSpec
-from mgpt.data.splits import DEFAULT_GROUP_PATTERN, SplitRule, SplitRuleError, assign_splits, parse_ratios
+from mgpt.data.splits import DEFAULT_GROUP_PATTERN, DEFAULT_SPLIT_NAMES, SplitRule, SplitRuleError, assign_splits, parse_ratios
+from mgpt.motion.skeleton import get_skeleton, skeleton_names
 
-# Shortest / longest motion kept, per skeleton (HumanML3D's loader keeps 40..199 frames at 20 fps,
-# KIT-ML's 24..199 at 12.5 fps).
-FRAME_LIMITS = {"humanml3d": (40, 199), "kit": (24, 199)}
 _KIT_KINDS = {"kit", "kitml_json"}
 # Readers of uncut takes, which cut them into windows (HumanML3D/KIT folders hold the benchmark's cuts).
 WINDOWED_KINDS = ("bvh", "joints", "kitml_json")
@@ -143,29 +141,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-window", action="store_true", help="uncut sources: keep takes whole (long ones become too_long)")
     p.add_argument("--split-ratios", default=None, metavar="0.8,0.1,0.1",
                    help="split unsplit sources by a stable hash of each id's group key")
-    p.add_argument("--split-names", default="train,val,test", help="names of the --split-ratios splits")
+    p.add_argument("--split-names", default=",".join(DEFAULT_SPLIT_NAMES), help="names of the --split-ratios splits")
     p.add_argument("--split-group", default=DEFAULT_GROUP_PATTERN, metavar="REGEX",
                    help="group key of an id: the first match (or its first capture group); default: the id "
                         "without its @window / #span suffix")
     p.add_argument("--split-file", action="append", default=[], metavar="SPLIT=PATH",
                    help="id list of a split (repeatable; ids or group keys, one a line)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the shuffle of samples across shards")
+    p.add_argument("--seed", type=int, default=ShardBuildOptions.seed, help="seed of the shuffle of samples across shards")
     p.add_argument("--mirror", action="store_true", help="add mirrored M<id> copies the source lacks")
-    p.add_argument("--min-frames", type=int, default=None, help="default: 40 (humanml3d), 24 (kit)")
-    p.add_argument("--max-frames", type=int, default=None, help="default: 199")
+    limits = {name: (get_skeleton(name).min_frames, get_skeleton(name).max_kept_frames) for name in skeleton_names()}
+    p.add_argument("--min-frames", type=int, default=None,
+                   help="shortest motion kept; default: " + ", ".join(f"{lo} ({name})" for name, (lo, _) in limits.items()))
+    p.add_argument("--max-frames", type=int, default=None,
+                   help="longest motion kept; default: " + ", ".join(f"{hi} ({name})" for name, (_, hi) in limits.items()))
     p.add_argument("--require-captions", action="store_true", help="quarantine motions without captions")
-    p.add_argument("--max-bad-fraction", type=float, default=0.05)
+    p.add_argument("--max-bad-fraction", type=float, default=ShardBuildOptions.max_bad_fraction)
     p.add_argument("--shards-per-split", type=int, default=None, help="override the shard-count rule")
-    p.add_argument("--world-size", type=int, default=64, help="ranks the shard-count rule plans for")
-    p.add_argument("--workers-per-rank", type=int, default=4, help="loader workers the rule plans for")
-    p.add_argument("--default-split", default="train", help="split of records whose source gives none")
+    p.add_argument("--world-size", type=int, default=ShardRule.world_size, help="ranks the shard-count rule plans for")
+    p.add_argument("--workers-per-rank", type=int, default=ShardRule.workers_per_rank, help="loader workers the rule plans for")
+    p.add_argument("--default-split", default=ShardBuildOptions.default_split, help="split of records whose source gives none")
     p.add_argument("--overwrite", action="store_true", help="replace an existing shard set in --out")
     return p
 
 
 def resolve_options(args: argparse.Namespace) -> ShardBuildOptions:
     skeleton = "kit" if args.kind in _KIT_KINDS else "humanml3d"
-    min_default, max_default = FRAME_LIMITS[skeleton]
+    min_default, max_default = get_skeleton(skeleton).min_frames, get_skeleton(skeleton).max_kept_frames
     if args.shards_per_split is not None and args.shards_per_split < 1:
         raise ShardBuildError("--shards-per-split must be at least 1")
     if not 0.0 <= args.max_bad_fraction <= 1.0:

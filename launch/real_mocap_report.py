@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     lines += ["## Held-out clips and their reconstruction by the tokenizer", ""]
     tokenizer = Reconstructor.from_bundle(model)
     shown = entries[: args.gifs]
-    samples = [EvalSample(e.id, e.features[:196], e.captions[0].text, [], []) for e in shown]
+    samples = [EvalSample(e.id, e.features[: model.spec.max_frames], e.captions[0].text, [], []) for e in shown]
     for i, (entry, (recon, _)) in enumerate(zip(shown, tokenizer(samples))):
         real = np.asarray(features_to_joints(entry.features[: recon.shape[0]]))
         render_video([real, np.asarray(features_to_joints(recon))], media / f"recon_{i}.gif",
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     scored = named = 0
     for entry in entries[: args.captions or None]:
         labels = labels_from_id(entry.id)
-        generated = model.caption(entry.features[:196]).text
+        generated = model.caption(entry.features[: model.spec.max_frames]).text
         action = ACTION_WORDS.get(labels[0]) if labels else None
         hit = "-" if action is None else ("yes" if names_action(generated, action) else "no")
         if action is not None:

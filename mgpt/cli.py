@@ -1,9 +1,9 @@
 """The user-facing `mgpt` command: generate, caption, predict, inbetween, ask, render, export, info, verify.
 
-Only argparse is imported here; each verb imports what it needs when it runs (mgpt/cli_commands.py),
-so `mgpt --help` starts without torch. Bad input ends with one line on stderr and exit status 2,
-never a traceback; an unexpected failure prints one line and exits with 1 (set MGPT_DEBUG=1 to
-see its traceback).
+Only argparse and the skeleton table are imported here; each verb imports what it needs when it
+runs (mgpt/cli_commands.py), so `mgpt --help` starts without torch. Bad input ends with one line on
+stderr and exit status 2, never a traceback; an unexpected failure prints one line and exits with 1
+(set MGPT_DEBUG=1 to see its traceback).
 """
 
 from __future__ import annotations
@@ -13,15 +13,18 @@ import os
 import sys
 from collections.abc import Sequence
 
+from mgpt.motion.skeleton import get_skeleton, skeleton_names
+
 DEFAULT_MODEL = os.path.join("runs", "quickstart", "bundle")
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
 OUTPUTS = ("the suffix picks the format: .gif / .mp4 (animation; .mp4 needs ffmpeg), .png (film strip), .bvh, "
            ".joints.npy (joint positions), .npy (features)")
-MOTION_FILE = ("a .npy motion: features (T, 263) / joints (T, 22, 3) for HumanML3D, features (T, 251) / "
-               "joints (T, 21, 3) for KIT-ML; the layout is read off the shape")  # fmt: skip
-DURATION = ("seconds, more than 0 and at most the bundle's longest motion: max_frames / fps = 196 / 20 = "
-            "9.8 s for HumanML3D models, 196 / 12.5 = 15.68 s for KIT-ML models; shortest: one motion code, "
-            "0.2 s")
+SKELETONS = [get_skeleton(name) for name in skeleton_names()]
+MOTION_FILE = "a .npy motion: " + ", ".join(f"features (T, {s.feature_dim}) / joints (T, {len(s.joint_names)}, 3) for "
+                                           f"{s.name}" for s in SKELETONS) + "; the layout is read off the shape"
+DURATION = "seconds, more than 0 and at most the bundle's longest motion: max_frames / fps = " + ", ".join(
+    f"{s.max_frames} / {s.fps:g} = {s.max_frames / s.fps:g} s for {s.name} models" for s in SKELETONS
+) + "; shortest: one motion code, frames_per_code / fps (mgpt info shows both)"
 
 VERBS = {
     "generate": ("make motions from a text description", """\
@@ -104,7 +107,7 @@ def _decoding_options() -> argparse.ArgumentParser:
 
 
 def _skeleton_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--skeleton", choices=("humanml3d", "kit"),
+    parser.add_argument("--skeleton", choices=skeleton_names(),
                         help="state the motion's layout instead of reading it off the shape")  # fmt: skip
 
 
@@ -165,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("motions", nargs="+", metavar="MOTION", help=f"{MOTION_FILE}; several are drawn side by side")
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="a .gif, .mp4 (needs ffmpeg) or .png file")
     p.add_argument("--caption", action="append", help="title of each motion (repeat once per motion)")
-    p.add_argument("--fps", type=float, help="frame rate of the motions (default: the skeleton's, 20 or 12.5)")
+    p.add_argument("--fps", type=float, help="frame rate of the motions (default: the skeleton's)")
     _skeleton_option(p)
 
     p = verb("export", [])

@@ -11,6 +11,7 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
 import mgpt.train.app  # noqa: F401  (registers the structured base config)
+from mgpt.motion.skeleton import get_skeleton
 
 CONF = Path(__file__).resolve().parents[1] / "mgpt" / "conf"
 GROUPS = ["stage", "model/vq", "model/codes", "model/lm", "model/evaluator", "data", "trainer", "logger", "recipe",
@@ -77,3 +78,19 @@ def test_a_tasks_decoding_is_set_from_the_command_line():
     with pytest.raises(ConfigCompositionException, match="nucleus"):
         with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
             compose(config_name="config", overrides=["model.lm.decoding.tasks.m2t.mode=nucleus"])
+
+
+def test_a_typo_in_a_choice_fails_at_composition():
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        with pytest.raises(ConfigCompositionException, match="balanced, natural"):
+            compose(config_name="config", overrides=["instruct.sampling=balance"])
+
+
+def test_the_frame_arithmetic_of_the_defaults_agrees():
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        run = OmegaConf.to_object(compose(config_name="config", overrides=["model/vq=base"]))
+    frames_per_code, lm = run.model.vq.frames_per_code, run.model.lm
+    assert lm.frames_per_code == frames_per_code and lm.fps == get_skeleton("humanml3d").fps
+    # An answer of no requested length is at most the longest training motion, and not a code shorter.
+    assert lm.decoding.max_motion_codes * frames_per_code <= run.data.max_frames
+    assert (lm.decoding.max_motion_codes + 1) * frames_per_code > run.data.max_frames

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from nltk.translate import bleu_score as nltk_bleu
+from pycocoevalcap.cider import cider_scorer
 
 from mgpt.eval.metrics import CIDErD, bleu_score, cider_d, normalize_caption, rouge_l
 from mgpt.evaluator.pos_tagger import CaptionTagger, TaggerError, surface_words
@@ -33,8 +35,7 @@ def test_normalize_caption() -> None:
 
 
 def test_cider_d_matches_pycocoevalcap() -> None:
-    scorer_module = pytest.importorskip("pycocoevalcap.cider.cider_scorer")
-    reference = scorer_module.CiderScorer(n=4, sigma=6.0)
+    reference = cider_scorer.CiderScorer(n=4, sigma=6.0)
     for pred, refs in zip(PREDS, REFS):
         reference += (pred, refs)
     expected, _ = reference.compute_score()
@@ -58,7 +59,6 @@ def test_cider_d_rewards_a_matching_caption() -> None:
 def test_bleu_matches_nltk() -> None:
     # Sample 2 has two references equally close in length (4 and 8 words for 6): BLEU takes the
     # shorter, which torchmetrics alone does not.
-    nltk_bleu = pytest.importorskip("nltk.translate.bleu_score")
     refs_tok = [[r.split() for r in refs] for refs in REFS]
     preds_tok = [p.split() for p in PREDS]
     for n, weights in ((1, (1.0,)), (4, (0.25, 0.25, 0.25, 0.25))):

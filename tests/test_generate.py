@@ -136,9 +136,6 @@ def test_decoder_injection_and_errors(vocab):
 
 
 def test_joints_come_from_the_motion_api(vocab):
-    motion = pytest.importorskip("mgpt.motion")
-    if not hasattr(motion, "features_to_joints"):
-        pytest.skip("mgpt.motion.features_to_joints has not landed yet")
     rng = np.random.default_rng(0)
 
     def decode(codes):

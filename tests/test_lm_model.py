@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from lm_testing import tiny_model, tiny_vocab
+from lm_testing import tiny_vocab
 from transformers import T5ForConditionalGeneration
 
 from mgpt.lm.config import LMConfig
@@ -58,16 +58,6 @@ def test_flan_presets_are_untied_and_gated_and_keep_their_output_layer_through_s
     assert again.lm_head.weight is not again.shared.weight
     ids = torch.tensor([vocab.encode("a person jumps")])
     assert torch.equal(again(input_ids=ids, labels=ids).logits, model(input_ids=ids, labels=ids).logits)
-
-
-def test_save_load_round_trip_gives_the_same_logits(vocab, tmp_path):
-    model = tiny_model(vocab)
-    ids = torch.tensor([vocab.encode("a person jumps " + vocab.motion_to_string([1, 2, 3]))])
-    labels = torch.tensor([vocab.encode(vocab.motion_to_string([4, 5]))])
-    before = model(input_ids=ids, labels=labels).logits
-    model.save_pretrained(tmp_path / "m")
-    again = T5ForConditionalGeneration.from_pretrained(tmp_path / "m").eval()
-    assert torch.equal(again(input_ids=ids, labels=labels).logits, before)
 
 
 def _folder(tmp_path, preset="tiny"):

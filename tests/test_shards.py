@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from shard_fakes import DIM, build, fake_record, fake_records
 
+from data_pipelines.build_motion_shards import build_parser, resolve_options
 from data_pipelines.build_motion_shards import main as build_cli
 from mgpt.data.records import REJECT_REASONS, Caption, MotionRecord, Rejected
 from mgpt.data.schema import (
@@ -139,6 +140,14 @@ def test_manifest_counts_add_up_and_shards_are_even(tmp_path):
             path = tmp_path / "s" / shard["path"]
             assert hashlib.sha256(path.read_bytes()).hexdigest() == shard["sha256"]
     assert manifest["schema_version"] == 1 and manifest["stats"]["split"] == "train"
+
+
+def test_the_cli_frame_limits_are_the_skeletons_unless_given():
+    for kind, lengths in (("humanml3d", (40, 199)), ("kit", (24, 199))):
+        options = resolve_options(build_parser().parse_args(["--out", "o", "--kind", kind]))
+        assert (options.min_frames, options.max_frames) == lengths, kind
+    options = resolve_options(build_parser().parse_args(["--out", "o", "--kind", "kit", "--min-frames", "30"]))
+    assert (options.min_frames, options.max_frames) == (30, 199)
 
 
 def test_shard_rule_gives_whole_shards_per_slot():

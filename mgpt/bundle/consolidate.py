@@ -25,7 +25,7 @@ from typing import Any
 import torch
 
 from mgpt.bundle.errors import BundleError
-from mgpt.bundle.spec import DEFAULT_MAX_FRAMES, BundleSpec, hash_tree, lm_config_from_dict, sha256_file, tree_digest
+from mgpt.bundle.spec import BundleSpec, hash_tree, lm_config_from_dict, sha256_file, tree_digest
 from mgpt.checkpoint.dcp import read_tensors
 from mgpt.checkpoint.digests import verify_checkpoint
 from mgpt.checkpoint.folders import COMPLETE_MARKER, CheckpointError, find_checkpoint, is_complete
@@ -273,7 +273,7 @@ def export_checkpoints(lm_checkpoint: str | Path, output: str | Path, vq_checkpo
         raise BundleError(f"{vq_path}: cannot tell the tokenizer's skeleton: {err}") from None
     if abs(lm_cfg.fps - skeleton.fps) > 1e-6:
         raise BundleError(f"model.lm.fps={lm_cfg.fps} but {skeleton.name} motions run at {skeleton.fps} fps")
-    max_frames = int(_section(lm_run, "data", "max_frames") or DEFAULT_MAX_FRAMES)
+    max_frames = int(_section(lm_run, "data", "max_frames") or BundleSpec.max_frames)
     max_codes = max_frames // vq_cfg.frames_per_code
     lm_cfg.pretrained = None  # the bundle holds the weights
     lm_cfg.decoding = replace(lm_cfg.decoding, max_motion_codes=min(lm_cfg.decoding.max_motion_codes, max_codes))

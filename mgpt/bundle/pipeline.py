@@ -32,6 +32,7 @@ from mgpt.devices import resolve_device
 from mgpt.lm.config import TASK_DECODING_FIELDS, DecodingConfig, DecodingMode, TaskDecoding
 from mgpt.lm.constraints import TaskConstraintProcessor
 from mgpt.lm.generate import GenerationRequest, GenerationResult, MotionGenerator
+from mgpt.motion.skeleton import HUMANML3D
 from mgpt.lm.templates import PLACEHOLDERS, answer_kind, format_seconds, get_template, template_ids
 from mgpt.lm.vocab import MASKED_CODE, MotionVocab, VocabError
 from mgpt.motion import MotionError, features_to_joints, joints_to_features
@@ -50,8 +51,8 @@ class MotionOutput(GenerationResult):
     """A generation result with what is needed to save it: skeleton, frame rate and, for
     prediction / in-between, the (T,) mask of frames that were given rather than generated."""
 
-    skeleton: str = "humanml3d"
-    fps: float = 20.0
+    skeleton: str = HUMANML3D.name
+    fps: float = HUMANML3D.fps
     given: np.ndarray | None = None
     # What the motion shows, for titles of renders (the user's description for text-to-motion).
     label: str | None = None

@@ -23,8 +23,9 @@ from pathlib import Path
 from typing import Any
 
 from mgpt.bundle.errors import BundleError, RequestError
-from mgpt.lm.config import (CompletionConfig, DecodingConfig, DecodingMode, LMConfig, SpanCorruptionConfig,
-                             TaskDecoding)
+from mgpt.lm.config import (FRAMES_PER_CODE, CompletionConfig, DecodingConfig, DecodingMode, LMConfig,
+                             SpanCorruptionConfig, TaskDecoding)
+from mgpt.motion.skeleton import HUMANML3D, get_skeleton
 from mgpt.vq.config import VQConfig, as_vq_config
 from mgpt.hashing import sha256_file
 
@@ -36,21 +37,19 @@ LM_DIR = "lm"
 STATS_FILE = "stats.npz"
 MANIFEST_FILE = "manifest.json"
 BUNDLE_KIND = "mgpt-bundle"
-# The benchmark splits hold motions of 40..196 frames; the models never see longer ones.
-DEFAULT_MAX_FRAMES = 196
 
 
 @dataclass
 class BundleSpec:
     """The description of a bundle (the content of bundle.json)."""
 
-    skeleton: str = "humanml3d"
-    fps: float = 20.0
-    feature_dim: int = 263
-    frames_per_code: int = 4
+    skeleton: str = HUMANML3D.name
+    fps: float = HUMANML3D.fps
+    feature_dim: int = HUMANML3D.feature_dim
+    frames_per_code: int = FRAMES_PER_CODE
     codebook_size: int = 512
-    # Longest motion (frames) the model is asked to produce or read: 196 = 9.8 s at 20 fps.
-    max_frames: int = DEFAULT_MAX_FRAMES
+    # Longest motion (frames) the model is asked to produce or read (196 = 9.8 s at 20 fps).
+    max_frames: int = HUMANML3D.max_frames
     # Tasks the language model was trained on (names of mgpt.lm.templates).
     tasks: list[str] = field(default_factory=list)
     # Training stage of the language model: pretrain | instruct (None when unknown).
@@ -86,8 +85,6 @@ class BundleSpec:
 
     def check(self) -> None:
         """Raise BundleError when the sizes recorded in different places disagree."""
-        from mgpt.motion.skeleton import get_skeleton
-
         try:
             skel = get_skeleton(self.skeleton)
         except KeyError as err:

@@ -1,12 +1,10 @@
 """The shipped Hydra config. A preset's values are written once, in its YAML file here; code that
 builds a config from a preset name reads that file, so Python and Hydra cannot disagree."""
 
-from __future__ import annotations
-
 from pathlib import Path
 from typing import Any
 
-from omegaconf import OmegaConf
+import yaml
 
 CONF_DIR = Path(__file__).resolve().parent
 
@@ -19,4 +17,5 @@ def preset_names(group: str) -> list[str]:
 def preset_values(group: str, name: str) -> dict[str, Any] | None:
     """The values option `name` of config group `group` sets, or None when there is no such option."""
     path = CONF_DIR / group / f"{name}.yaml"
-    return OmegaConf.to_container(OmegaConf.load(path)) if path.is_file() else None  # type: ignore[return-value]
+    # yaml, not OmegaConf: the inference path (`mgpt generate`) loads no training stack.
+    return yaml.safe_load(path.read_text(encoding="utf-8")) if path.is_file() else None

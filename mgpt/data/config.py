@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from mgpt.motion.skeleton import HUMANML3D
+
 
 @dataclass
 class DataConfig:
@@ -23,8 +25,8 @@ class DataConfig:
     num_workers: int = 2
     # Random windows of this many frames (tokenizer stage); None = whole motions.
     window: int | None = None
-    min_frames: int = 40
-    max_frames: int = 196
+    min_frames: int = HUMANML3D.min_frames
+    max_frames: int = HUMANML3D.max_frames
     shuffle_buffer: int = 1000
     # Seed of shard order, shuffle buffer, window starts and caption picks (with the epoch).
     seed: int = 0

@@ -36,9 +36,9 @@ def feature_dim_of(skeleton: str) -> int | None:
 
 @dataclass
 class CheckLimits:
-    min_frames: int = 40
-    max_frames: int = 199
-    require_captions: bool = False
+    min_frames: int
+    max_frames: int
+    require_captions: bool
 
 
 @dataclass

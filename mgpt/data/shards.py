@@ -51,6 +51,7 @@ from mgpt.data.schema import SCHEMA_VERSION, MotionMeta, decode_npy, encode_json
 from mgpt.data.shard_checks import CheckedRecord, CheckLimits, check_record, feature_dim_of, mirror_id, mirrored
 from mgpt.data.tario import index_samples, write_tar
 from mgpt.motion.normalizer import Normalizer, feature_groups
+from mgpt.motion.skeleton import HUMANML3D
 from mgpt.hashing import sha256_file
 from mgpt.progress import progress
 
@@ -88,8 +89,8 @@ class ShardRule:
 @dataclass
 class ShardBuildOptions:
     seed: int = 0
-    min_frames: int = 40
-    max_frames: int = 199
+    min_frames: int = HUMANML3D.min_frames
+    max_frames: int = HUMANML3D.max_kept_frames
     require_captions: bool = False
     mirror: bool = False  # add M<id> copies for motions whose mirror the source lacks
     max_bad_fraction: float = 0.05

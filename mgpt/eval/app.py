@@ -27,7 +27,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-TASK_CHOICES = ("t2m", "m2t", "prediction", "inbetween", "reconstruction")
+from mgpt.eval.protocol import GENERATION_TASKS, LENGTH_MODES, TASKS, ProtocolConfig, run_protocol
+from mgpt.eval.protocols import PROTOCOLS
+from mgpt.lm.config import DecodingMode
 
 
 class EvalInputError(ValueError):
@@ -46,29 +48,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bundle", help="MotionGPT bundle folder (mgpt export): rows for the generation tasks")
     p.add_argument("--tokenizer", help="stage=vqvae checkpoint or run folder: Table 8")
     p.add_argument("--name", default="MotionGPT", help="row label of the model (default: MotionGPT)")
-    p.add_argument("--tasks", default=None, help=f"comma-separated subset of {','.join(TASK_CHOICES)} "
+    p.add_argument("--tasks", default=None, help=f"comma-separated subset of {','.join(TASKS)} "
                    "(default: the generation tasks, plus reconstruction when a tokenizer is available)")
-    p.add_argument("--replications", type=int, default=20)
-    p.add_argument("--protocol", choices=("paper", "length"), default="paper",
+    p.add_argument("--replications", type=int, default=ProtocolConfig.replications)
+    p.add_argument("--protocol", choices=PROTOCOLS, default=ProtocolConfig.protocol,
                    help="paper: caption-only prompt, sampled, cut to the ground-truth length (default); length: the "
                    "length in the prompt, greedy decoding (not comparable with the paper)")
-    p.add_argument("--length", choices=("gt", "predicted"), default=None,
+    p.add_argument("--length", choices=LENGTH_MODES, default=None,
                    help="with --protocol length: text-to-motion gets the ground-truth length (default) or chooses its own")
     p.add_argument("--split", default="test")
     p.add_argument("--batch-size", type=int, default=32, help="generation and embedding batch")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=ProtocolConfig.seed)
     p.add_argument("--out", default="eval-results", help="output folder (metrics.json, tables.md)")
     p.add_argument("--tagger", help="caption tagger JSON (default: the evaluator's, else fitted on the train split)")
     p.add_argument("--bertscore-model", help="local transformers model folder for BERTScore (skipped without)")
-    p.add_argument("--group-size", type=int, default=32, help="R-Precision group (default 32)")
-    p.add_argument("--diversity-pairs", type=int, default=300)
-    p.add_argument("--mm-captions", type=int, default=100, help="MultiModality captions (0 disables)")
-    p.add_argument("--mm-generations", type=int, default=30)
-    p.add_argument("--mm-pairs", type=int, default=10, help="MultiModality pairs per caption")
-    p.add_argument("--decoding", choices=("greedy", "sample", "beam"), default=None,
+    p.add_argument("--group-size", type=int, default=ProtocolConfig.group_size, help="R-Precision group (%(default)s)")
+    p.add_argument("--diversity-pairs", type=int, default=ProtocolConfig.diversity_pairs)
+    p.add_argument("--mm-captions", type=int, default=ProtocolConfig.mm_captions, help="MultiModality captions, 0: none")
+    p.add_argument("--mm-generations", type=int, default=ProtocolConfig.mm_generations)
+    p.add_argument("--mm-pairs", type=int, default=ProtocolConfig.mm_pairs, help="MultiModality pairs per caption")
+    p.add_argument("--decoding", choices=[m.value for m in DecodingMode], default=None,
                    help="decoding of every task's answers (default: the protocol's; under --protocol length the "
                    "bundle's own; MultiModality always samples)")
-    p.add_argument("--max-frames", type=int, default=196)
+    p.add_argument("--max-frames", type=int, default=ProtocolConfig.max_frames)
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
@@ -85,12 +87,11 @@ def _existing(path: str | None, what: str) -> Path | None:
 
 def _tasks(args: argparse.Namespace, has_tokenizer: bool) -> list[str]:
     if args.tasks is None:
-        tasks = ["t2m", "m2t", "prediction", "inbetween"]
-        return tasks + ["reconstruction"] if has_tokenizer else tasks
+        return [*GENERATION_TASKS, "reconstruction"] if has_tokenizer else list(GENERATION_TASKS)
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
-    unknown = sorted(set(tasks) - set(TASK_CHOICES))
+    unknown = sorted(set(tasks) - set(TASKS))
     if unknown or not tasks:
-        raise EvalInputError(f"--tasks: unknown or no tasks {unknown or tasks}; choose from {', '.join(TASK_CHOICES)}")
+        raise EvalInputError(f"--tasks: unknown or no tasks {unknown or tasks}; choose from {', '.join(TASKS)}")
     if "reconstruction" in tasks and not has_tokenizer:
         raise EvalInputError("--tasks reconstruction needs a tokenizer: pass --tokenizer or --bundle")
     return list(dict.fromkeys(tasks))
@@ -152,7 +153,6 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     from mgpt.data.loader import ShardSet
     from mgpt.evaluator.embedding import Embedder
     from mgpt.eval.generators import BundleGenerator
-    from mgpt.eval.protocol import ProtocolConfig, run_protocol
     from mgpt.eval.protocol_data import load_split
     from mgpt.eval.reconstruction import Reconstructor
     from mgpt.eval.tables import render_report
@@ -186,7 +186,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
 
         bertscore = BERTScore(args.bertscore_model)
     cfg = ProtocolConfig(replications=args.replications, seed=args.seed, protocol=args.protocol,
-                         length=args.length or "gt", tasks=tasks,
+                         length=args.length or ProtocolConfig.length, tasks=tasks,
                          group_size=args.group_size, diversity_pairs=args.diversity_pairs, mm_captions=args.mm_captions,
                          mm_generations=args.mm_generations, mm_pairs=args.mm_pairs, max_frames=args.max_frames,
                          show_progress=not args.no_progress)

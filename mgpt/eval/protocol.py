@@ -38,6 +38,8 @@ from mgpt.eval.protocol_data import MotionEntry, ProtocolInputError, draw_sample
 from mgpt.eval.protocol_tasks import TaskContext, Values, completion, motion_to_text, text_to_motion
 from mgpt.eval.protocols import PAPER, check_protocol
 from mgpt.eval.reconstruction import Reconstructor, reconstruction
+from mgpt.lm.config import CompletionConfig
+from mgpt.motion.skeleton import HUMANML3D
 from mgpt.progress import progress
 
 GENERATION_TASKS = ("t2m", "m2t", "prediction", "inbetween")
@@ -63,9 +65,9 @@ class ProtocolConfig:
     mm_captions: int = 100
     mm_generations: int = 30
     mm_pairs: int = 10
-    prediction_keep: float = 0.2
-    inbetween_keep: float = 0.25
-    max_frames: int = 196
+    prediction_keep: float = CompletionConfig.prediction_given
+    inbetween_keep: float = CompletionConfig.inbetween_kept
+    max_frames: int = HUMANML3D.max_frames
     show_progress: bool = True
 
     def validate(self, num_samples: int, with_evaluator: bool = True) -> None:

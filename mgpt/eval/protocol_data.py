@@ -20,6 +20,8 @@ from mgpt.data.motion_batch import ExampleSpec
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.records import Caption
 from mgpt.data.schema import decode_motion_sample
+from mgpt.evaluator.config import EvaluatorConfig
+from mgpt.motion.skeleton import HUMANML3D
 
 
 class ProtocolInputError(ValueError):
@@ -81,8 +83,8 @@ def _clip(entry: MotionEntry, caption: Caption, max_frames: int, unit: int) -> n
     return feats[:usable] if usable >= unit else None
 
 
-def draw_samples(entries: list[MotionEntry], seed: int, replication: int, max_frames: int = 196,
-                 unit: int = 4) -> list[EvalSample]:
+def draw_samples(entries: list[MotionEntry], seed: int, replication: int, max_frames: int = HUMANML3D.max_frames,
+                 unit: int = EvaluatorConfig.unit_length) -> list[EvalSample]:
     """One caption per motion for this replication (a caption whose clip is under one unit is skipped)."""
     rng = np.random.default_rng([seed, replication])
     samples = []

@@ -42,9 +42,8 @@ from mgpt.export.errors import ExportError
 from mgpt.motion.bvh import BvhSkeleton, forward_kinematics, read_bvh, skeleton_from_offsets, write_bvh
 from mgpt.motion.quaternion import qbetween, quat_to_matrix
 from mgpt.motion.retarget import check_joints
-from mgpt.motion.skeleton import Skeleton, get_skeleton
+from mgpt.motion.skeleton import METRES_PER_UNIT, Skeleton, get_skeleton
 
-_METRES_PER_UNIT = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 _PROCRUSTES_ITERATIONS = 4
 
 
@@ -123,7 +122,7 @@ def _prepare(joints: np.ndarray, skeleton: str | Skeleton) -> tuple[Skeleton, np
     """Validated joints in metres (T, J, 3), float64."""
     skel = get_skeleton(skeleton)
     arr = check_joints(joints, skel)
-    return skel, arr * _METRES_PER_UNIT[skel.units]
+    return skel, arr * METRES_PER_UNIT[skel.units]
 
 
 def fit_bvh_skeleton(joints: np.ndarray, skeleton: str | Skeleton = "humanml3d",
@@ -139,7 +138,7 @@ def _fit_skeleton(pos: np.ndarray, skel: Skeleton, config: BvhExportConfig) -> B
     if config.bone_lengths == "clip":
         lengths = np.median(skel.bone_lengths_of(pos), axis=0)
     else:
-        lengths = skel.bone_lengths * _METRES_PER_UNIT[skel.units]
+        lengths = skel.bone_lengths * METRES_PER_UNIT[skel.units]
     if (lengths[1:] <= 1e-9).any():
         bad = int(np.argmax(lengths[1:] <= 1e-9)) + 1
         raise ExportError(f"bone ending at {skel.joint_names[bad]!r} has zero length: no rotation can place it")
@@ -209,7 +208,7 @@ def export_bvh(path: str | Path, joints: np.ndarray, skeleton: str | Skeleton = 
     local = solve_local_rotations(pos, bvh, J)
     max_error = float(np.linalg.norm(_fk(bvh, local, pos[:, 0], J) - pos, axis=-1).max())
     frame_time = 1.0 / (config.fps or skel.fps)
-    to_file = 1.0 / _METRES_PER_UNIT[config.units]
+    to_file = 1.0 / METRES_PER_UNIT[config.units]
     with warnings.catch_warnings():
         # Euler angles at gimbal lock are still exact; scipy only warns that they are not unique.
         warnings.filterwarnings("ignore", message="Gimbal lock detected")
@@ -221,12 +220,12 @@ def read_bvh_joints(path: str | Path, skeleton: str | Skeleton = "humanml3d", un
     """Joints (T, J, 3) in the skeleton's units and joint order, by FK of a BVH file written by
     `export_bvh` (or any file whose joints carry the skeleton's joint names) in `units`."""
     skel = get_skeleton(skeleton)
-    if units not in _METRES_PER_UNIT:
-        raise ExportError(f"units must be one of {sorted(_METRES_PER_UNIT)}, got {units!r}")
+    if units not in METRES_PER_UNIT:
+        raise ExportError(f"units must be one of {sorted(METRES_PER_UNIT)}, got {units!r}")
     clip = read_bvh(path)
     missing = [n for n in skel.joint_names if n not in clip.skeleton.names]
     if missing:
         raise ExportError(f"{path}: the BVH hierarchy lacks the {skel.name} joints {missing}")
     order = [clip.skeleton.index(n) for n in skel.joint_names]
-    scale = _METRES_PER_UNIT[units] / _METRES_PER_UNIT[skel.units]
+    scale = METRES_PER_UNIT[units] / METRES_PER_UNIT[skel.units]
     return clip.joint_positions()[:, order] * scale

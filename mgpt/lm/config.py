@@ -12,8 +12,12 @@ from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from pathlib import Path
 
+from mgpt.motion.skeleton import HUMANML3D
+from mgpt.vq.config import VQConfig
+
 # model.lm.pretrained value that asks for random weights explicitly.
 RANDOM_INIT = "none"
+FRAMES_PER_CODE = VQConfig().frames_per_code  # the default tokenizer's temporal downsampling
 
 
 @dataclass
@@ -76,10 +80,10 @@ class DecodingConfig:
     num_beams: int | None = None
     # Upper bound on generated tokens for an answer without a requested length.
     max_new_tokens: int = 200
-    # Bounds on motion codes when no duration is requested (196 frames / 4 = 49 codes).
+    # Bounds on motion codes without a requested duration: the longest training motion, 196 / 4 = 49.
     min_motion_codes: int = 1
-    max_motion_codes: int = 50
-    # A requested duration allows codes in [frames/4 - slack, frames/4 + slack].
+    max_motion_codes: int = HUMANML3D.max_frames // FRAMES_PER_CODE
+    # A requested duration allows codes in [codes of the duration - slack, ... + slack].
     length_slack_codes: int = 0
     seed: int | None = None
 
@@ -123,8 +127,8 @@ class LMConfig:
     max_target_len: int = 256
     dropout_rate: float = 0.1
     # Motion frames per code (the VQ-VAE's temporal downsampling) and the motion frame rate.
-    frames_per_code: int = 4
-    fps: float = 20.0
+    frames_per_code: int = FRAMES_PER_CODE
+    fps: float = HUMANML3D.fps
     span_corruption: SpanCorruptionConfig = field(default_factory=SpanCorruptionConfig)
     decoding: DecodingConfig = field(default_factory=DecodingConfig)
     completion: CompletionConfig = field(default_factory=CompletionConfig)

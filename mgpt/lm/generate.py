@@ -56,7 +56,7 @@ class GenerationRequest:
     caption: str = ""
     codes: Sequence[int] = ()
     num_frames: int = 0
-    fps: float = 20.0
+    fps: float = LMConfig.fps
     min_frames: int = 0
     max_frames: int = 0
     template_id: int = 0

@@ -7,15 +7,21 @@ configured by `model.lm` (mgpt/lm/config.py).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 # Objectives of the pre-training mixture: T5 span corruption over the motion string, the caption
 # or the caption followed by the motion, and supervised translation text->motion / motion->text.
 PRETRAIN_OBJECTIVES = ("span_motion", "span_text", "span_mixed", "t2m", "m2t")
-# How the instruction stage picks the task of an example.
-#   balanced: every allowed task equally likely (times instruct.task_weights, when given);
-#   natural:  the task mix of the data (pair shards: their pair counts; token shards: a random
-#             task among those the drawn motion can serve).
-TASK_SAMPLING = ("balanced", "natural")
+
+
+class TaskSampling(StrEnum):
+    """How the instruction stage picks the task of an example (a typo fails at composition)."""
+
+    balanced = "balanced"  # every allowed task equally likely (times instruct.task_weights, when given)
+    natural = "natural"  # the data's task mix (pair shards: their pair counts; token shards: a task the motion serves)
+
+
+TASK_SAMPLING = tuple(TaskSampling)
 
 
 def _default_mixture() -> dict[str, float]:
@@ -37,8 +43,7 @@ class InstructConfig:
     # Folder of instruction-pair shards (data_pipelines/build_instruction_pairs.py); None = fill
     # templates on the fly from the token shards in data.shards.
     pairs: str | None = None
-    # balanced | natural (see TASK_SAMPLING)
-    sampling: str = "balanced"
+    sampling: TaskSampling = TaskSampling.balanced
     # Relative task weights under balanced sampling; tasks not named keep weight 1, 0 drops a task.
     task_weights: dict[str, float] = field(default_factory=dict)
     # Validation examples per task and val motion (token mode): templates drawn with a fixed seed.

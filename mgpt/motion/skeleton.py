@@ -34,7 +34,12 @@ class Skeleton:
     leg_joints: tuple[int, int]  # bones summed into the "leg length" used to scale the root path
     # Squared per-frame displacement (summed over x, y, z, in `units`) below which a foot touches.
     foot_contact_threshold: float
-    units: str  # "m" or "mm"
+    units: str  # a key of METRES_PER_UNIT: "m" or "mm"
+    # Frames: the dataset's loaders keep min_frames..max_kept_frames (the shard builders' limits); models
+    # are trained on and asked for at most max_frames, the benchmark protocol's crop of longer motions.
+    min_frames: int
+    max_kept_frames: int = 199
+    max_frames: int = 196
     parents: list[int] = field(init=False)  # -1 for the root
     target_offsets: np.ndarray = field(init=False)  # (J, 3) raw direction * target bone length
 
@@ -196,6 +201,7 @@ def _humanml3d() -> Skeleton:
         leg_joints=(5, 8),
         foot_contact_threshold=_HUMANML3D_CONTACT,
         units="m",
+        min_frames=40,
     )  # fmt: skip
 
 
@@ -216,6 +222,7 @@ def _kit() -> Skeleton:
         leg_joints=(17, 18),  # thigh + shin, as the KIT-ML processing measures the leg
         foot_contact_threshold=_KIT_CONTACT,
         units="mm",
+        min_frames=24,
     )  # fmt: skip
 
 
@@ -223,6 +230,7 @@ _BUILDERS = {"humanml3d": _humanml3d, "kit": _kit}
 _ALIASES = {"t2m": "humanml3d", "hml3d": "humanml3d", "smpl22": "humanml3d", "kitml": "kit",
             "kit-ml": "kit", "kit_ml": "kit"}  # fmt: skip
 _CACHE: dict[str, Skeleton] = {}
+METRES_PER_UNIT = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 
 
 def skeleton_names() -> tuple[str, ...]:
@@ -251,3 +259,7 @@ def skeleton_for_feature_dim(dim: int) -> Skeleton:
         if skel.feature_dim == dim:
             return skel
     raise MotionShapeError(f"no known skeleton has feature dimension {dim}")
+
+
+# The skeleton the defaults describe (the paper's HumanML3D setup): frame rate, features, lengths.
+HUMANML3D = get_skeleton("humanml3d")

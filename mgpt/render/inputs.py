@@ -8,9 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mgpt.motion.errors import UnknownSkeletonError
-from mgpt.motion.skeleton import Skeleton, get_skeleton
+from mgpt.motion.skeleton import METRES_PER_UNIT, Skeleton, get_skeleton
 
-_METRES_PER_UNIT = {"m": 1.0, "mm": 0.001}
 
 # A given-frame specification: a (T,) boolean mask, or frame ranges [(start, end), ...] (end
 # exclusive), or None (every frame generated).
@@ -61,7 +60,7 @@ def _check_joints(index: int, motion: object, skel: Skeleton) -> np.ndarray:
     if bad.any():
         frame = int(np.argwhere(bad)[0][0])
         raise RenderError(f"motion {index} contains NaN or Inf (first in frame {frame})")
-    return arr * _METRES_PER_UNIT[skel.units]
+    return arr * METRES_PER_UNIT[skel.units]
 
 
 def _given_mask(index: int, spec: GivenSpec, num_frames: int) -> np.ndarray:

@@ -10,15 +10,13 @@ from __future__ import annotations
 import logging
 import os
 import sys
-from pathlib import Path
 
 import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
+from mgpt.conf import CONF_DIR
 from mgpt.train.config import RunConfig
-
-CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 
 ConfigStore.instance().store(name="base_config", node=RunConfig)
 

@@ -78,13 +78,7 @@ def vq_config_from_preset(name: str, **overrides: Any) -> VQConfig:
     preset = preset_values("model/vq", name)
     if preset is None:
         raise VQConfigError(f"unknown VQ preset {name!r}; known presets: {preset_names('model/vq')}")
-    known = {f.name for f in fields(VQConfig)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise VQConfigError(f"unknown VQConfig fields {unknown}; known fields: {sorted(known)}")
-    cfg = VQConfig(**{**preset, "preset": name, **overrides})
-    validate_vq_config(cfg)
-    return cfg
+    return as_vq_config({**preset, "preset": name, **overrides})
 
 
 def as_vq_config(cfg: VQConfig | Mapping[str, Any]) -> VQConfig:

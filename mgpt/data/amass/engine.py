@@ -28,7 +28,7 @@ from mgpt.hashing import sha256_file
 from .body_model import BodyModelBank
 from .conventions import HUMANACT12, cut_frames, humanml3d_clip, mirror_joints, negate_x
 from .index import mirror_text_line
-from .reader import NUM_BODY_JOINTS, SOURCE_NAME, AmassSequence, read_amass_file
+from .reader import NUM_BODY_JOINTS, SOURCE_NAME, TARGET_FPS, AmassSequence, read_amass_file
 
 SIDECAR_DIR = ".build"
 SIDECAR_VERSION = 1
@@ -60,7 +60,7 @@ class BuildUnit:
 class UnitSettings:
     out: str
     body_models: str
-    fps: int = 20
+    fps: int = TARGET_FPS
     head_trims: bool = True  # HumanML3D's per-sub-dataset head trims
     mirror: bool = True
     skeleton: str = "humanml3d"

@@ -25,6 +25,7 @@ import numpy as np
 
 from mgpt.data.build_output import BuildLock
 from mgpt.motion.normalizer import Normalizer, feature_groups
+from mgpt.motion.skeleton import HUMANML3D
 from mgpt.progress import progress
 
 from .body_model import GENDERS, MODEL_FILE_NAMES, AmassError, BodyModelMissing, body_model_path, smplh_folder
@@ -32,7 +33,7 @@ from .checks import BuildReport, check_outputs, write_report
 from .conventions import HUMANACT12
 from .engine import BuildUnit, ClipSpec, UnitSettings, run_units, sha256_file, unit_key
 from .index import IndexEntry, read_index
-from .reader import resolve_amass_path
+from .reader import TARGET_FPS, resolve_amass_path
 from .subsets import units_from_folder, window_frames
 
 SPLIT_NAMES = ("train", "val", "test", "all", "train_val")
@@ -53,10 +54,10 @@ class BuildConfig:
     splits: str | None = None  # folder with train.txt ...; default: the index.csv folder
     humanact12: str | None = None  # folder of HumanAct12 joint arrays (.npy, 20 fps, Y up)
     workers: int = 1
-    fps: int = 20
+    fps: int = TARGET_FPS
     mirror: bool = True
-    min_frames: int = 40  # outside [min_frames, max_frames] is reported, not dropped
-    max_frames: int = 196
+    min_frames: int = HUMANML3D.min_frames  # outside [min_frames, max_frames] is reported, not dropped
+    max_frames: int = HUMANML3D.max_frames
     bone_std_tolerance: float = 1e-4  # metres; bone lengths must be constant over a motion
     # own subsets only
     # Cut sequences longer than this into windows (None = keep them whole); builds with an index

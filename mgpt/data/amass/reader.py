@@ -16,10 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from mgpt.data.records import Rejected
+from mgpt.motion.skeleton import HUMANML3D
 
 from .body_model import BodyModelBank, normalise_gender
 
-TARGET_FPS = 20
+TARGET_FPS = int(HUMANML3D.fps)  # AMASS is downsampled by a whole stride to HumanML3D's rate
 NUM_BODY_JOINTS = 22
 POSE_DIMS = 156  # 52 SMPL-H joints x 3 (root 0:3, body 3:66, hands 66:156)
 REQUIRED_KEYS = ("poses", "trans", "mocap_framerate")

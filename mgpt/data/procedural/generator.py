@@ -16,8 +16,9 @@ from mgpt.data.procedural.captions import caption_set, describe
 from mgpt.data.procedural.kinematics import FPS, curves_to_joints
 from mgpt.data.procedural.timeline import ActionSpec
 from mgpt.data.records import Caption
+from mgpt.motion.skeleton import HUMANML3D
 
-MIN_FRAMES, MAX_FRAMES = 40, 196  # feature frames, as the HumanML3D benchmark splits
+MIN_FRAMES, MAX_FRAMES = HUMANML3D.min_frames, HUMANML3D.max_frames  # feature frames, as the benchmark splits
 _STREAM_MOTION, _STREAM_SPLIT = 0, 1
 # A segment of a two-action motion never gets fewer joint frames than this.
 _MIN_SEGMENT = 30
@@ -141,7 +142,7 @@ def plan_motion(index: int, cfg: ProceduralConfig) -> MotionPlan:
         feature_frames, cursor = plan.joint_frames - 1, 0
         for spec in segments:
             end = min(cursor + spec.frames, feature_frames)
-            # Timed captions only for sub-clips a HumanML3D loader keeps (>= 40 frames).
+            # Timed captions only for sub-clips a HumanML3D loader keeps (>= MIN_FRAMES).
             if end - cursor >= MIN_FRAMES and rng.random() < cfg.subclip_caption_fraction:
                 text, tags = describe([spec], rng)
                 plan.captions.append(Caption(text, tags, start=round(cursor / FPS, 2), end=round(end / FPS, 2)))

@@ -22,10 +22,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mgpt.motion.skeleton import get_skeleton
+from mgpt.motion.skeleton import HUMANML3D, get_skeleton
 
 NUM_JOINTS = 22
-FPS = 20.0
+FPS = HUMANML3D.fps
 # Parents of the HumanML3D skeleton (joint order of docs/motion-format.md); used when the offsets come alone.
 PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19)
 FOOT_JOINTS = (7, 8, 10, 11)

@@ -22,12 +22,13 @@ from dataclasses import dataclass, replace
 
 from mgpt.data.records import Caption, MotionRecord, Rejected
 from mgpt.data.sources.common import SourceConfigError
+from mgpt.motion.skeleton import HUMANML3D
 
 WINDOW_SEPARATOR = "@"
 # HumanML3D keeps motions of at most 199 frames at 20 fps: 9.6 s windows (192 frames, a multiple
 # of the tokenizer's x4 downsampling) stay inside that limit.
 DEFAULT_WINDOW_SECONDS = 9.6
-DEFAULT_MIN_FRAMES = 40
+DEFAULT_MIN_FRAMES = HUMANML3D.min_frames
 
 
 @dataclass
