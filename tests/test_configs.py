@@ -82,8 +82,9 @@ def test_a_tasks_decoding_is_set_from_the_command_line():
 
 def test_a_typo_in_a_choice_fails_at_composition():
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        with pytest.raises(ConfigCompositionException, match="balanced, natural"):
+        with pytest.raises(ConfigCompositionException, match="instruct.sampling=balance") as err:
             compose(config_name="config", overrides=["instruct.sampling=balance"])
+    assert "expected one of [balanced, natural]" in str(err.value.__cause__)
 
 
 def test_the_frame_arithmetic_of_the_defaults_agrees():

@@ -23,11 +23,13 @@ from collections.abc import Mapping
 from typing import Any
 
 from mgpt.eval.protocol_data import ProtocolInputError
+from mgpt.lm.config import paper_decoding
 
 PAPER, LENGTH = "paper", "length"
 PROTOCOLS = (PAPER, LENGTH)
 
-PAPER_SAMPLING: dict[str, Any] = {"mode": "sample", "temperature": 1.0, "top_k": 50, "top_p": 1.0}
+PAPER_SAMPLING: dict[str, Any] = {name: getattr(paper_decoding("motion"), name)
+                                  for name in ("mode", "temperature", "top_k", "top_p")}
 PAPER_DECODING: dict[str, dict[str, Any]] = {
     "t2m": dict(PAPER_SAMPLING),
     "prediction": dict(PAPER_SAMPLING),
