@@ -30,6 +30,7 @@ from typing import Any
 
 from mgpt.data.shards import ShardBuildError, ShardBuildOptions, ShardRule, build_motion_shards
 from mgpt.data.sources.merged import MergedSources, SourceSpec
+from mgpt.data.sources.windows import DEFAULT_WINDOW_SECONDS
 from mgpt.data.splits import DEFAULT_GROUP_PATTERN, DEFAULT_SPLIT_NAMES, SplitRule, SplitRuleError, assign_splits, parse_ratios
 from mgpt.motion.skeleton import get_skeleton, skeleton_names
 
@@ -136,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="reader option of the --source before it (before any: of every source); name=... names "
                         "the source; VALUE is parsed as JSON when it is JSON")
     p.add_argument("--window-seconds", type=float, default=None,
-                   help="uncut sources: window length (default 9.6 s, inside the 199-frame limit)")
+                   help=f"uncut sources: window length (default {DEFAULT_WINDOW_SECONDS:g} s)")
     p.add_argument("--stride-seconds", type=float, default=None, help="uncut sources: hop between windows (default: the window)")
     p.add_argument("--no-window", action="store_true", help="uncut sources: keep takes whole (long ones become too_long)")
     p.add_argument("--split-ratios", default=None, metavar="0.8,0.1,0.1",
