@@ -5,14 +5,14 @@
 
 Compared, each side by side with the same baseline in the same run:
 
-- tokenizer: the tokenizer stage's window loader (`TokenizerDataModule.train_dataloader`: the
+- tokenizer: the tokenizer stage's window loader (`tokenizer_datamodule(...).train_dataloader`: the
   shard set opened and checked, the random-access index, random 64-frame windows, normalised),
   against the folder loader cutting the same kind of windows;
-- evaluator: the evaluator stage's pair loader (`EvaluatorDataModule.train_dataloader`: whole
+- evaluator: the evaluator stage's pair loader (`EvaluatorData(...).datamodule.train_dataloader`: whole
   captioned motions, normalised, captions encoded to word vectors), against the folder loader
   giving whole motions with a caption;
-- stream: the streaming shard loader (`make_loader`), which no stage trains from (kept so earlier
-  readings can be compared).
+- stream: the streaming shard loader (`make_loader`), which the tokenizer stage trains from when
+  `data.shards` is a URL (read here from the folder, whole motions).
 
 Baseline ("folder"): at start-up, one np.load per motion and a parse of its caption file (caption
 sub-clips become their own entries), everything held in memory; items are cut, normalised and
@@ -45,13 +45,13 @@ from torch.utils.data import DataLoader, Dataset
 
 from mgpt.data.config import DataConfig
 from mgpt.data.integrity import _VERIFIED
-from mgpt.data.loader import make_loader
+from mgpt.data.loader import ShardSet, make_loader
 from mgpt.data.motion_batch import collate_examples
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
 from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.motion.normalizer import Normalizer
-from mgpt.stages.evaluator_data import EvaluatorDataModule
-from mgpt.stages.vqvae_data import TokenizerDataModule
+from mgpt.stages.evaluator_data import EvaluatorData
+from mgpt.stages.vqvae_data import tokenizer_datamodule
 
 FPS = 20.0
 WINDOW = 64  # the tokenizer stage's window (stage=vqvae)
@@ -178,10 +178,10 @@ def main(argv: list[str] | None = None) -> int:
                           collate_fn=collate_examples)  # fmt: skip
 
     def tokenizer_loader():
-        return TokenizerDataModule(data).train_dataloader()
+        return tokenizer_datamodule(data, ShardSet(shards)).train_dataloader()
 
     def evaluator_loader():
-        return EvaluatorDataModule(replace(data, window=None), EvaluatorConfig()).train_dataloader()
+        return EvaluatorData(replace(data, window=None), EvaluatorConfig()).datamodule.train_dataloader()
 
     def stream_loader():
         return make_loader(shards, "train", batch_size=args.batch_size, num_workers=args.workers, max_frames=196,

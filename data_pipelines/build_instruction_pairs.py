@@ -16,8 +16,8 @@ import hashlib
 import sys
 from pathlib import Path
 
-from mgpt.lm.pair_shards import build_pairs, write_pair_shards
-from mgpt.lm.token_data import TOKEN_KIND, TokenDataError, codebook_size_of, load_token_split, read_manifest
+from mgpt.stages.pair_shards import build_pairs, write_pair_shards
+from mgpt.stages.token_data import TOKEN_KIND, TokenDataError, codebook_size_of, load_token_split, read_manifest
 
 
 def build_parser() -> argparse.ArgumentParser:

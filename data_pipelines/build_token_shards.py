@@ -40,7 +40,7 @@ from mgpt.data.schema import SCHEMA_VERSION, MotionSample, TokenMeta, TokenSampl
 from mgpt.data.shards import file_entry
 from mgpt.data.tario import iter_samples, write_tar
 from mgpt.data.token_shards import TOKEN_SHARDS_KIND
-from mgpt.devices import DeviceError, resolve_device
+from mgpt.devices import DeviceError, rank_world, resolve_device
 from mgpt.hashing import sha256_file
 from mgpt.stages.tokenizer_io import LoadedTokenizer, TokenizerLoadError, checkpoint_sha256, load_tokenizer
 from mgpt.progress import progress
@@ -97,12 +97,6 @@ def _tokenise_shard(entry: ShardEntry, out: Path, rel: str, tokenizer: LoadedTok
             "codes": int(sum(len(t.codes) for t in tokens))}
 
 
-def _world() -> tuple[int, int]:
-    if dist.is_available() and dist.is_initialized():
-        return dist.get_rank(), dist.get_world_size()
-    return 0, 1
-
-
 def _barrier() -> None:
     if dist.is_available() and dist.is_initialized():
         dist.barrier()
@@ -130,7 +124,7 @@ def build_token_shards(motion_shards: str | Path, tokenizer: str | Path, out: st
     """Collective under torch.distributed. Returns the manifest on rank 0 (None on other ranks)."""
     if batch_size < 1:
         raise TokenShardBuildError("--batch-size must be at least 1")
-    rank, world = _world()
+    rank, world = rank_world()
     out, device = Path(out), resolve_device(device)
     try:
         source = ShardSet(motion_shards)

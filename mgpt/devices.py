@@ -1,8 +1,12 @@
-"""The torch device a command-line `--device` names, refused in one line when it cannot be used."""
+"""The torch device a command-line `--device` names (refused in one line when it cannot be used),
+and the rank and world size of this process."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
+import torch.distributed as dist
 
 
 class DeviceError(ValueError):
@@ -27,3 +31,13 @@ def resolve_device(name: str | torch.device) -> torch.device:
     elif device.type not in ("cpu", "cuda", "mps"):
         raise DeviceError(f"--device {name}: only cpu, cuda and mps devices are supported")
     return device
+
+
+def rank_world(trainer: Any = None) -> tuple[int, int]:
+    """(rank, world size) of this process: the Lightning Trainer's when one is given, else the
+    initialised process group's, else (0, 1)."""
+    if trainer is not None:
+        return int(trainer.global_rank), int(trainer.world_size)
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1

@@ -12,7 +12,7 @@ from mgpt.data.records import Caption
 from mgpt.data.schema import SCHEMA_VERSION, TokenMeta, TokenSample, encode_token_sample
 from mgpt.data.shards import file_entry
 from mgpt.data.tario import write_tar
-from mgpt.lm.token_data import TOKEN_KIND
+from mgpt.stages.token_data import TOKEN_KIND
 
 CODEBOOK = 32
 ACTIONS = ["walks forward", "jumps twice", "waves the right hand", "sits down", "turns around"]

@@ -25,8 +25,8 @@ from mgpt.data.integrity import ShardSetError, verify_shard_set
 from mgpt.data.loader import ShardSet
 from mgpt.data.procedural import ProceduralConfig, build_folder
 from mgpt.data.shards import ShardBuildError
-from mgpt.lm.pair_shards import build_pairs, write_pair_shards
-from mgpt.lm.token_data import TokenDataError, load_token_split
+from mgpt.stages.pair_shards import build_pairs, write_pair_shards
+from mgpt.stages.token_data import TokenDataError, load_token_split
 
 # Forked builders start at once (no interpreter start-up or imports between them and the kill).
 FORK = multiprocessing.get_context("fork")

@@ -102,7 +102,7 @@ def test_word_vectors_from_the_glove_folder_are_frozen(shards, shared_data):
     assert tuple(weight.shape) == (4199, 50) and not weight.requires_grad
     assert task.model.cfg.word_dim == 50
     batch = next(iter(data.val_dataloader()))
-    assert int(batch["word_ids"][0, 0]) == data.vocab.index["sos"]
+    assert int(batch["word_ids"][0, 0]) == task.vocab.index["sos"]
 
 
 def _records(n: int, tokens: bool) -> list[MotionRecord]:
@@ -120,16 +120,17 @@ def test_captions_without_tokens_are_tagged_by_a_fitted_or_the_shipped_tagger(tm
     mixed = tmp_path / "mixed"
     build_motion_shards(_records(60, tokens=True), mixed, ShardBuildOptions(), source={"kind": "t"}, command=["t"])
     task, data = stage.build(_cfg(mixed))
-    assert data.tagger is not None
-    tokens = data.captions.tokens("a person walks to the left", [])
-    assert tokens == data.tagger.tag("a person walks to the left") and tokens[1] == "person/NOUN"
-    assert data.captions.tokens("ignored text", ["given/VERB"]) == ["given/VERB"]  # dataset tokens win
+    assert task.tagger is not None
+    captions = data.collate_fn.captions
+    tokens = captions.tokens("a person walks to the left", [])
+    assert tokens == task.tagger.tag("a person walks to the left") and tokens[1] == "person/NOUN"
+    assert captions.tokens("ignored text", ["given/VERB"]) == ["given/VERB"]  # dataset tokens win
     batch = next(iter(data.train_dataloader()))
     assert batch["word_ids"].shape[0] == 32 and int(batch["text_lengths"].min()) > 2
 
     bare = tmp_path / "bare"
     build_motion_shards(_records(60, tokens=False), bare, ShardBuildOptions(), source={"kind": "t"}, command=["t"])
     task, data = stage.build(_cfg(bare))  # no caption has tokens: nothing to fit, the shipped tagger
-    assert data.tagger is default_tagger()
-    assert data.captions.tokens("a person walks to the left", [])[:5] == [
+    assert task.tagger is default_tagger()
+    assert data.collate_fn.captions.tokens("a person walks to the left", [])[:5] == [
         "a/DET", "person/NOUN", "walk/VERB", "to/ADP", "the/DET"]

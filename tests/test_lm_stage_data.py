@@ -12,21 +12,21 @@ import pytest
 import torch
 
 from lm_stage_fakes import CODEBOOK, fake_token_sample, tiny_token_set, write_token_shards
-from mgpt.data.sampler import ResumableDistributedSampler
+from mgpt.data.sampler import EpochTaggedSampler, ResumableDistributedSampler
 from mgpt.lm.config import LMConfig
-from mgpt.lm.instruct_data import InstructFromPairs, InstructFromTokens
+from mgpt.lm.examples import collate_with_tasks
 from mgpt.lm.model import build_model
 from mgpt.lm.objective import per_task_sums, seq2seq_loss
-from mgpt.lm.pair_shards import MotionStringer, build_pairs, write_pair_shards
-from mgpt.lm.pretrain_data import MixtureError, PretrainMixture
 from mgpt.lm.span_corruption import reconstruct
 from mgpt.lm.stage_config import PRETRAIN_OBJECTIVES
-from mgpt.lm.stage_data import EpochTaggedSampler, collate_with_tasks
 from mgpt.lm.stage_vocab import build_stage_vocab, vocab_fingerprint
 from mgpt.lm.templates import task_names
-from mgpt.lm.token_data import TokenDataError, load_pair_split, load_token_split
 from mgpt.lm.vocab import VocabError
+from mgpt.stages.instruct_data import InstructFromPairs, InstructFromTokens
 from mgpt.stages.optim import build_optimizer_and_schedule, lr_factor
+from mgpt.stages.pair_shards import MotionStringer, build_pairs, write_pair_shards
+from mgpt.stages.pretrain_data import MixtureError, PretrainMixture
+from mgpt.stages.token_data import TokenDataError, load_pair_split, load_token_split
 
 LM = LMConfig(preset="tiny", text_vocab_size=300, dropout_rate=0.0)
 ALL = {name: 1.0 for name in PRETRAIN_OBJECTIVES}

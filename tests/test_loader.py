@@ -179,21 +179,6 @@ def test_random_access_view_matches_the_shards(even_shards):
     assert batch["features"].shape == (2, 8, DIM) and bool(batch["mask"].all())
 
 
-def test_datamodule_gives_window_and_whole_motion_loaders(even_shards):
-    from mgpt.data.config import DataConfig
-    from mgpt.data.datamodule import MotionDataModule
-
-    root, _ = even_shards
-    dm = MotionDataModule(DataConfig(shards=str(root), batch_size=4, num_workers=0, window=8), rank=0, world_size=1)
-    dm.setup("fit")
-    batch = next(iter(dm.train_dataloader()))
-    assert batch["features"].shape == (4, 8, DIM) and dm.feature_dim == DIM
-    whole = MotionDataModule(DataConfig(shards=str(root), batch_size=2, num_workers=0), rank=0, world_size=1)
-    val = list(whole.val_dataloader())
-    assert sum(len(b["ids"]) for b in val) == 8 and all(c for b in val for c in b["captions"])
-    assert [b["ids"] for b in whole.val_dataloader()] == [b["ids"] for b in val]
-
-
 def test_random_access_view_resumes_exactly_with_a_stateful_loader(even_shards):
     from torchdata.stateful_dataloader import StatefulDataLoader
 
@@ -218,15 +203,17 @@ def test_random_access_view_resumes_exactly_with_a_stateful_loader(even_shards):
         assert a["ids"] == b["ids"] and torch.equal(a["features"], b["features"])
 
 
-def test_rank_comes_from_overrides_then_environment(monkeypatch):
-    from mgpt.data.loader import resolve_rank_world
+def test_rank_comes_from_arguments_then_the_trainer_then_the_process_group(even_shards):
+    from types import SimpleNamespace
 
-    monkeypatch.setenv("RANK", "1")
-    monkeypatch.setenv("WORLD_SIZE", "3")
-    assert resolve_rank_world() == (1, 3)
-    assert resolve_rank_world(0, 2) == (0, 2)
+    from mgpt.devices import rank_world
+
+    assert rank_world() == (0, 1)  # no process group in this process
+    assert rank_world(SimpleNamespace(global_rank=1, world_size=3)) == (1, 3)
+    root, _ = even_shards
+    assert make_loader(root, "train", batch_size=2, rank=1, world_size=2).dataset.rank == 1
     with pytest.raises(ValueError, match="outside world size"):
-        resolve_rank_world(2, 2)
+        make_loader(root, "train", batch_size=2, rank=2, world_size=2)
 
 
 def test_clear_errors_for_bad_shard_sets_and_worker_mismatch(even_shards, tmp_path):

@@ -190,7 +190,7 @@ def _evaluator_weights(run_dir: Path) -> dict[str, torch.Tensor]:
 def test_the_evaluator_stage_trains_and_resumes_from_motion_shard_urls(motion_shards, tmp_path):
     """Read whole like token shards, the evaluator's pairs are those of the folder: same loss, same
     weights, and a run stopped after step 2 and resumed from the URL ends as the straight run."""
-    from mgpt.stages.evaluator_data import EvaluatorDataModule
+    from mgpt.stages.evaluator_data import EvaluatorData
     from mgpt.train.run import run
 
     url = f"'{_pipe(motion_shards)}'"
@@ -211,8 +211,8 @@ def test_the_evaluator_stage_trains_and_resumes_from_motion_shard_urls(motion_sh
 
     # Two ranks: the same batches from the URL as from the folder, full-sized on both ranks.
     cfg = _evaluator_cfg(url)
-    remote = EvaluatorDataModule(cfg.data, cfg.model.evaluator)
-    local = EvaluatorDataModule(_evaluator_cfg(motion_shards).data, cfg.model.evaluator)
+    remote = EvaluatorData(cfg.data, cfg.model.evaluator).datamodule
+    local = EvaluatorData(_evaluator_cfg(motion_shards).data, cfg.model.evaluator).datamodule
     for rank in (0, 1):
         batches = []
         for module in (remote, local):
@@ -223,7 +223,7 @@ def test_the_evaluator_stage_trains_and_resumes_from_motion_shard_urls(motion_sh
 
 
 def test_a_damaged_remote_motion_shard_is_named(motion_shards, tmp_path):
-    from mgpt.stages.evaluator_data import EvaluatorDataModule
+    from mgpt.stages.evaluator_data import EvaluatorData
 
     copy = tmp_path / "shards"
     shutil.copytree(motion_shards, copy)
@@ -233,4 +233,4 @@ def test_a_damaged_remote_motion_shard_is_named(motion_shards, tmp_path):
     damaged.write_bytes(bytes(data))
     cfg = _evaluator_cfg(f"'{_pipe(copy)}'")
     with pytest.raises(ShardSetError, match=r"train/shard-000001\.tar is damaged"):
-        EvaluatorDataModule(cfg.data, cfg.model.evaluator)
+        EvaluatorData(cfg.data, cfg.model.evaluator)

@@ -175,7 +175,7 @@ def test_two_rank_lm_checkpoint_resumes_on_one_rank(tmp_path):
     # The data position is one global count. The LM stages count data.batch_size per device: 2 steps
     # of 4 x 2 ranks before, one more batch of 4 on one rank after.
     state = torch.load(one / "checkpoints" / "step-00000003" / "trainer_state.pt", weights_only=True)
-    assert state["LMDataModule"]["consumed"] == 2 * 8 + 4, sorted(state)
+    assert state["StageDataModule"]["consumed"] == 2 * 8 + 4, sorted(state)
     _assert_run_folder(one)
 
 

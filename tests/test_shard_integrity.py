@@ -22,9 +22,9 @@ from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.schema import decode_motion_sample, encode_npy
 from mgpt.data.shards import file_entry
 from mgpt.data.tario import iter_samples, write_tar
-from mgpt.lm.pair_shards import build_pairs, write_pair_shards
-from mgpt.lm.token_data import TokenDataError, load_pair_split, load_token_split
-from mgpt.stages.vqvae_data import TokenizerDataModule
+from mgpt.stages.pair_shards import build_pairs, write_pair_shards
+from mgpt.stages.token_data import TokenDataError, load_pair_split, load_token_split
+from mgpt.stages.vqvae_data import tokenizer_datamodule
 
 
 @pytest.fixture()
@@ -70,9 +70,8 @@ def test_a_flipped_byte_is_named_by_every_reader(shards, capsys):
 
 def test_training_stops_before_the_first_step(shards):
     _flip_feature_byte(shards, shard=0)
-    module = TokenizerDataModule(DataConfig(shards=str(shards), window=8, val_split="train", batch_size=4))
     with pytest.raises(ShardSetError, match=r"shard-000000\.tar is damaged"):
-        module.setup()
+        tokenizer_datamodule(DataConfig(shards=str(shards), window=8, val_split="train", batch_size=4), ShardSet(shards))
 
 
 def test_a_missing_shard_is_named_when_the_set_opens(shards, capsys):

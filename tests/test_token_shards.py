@@ -20,7 +20,7 @@ from mgpt.data.loader import ShardSet
 from mgpt.data.schema import decode_motion_sample
 from mgpt.data.tario import iter_samples, open_shard
 from mgpt.data.token_shards import TokenShardError, TokenShardSet
-from mgpt.lm.token_data import load_token_split
+from mgpt.stages.token_data import load_token_split
 from mgpt.stages.tokenizer_io import TokenizerLoadError, checkpoint_sha256, load_tokenizer, resolve_checkpoint
 from mgpt.train.run import run
 from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards

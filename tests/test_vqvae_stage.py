@@ -12,11 +12,12 @@ import torch
 
 from data_pipelines.build_motion_shards import main as build_motion_shards_main
 from mgpt.data.config import DataConfig
+from mgpt.data.loader import ShardSet
 from mgpt.data.schema import decode_motion_sample
 from mgpt.motion.normalizer import Normalizer
 from mgpt.stages.tokenizer_io import load_tokenizer
 from mgpt.stages.vqvae import TOKENIZER_FILE
-from mgpt.stages.vqvae_data import TokenizerDataModule
+from mgpt.stages.vqvae_data import tokenizer_datamodule
 from mgpt.stages.vqvae_eval import CodeUsage, ReconstructionMetrics
 from mgpt.train.checkpoint import latest_checkpoint
 from mgpt.train.run import run
@@ -61,7 +62,7 @@ def test_trains_on_a_humanml3d_layout_folder(shared_data, tmp_path):
     cfg = compose_vqvae(out, [*SMALL_VQ, "data.batch_size=4", "data.val_split=train", "trainer.max_steps=6",
                               "trainer.val_every_steps=3", "trainer.log_every_steps=3"])
     assert cfg.data.window == 64
-    dm = TokenizerDataModule(cfg.data)
+    dm = tokenizer_datamodule(cfg.data, ShardSet(out))
     batch = next(iter(dm.train_dataloader()))
     assert batch["features"].shape == (4, 64, 263)
     summary = run(cfg, tmp_path / "run")
@@ -71,16 +72,18 @@ def test_trains_on_a_humanml3d_layout_folder(shared_data, tmp_path):
 
 
 def test_windows_depend_only_on_seed_index_and_epoch_and_resume_exactly(shards):
-    dm = TokenizerDataModule(DataConfig(shards=str(shards), window=16, batch_size=4, num_workers=0, seed=5))
-    dm.setup()
-    train = dm._train
+    def datamodule(seed):
+        return tokenizer_datamodule(DataConfig(shards=str(shards), window=16, batch_size=4, num_workers=0, seed=seed),
+                                    ShardSet(shards))
+
+    dm = datamodule(5)
+    train = dm.train_set
     long_one = int(np.argmax([decode_motion_sample(train.shards.raw(i)).meta.num_frames for i in range(len(train))]))
     assert np.array_equal(train[(long_one, 0)]["features"], train[(long_one, 0)]["features"])
     draws = {train[(long_one, epoch)]["features"].tobytes() for epoch in range(6)}
     assert len(draws) > 1  # a new pass draws new windows
-    other_seed = TokenizerDataModule(DataConfig(shards=str(shards), window=16, batch_size=4, num_workers=0, seed=6))
-    other_seed.setup()
-    assert any(not np.array_equal(train[(long_one, e)]["features"], other_seed._train[(long_one, e)]["features"])
+    other_seed = datamodule(6)
+    assert any(not np.array_equal(train[(long_one, e)]["features"], other_seed.train_set[(long_one, e)]["features"])
                for e in range(6))
 
     loader = dm.train_dataloader()
@@ -89,17 +92,19 @@ def test_windows_depend_only_on_seed_index_and_epoch_and_resume_exactly(shards):
         next(stream)
         loader.sampler.advance(4)
     expected = next(stream)
-    resumed = TokenizerDataModule(DataConfig(shards=str(shards), window=16, batch_size=4, num_workers=0, seed=5))
+    resumed = datamodule(5)
     resumed.load_state_dict(dm.state_dict())
     got = next(iter(resumed.train_dataloader()))
     assert got["ids"] == expected["ids"] and torch.equal(got["features"], expected["features"])
 
 
 def test_validation_sees_whole_motions_once(shards):
-    dm = TokenizerDataModule(DataConfig(shards=str(shards), window=16, batch_size=3, num_workers=0, max_frames=196))
+    shard_set = ShardSet(shards)
+    dm = tokenizer_datamodule(DataConfig(shards=str(shards), window=16, batch_size=3, num_workers=0, max_frames=196),
+                              shard_set)
     batches = list(dm.val_dataloader())
     frames = {i: n for b in batches for i, n in zip(b["ids"], b["lengths"].tolist(), strict=True)}
-    manifest = dm.shard_set.manifest["splits"]["val"]
+    manifest = shard_set.manifest["splits"]["val"]
     assert len(frames) == sum(b["features"].shape[0] for b in batches) == manifest["samples"]
     assert max(frames.values()) > 16  # whole motions, not training windows
 

@@ -26,6 +26,7 @@ from typing import Any
 import torch.distributed as dist
 
 from mgpt.checkpoint.folders import COMPLETE_MARKER, METADATA_FILE, CheckpointError
+from mgpt.devices import rank_world
 from mgpt.hashing import sha256_file
 
 DIGESTS_FORMAT = "mgpt-checkpoint/1"
@@ -37,12 +38,6 @@ _SHOWN_PROBLEMS = 5
 _VERIFIED: set[tuple[str, str]] = set()
 
 
-def _rank_world() -> tuple[int, int]:
-    if dist.is_available() and dist.is_initialized():
-        return dist.get_rank(), dist.get_world_size()
-    return 0, 1
-
-
 def file_digests(folder: Path, names: Iterable[str], rank: int) -> dict[str, dict[str, Any]]:
     """{name: {bytes, sha256, rank}} of files of `folder` written by `rank`."""
     return {name: {"bytes": (folder / name).stat().st_size, "sha256": sha256_file(folder / name), "rank": rank}
@@ -51,7 +46,7 @@ def file_digests(folder: Path, names: Iterable[str], rank: int) -> dict[str, dic
 
 def gather_digests(mine: dict[str, dict[str, Any]]) -> list[dict[str, dict[str, Any]]]:
     """Collective: every rank's digests, in rank order (one process: just `mine`)."""
-    _, world = _rank_world()
+    _, world = rank_world()
     if world == 1:
         return [mine]
     gathered: list[Any] = [None] * world
@@ -120,7 +115,7 @@ def verify_checkpoint(folder: Path, sha256: bool = True) -> None:
         warnings.warn(f"{folder} was written before checkpoints carried digests: its files are not verified",
                       stacklevel=2)  # fmt: skip
         return
-    rank, world = _rank_world()
+    rank, world = rank_world()
     seen = (str(folder.resolve()), (folder / COMPLETE_MARKER).read_text(encoding="utf-8"))
     if world == 1 and seen in _VERIFIED:
         return

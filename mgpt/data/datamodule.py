@@ -1,79 +1,109 @@
-"""LightningDataModule over a motion shard set: random windows (tokenizer) or whole motions.
+"""The one LightningDataModule of every stage: a resumable train loader, a validation loader split
+over ranks.
 
-    dm = MotionDataModule(DataConfig(shards="data/humanml3d/shards", window=64))
-    trainer.fit(model, datamodule=dm)
+Train data is a map-style dataset read through the endless `ResumableDistributedSampler`, each
+item keyed `(index, epoch)` (`EpochTaggedSampler`), so a draw depends on (seed, epoch, index) only;
+or, for a shard set streamed from URLs, a factory of a streaming `ShardLoader` (mgpt.data.loader),
+whose position is (epoch, batches). Either position goes into the checkpoint: Lightning saves
+`state_dict()` and calls `load_state_dict` on resume before it builds the train loader, and the
+DataPosition callback (mgpt.train.callbacks) advances it after every batch.
 
-Loaders are ShardLoaders (mgpt/data/loader.py): every rank yields the same number of batches, the
-train loader's epoch follows ``trainer.current_epoch`` (so a resumed run continues the same
-sequence of epochs), val/test loaders read in a fixed order. Run the Trainer with
-``use_distributed_sampler=False`` (the loaders split the data across ranks themselves).
+Validation data is a map-style dataset read in order, rank r taking items r, r + W, ...
+(`StridedSampler`), or a factory of an IterableDataset that splits itself over the ranks, or none.
+Run the Trainer with ``use_distributed_sampler=False``: the samplers split the data themselves.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import lightning as L
-from omegaconf import OmegaConf
+import torch
+from torch.utils.data import DataLoader, Dataset, IterableDataset
 
 from mgpt.data.config import DataConfig
 from mgpt.data.remote import is_remote
-from mgpt.data.loader import ShardLoader, ShardSet, make_loader, split_seed
-from mgpt.motion.normalizer import Normalizer
+from mgpt.data.sampler import EpochTaggedSampler, ResumableDistributedSampler, StridedSampler
+from mgpt.devices import rank_world
+
+# (batch_size=, rank=, world_size=, epoch_fn=) -> a DataLoader with advance/state_dict/load_state_dict
+StreamFactory = Callable[..., DataLoader]
+# (rank=, world_size=) -> the rank's share of the validation data
+ValStreamFactory = Callable[..., IterableDataset]
 
 
-def resolve_path(value: str) -> Any:
-    """A config path with its interpolations (e.g. ``${oc.env:MGPT_DATA,...}``) resolved: a Path,
-    or the string itself for a shard-set URL (mgpt.data.remote)."""
-    resolved = str(OmegaConf.create({"path": value}).path) if "${" in value else str(value)
-    return resolved if is_remote(resolved) else Path(resolved)
+def resolve_path(value: str) -> Path | str:
+    """`data.shards` as a Path, or the string itself for a shard-set URL (mgpt.data.remote)."""
+    return str(value) if is_remote(str(value)) else Path(value)
 
 
-class MotionDataModule(L.LightningDataModule):
-    def __init__(self, cfg: DataConfig | None = None, rank: int | None = None, world_size: int | None = None) -> None:
+class FixedExamples(Dataset):
+    """A list of keys and the function that turns a key into an example (validation sets)."""
+
+    def __init__(self, keys: Sequence[Any], make: Callable[[Any], Any]) -> None:
+        if not keys:
+            raise ValueError("a validation set needs at least one example")
+        self.keys = list(keys)
+        self.make = make
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def __getitem__(self, i: int) -> Any:
+        return self.make(self.keys[i])
+
+
+class StageDataModule(L.LightningDataModule):
+    def __init__(self, cfg: DataConfig, train: Dataset | StreamFactory, val: Dataset | ValStreamFactory | None,
+                 collate_fn: Callable[[list[Any]], Any]) -> None:
         super().__init__()
-        self.cfg = cfg or DataConfig()
-        self.rank, self.world_size = rank, world_size  # None: from torch.distributed / the environment
-        self._shard_set: ShardSet | None = None
+        self.cfg, self.train_set, self.val_set, self.collate_fn = cfg, train, val, collate_fn
+        self._restored_position: dict[str, int] | None = None
+        self._position: Any = None  # the train loader's sampler, or the streaming loader itself
 
     @property
-    def shard_set(self) -> ShardSet:
-        if self._shard_set is None:
-            self._shard_set = ShardSet(resolve_path(self.cfg.shards))
-        return self._shard_set
+    def micro_batch(self) -> int:
+        return int(self.cfg.micro_batch_size or self.cfg.batch_size)
 
-    @property
-    def normalizer(self) -> Normalizer:
-        """The statistics the batches are normalised with (for de-normalising model output)."""
-        return self.shard_set.normalizer()
+    def _current_epoch(self) -> int:
+        return int(self.trainer.current_epoch) if self.trainer is not None else 0
 
-    @property
-    def feature_dim(self) -> int:
-        return int(self.shard_set.manifest["feature_dim"])
+    def _loader(self, dataset: Dataset, **kwargs: Any) -> DataLoader:
+        return DataLoader(dataset, batch_size=self.micro_batch, num_workers=int(self.cfg.num_workers),
+                          collate_fn=self.collate_fn, pin_memory=bool(self.cfg.pin_memory), **kwargs)
 
-    def setup(self, stage: str | None = None) -> None:
-        _ = self.shard_set  # fail early, with the manifest error, before any loader is built
+    def train_dataloader(self) -> DataLoader:
+        rank, world = rank_world(self.trainer)
+        if isinstance(self.train_set, Dataset):
+            seed = int(self.cfg.seed)
+            position = EpochTaggedSampler(ResumableDistributedSampler(len(self.train_set), rank, world, seed))
+            loader = self._loader(self.train_set, sampler=position, generator=torch.Generator().manual_seed(seed))
+        else:
+            loader = position = self.train_set(batch_size=self.micro_batch, rank=rank, world_size=world,
+                                               epoch_fn=self._current_epoch)
+        if self._restored_position is not None:
+            if set(self._restored_position) != set(position.state_dict()):
+                raise ValueError(f"the checkpoint's data position {sorted(self._restored_position)} is not one of "
+                                 f"this data ({sorted(position.state_dict())}): resume from the data.shards kind "
+                                 "(folder or URL) the run started with")
+            position.load_state_dict(self._restored_position)
+        self._position = position
+        return loader
 
-    def _current_epoch(self) -> int | None:
-        trainer = self.trainer
-        return None if trainer is None else int(trainer.current_epoch)
+    def val_dataloader(self) -> DataLoader | list:
+        if self.val_set is None:
+            return []
+        rank, world = rank_world(self.trainer)
+        if isinstance(self.val_set, Dataset):
+            return self._loader(self.val_set, sampler=StridedSampler(len(self.val_set), rank, world))
+        return self._loader(self.val_set(rank=rank, world_size=world))
 
-    def _loader(self, split: str, train: bool) -> ShardLoader:
-        cfg = self.cfg
-        return make_loader(
-            self.shard_set, split, batch_size=int(cfg.micro_batch_size or cfg.batch_size), window=cfg.window,
-            max_frames=cfg.max_frames if cfg.window is None else None,
-            seed=split_seed(cfg.seed, split), shuffle=train, shuffle_buffer=cfg.shuffle_buffer,
-            drop_last=cfg.drop_last and train, num_workers=cfg.num_workers, rank=self.rank, world_size=self.world_size,
-            epoch_fn=self._current_epoch if train else (lambda: 0), pin_memory=cfg.pin_memory,
-        )
+    def state_dict(self) -> dict[str, int]:
+        if self._position is not None:
+            return self._position.state_dict()
+        return dict(self._restored_position or {})
 
-    def train_dataloader(self) -> ShardLoader:
-        return self._loader(self.cfg.train_split, train=True)
-
-    def val_dataloader(self) -> ShardLoader:
-        return self._loader(self.cfg.val_split, train=False)
-
-    def test_dataloader(self) -> ShardLoader:
-        return self._loader(self.cfg.test_split, train=False)
+    def load_state_dict(self, state_dict: dict[str, int]) -> None:
+        self._restored_position = dict(state_dict) if state_dict else None

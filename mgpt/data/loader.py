@@ -18,9 +18,8 @@ the same job as a pure function of (manifest, seed, epoch, rank, world, workers)
 4. Inside a slot: samples pass a shuffle buffer seeded by (seed, epoch, slot), then are cut into
    examples (random window / caption pick, same generator family), normalised and batched.
 
-Rank and world size come from explicit arguments, else torch.distributed when initialised, else
-the RANK / WORLD_SIZE environment variables, else (0, 1). Workers are forked, so they share the
-parent's view of the rank. The epoch comes from ``ShardLoader.set_epoch`` / an ``epoch_fn`` (the
+Rank and world size come from explicit arguments, else mgpt.devices.rank_world, when the stream
+is built (in the parent: forked workers share its view). The epoch comes from ``ShardLoader.set_epoch`` / an ``epoch_fn`` (the
 DataModule passes the trainer's current epoch) or counts up by one per ``iter()``.
 """
 
@@ -28,7 +27,6 @@ from __future__ import annotations
 
 import itertools
 import multiprocessing
-import os
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -36,7 +34,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from mgpt.data.integrity import ShardSetError, read_index, read_shard_manifest, verify_once
@@ -44,6 +41,7 @@ from mgpt.data.motion_batch import ExampleSpec, below, collate_examples, float32
 from mgpt.data.remote import UrlRoot, is_remote, load_npy, read_remote_manifest, read_url
 from mgpt.data.schema import decode_motion_sample
 from mgpt.data.tario import is_local, iter_shard
+from mgpt.devices import rank_world
 from mgpt.motion.normalizer import Normalizer
 
 
@@ -77,6 +75,14 @@ class ShardSet:
     def splits(self) -> list[str]:
         return sorted(self.manifest["splits"])
 
+    @property
+    def feature_dim(self) -> int:
+        return int(self.manifest["feature_dim"])
+
+    @property
+    def skeleton(self) -> str:
+        return str(self.manifest.get("skeleton") or "humanml3d")
+
     def shards(self, split: str) -> list[ShardEntry]:
         if split not in self.manifest["splits"]:
             raise ShardSetError(f"split {split!r} is not in {self.root} (has {', '.join(self.splits)})")
@@ -100,20 +106,6 @@ class ShardSet:
                 verify_once(self.root / name, stats.get("sha256", {}).get(name))
                 arrays.append(np.load(self.root / name, allow_pickle=False))
         return Normalizer(*arrays)
-
-
-def resolve_rank_world(rank: int | None = None, world_size: int | None = None) -> tuple[int, int]:
-    if rank is not None and world_size is not None:
-        pass
-    elif torch.distributed.is_available() and torch.distributed.is_initialized():
-        rank = torch.distributed.get_rank() if rank is None else rank
-        world_size = torch.distributed.get_world_size() if world_size is None else world_size
-    else:
-        rank = int(os.environ.get("RANK", 0)) if rank is None else rank
-        world_size = int(os.environ.get("WORLD_SIZE", 1)) if world_size is None else world_size
-    if not 0 <= rank < world_size:
-        raise ValueError(f"rank {rank} is outside world size {world_size}")
-    return rank, world_size
 
 
 # A slot's reading unit: keep samples i of shard `shard` with i % stride == offset.
@@ -178,19 +170,16 @@ class ShardStream(IterableDataset):
         self.normalizer = shard_set.normalizer() if normalize else None
         self.stats = float32_stats(self.normalizer) if self.normalizer is not None else None
         self.num_workers = num_workers
-        self.rank, self.world_size = rank, world_size
+        self.rank, self.world_size = rank_world() if rank is None or world_size is None else (rank, world_size)
+        if not 0 <= self.rank < self.world_size:
+            raise ValueError(f"rank {self.rank} is outside world size {self.world_size}")
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
 
-    def pin_rank(self) -> None:
-        """Resolve rank/world now (in the parent, before workers fork)."""
-        self.rank, self.world_size = resolve_rank_world(self.rank, self.world_size)
-
     def plan(self) -> EpochPlan:
-        _, world = resolve_rank_world(self.rank, self.world_size)
-        return plan_epoch(self.sizes, world * max(1, self.num_workers), self.seed, self.epoch, self.shuffle)
+        return plan_epoch(self.sizes, self.world_size * max(1, self.num_workers), self.seed, self.epoch, self.shuffle)
 
     def _batches_per_slot(self, per_slot: int) -> int:
         return per_slot // self.batch_size if self.drop_last else -(-per_slot // self.batch_size)
@@ -245,7 +234,7 @@ class ShardStream(IterableDataset):
         yield from buffer
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
-        rank, world = resolve_rank_world(self.rank, self.world_size)
+        rank, world = self.rank, self.world_size
         info = get_worker_info()
         worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
         if workers != max(1, self.num_workers):
@@ -276,7 +265,7 @@ def _fork_context() -> Any:
 
 
 class ShardLoader(DataLoader):
-    """DataLoader over a ShardStream that sets the stream's epoch and rank before workers fork.
+    """DataLoader over a ShardStream that sets the stream's epoch before workers fork.
 
     Workers are not persistent: each epoch forks fresh ones that see the new epoch.
 
@@ -317,7 +306,6 @@ class ShardLoader(DataLoader):
         epoch = self.next_epoch if epoch is None else epoch
         stream: ShardStream = self.dataset  # type: ignore[assignment]
         stream.set_epoch(epoch)
-        stream.pin_rank()
         self.next_epoch = epoch + 1
         skip = self._skip["batches"] if self._skip and self._skip["epoch"] == epoch else 0
         self._skip = None

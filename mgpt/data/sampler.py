@@ -15,6 +15,7 @@ and a per-epoch length, so a run cannot change its world size on resume, and ste
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 from torch.utils.data import Sampler
@@ -86,30 +87,42 @@ class StridedSampler(Sampler[int]):
         return len(self.indices)
 
 
-class ResumableDataModule:
-    """Mixin for a LightningDataModule: its train sampler's position goes into the checkpoint.
+class EpochTaggedSampler(Sampler):
+    """Yields `(index, epoch)` for the items of a ResumableDistributedSampler, so a dataset can
+    draw an item's randomness from (seed, epoch, index) alone: the same for any worker count,
+    world size or resume point, new on every pass.
 
-    Lightning saves `datamodule.state_dict()` and calls `load_state_dict` on resume before it
-    builds the train loader, so `train_sampler()` can start the stream where the run stopped.
+    That sampler's stream is the concatenation of per-epoch permutations, and the rank reads
+    positions first, first + W, ... (W = world size) from the current global position, so the
+    epoch of the k-th item is (first + k * W) // num_samples. Position and state stay the inner
+    sampler's (the DataPosition callback advances it through this wrapper).
     """
 
-    _restored_position: dict[str, int] | None = None
-    _train_sampler: ResumableDistributedSampler | None = None
+    def __init__(self, inner: ResumableDistributedSampler) -> None:
+        self.inner = inner
 
-    def train_sampler(self, num_samples: int, seed: int) -> ResumableDistributedSampler:
-        trainer = getattr(self, "trainer", None)
-        rank = trainer.global_rank if trainer is not None else 0
-        world = trainer.world_size if trainer is not None else 1
-        sampler = ResumableDistributedSampler(num_samples, rank=rank, world_size=world, seed=seed)
-        if self._restored_position is not None:
-            sampler.load_state_dict(self._restored_position)
-        self._train_sampler = sampler
-        return sampler
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        s = self.inner
+        first = s.consumed + ((s.rank - s.consumed) % s.world_size)
+        for k, index in enumerate(s):
+            yield index, (first + k * s.world_size) // s.num_samples
+
+    def advance(self, samples: int) -> None:
+        self.inner.advance(samples)
 
     def state_dict(self) -> dict[str, int]:
-        if self._train_sampler is not None:
-            return self._train_sampler.state_dict()
-        return dict(self._restored_position or {})
+        return self.inner.state_dict()
 
-    def load_state_dict(self, state_dict: dict[str, int]) -> None:
-        self._restored_position = dict(state_dict) if state_dict else None
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        self.inner.load_state_dict(state)
+
+
+def split_key(key: Any) -> tuple[int, int]:
+    """(index, epoch) of a dataset key; a bare index (a plain sampler, a test) is epoch 0."""
+    if isinstance(key, (tuple, list)):
+        return int(key[0]), int(key[1])
+    return int(key), 0
+
+
+def example_rng(seed: int, epoch: int, index: int, salt: int = 0) -> np.random.Generator:
+    return np.random.default_rng([seed, salt, epoch, index])

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -107,3 +108,10 @@ def collate(examples: Sequence[Seq2SeqExample], pad_id: int) -> dict[str, torch.
         attention_mask[row, : len(e.input_ids)] = 1
         labels[row, : len(e.labels)] = torch.tensor(e.labels)
     return {"input_ids": input_ids, "attention_mask": attention_mask, "labels": labels}
+
+
+def collate_with_tasks(examples: Sequence[Seq2SeqExample], pad_id: int) -> dict[str, Any]:
+    """`collate`, plus the task of every row (the LM stages log their loss per task)."""
+    batch: dict[str, Any] = collate(examples, pad_id)
+    batch["task"] = [e.task for e in examples]
+    return batch

@@ -27,14 +27,15 @@ import lightning as L
 import torch
 from omegaconf import OmegaConf
 
+from mgpt.data.datamodule import StageDataModule
+from mgpt.eval.metrics import MultimodalDistance, RPrecision
+from mgpt.evaluator.checkpoint import EVALUATOR_FILE, EXPORT_DIR, TAGGER_FILE, evaluator_description, save_evaluator
 from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.evaluator.model import EvaluatorModel
-from mgpt.evaluator.checkpoint import EVALUATOR_FILE, EXPORT_DIR, TAGGER_FILE, evaluator_description, save_evaluator
-from mgpt.eval.metrics import MultimodalDistance, RPrecision
 from mgpt.evaluator.pos_tagger import CaptionTagger
 from mgpt.evaluator.words import WordVocabulary
 from mgpt.motion.normalizer import Normalizer
-from mgpt.stages.evaluator_data import EvaluatorDataModule
+from mgpt.stages.evaluator_data import EvaluatorData
 from mgpt.stages.optim import build_optimizer_and_schedule
 
 GROUP_SIZE = 32
@@ -126,16 +127,16 @@ def evaluator_config(values: Any, **overrides: Any) -> EvaluatorConfig:
     return replace(EvaluatorConfig(**data), **overrides)
 
 
-def build(cfg: Any) -> tuple[EvaluatorTask, EvaluatorDataModule]:
+def build(cfg: Any) -> tuple[EvaluatorTask, StageDataModule]:
     """The stage's LightningModule and DataModule; feature size and word size follow the data."""
     evaluator_cfg = evaluator_config(cfg.model.evaluator)
-    datamodule = EvaluatorDataModule(cfg.data, evaluator_cfg)
-    vectors = datamodule.vocab.vectors
-    sizes: dict[str, Any] = {"feature_dim": datamodule.feature_dim}
+    data = EvaluatorData(cfg.data, evaluator_cfg)
+    vectors = data.vocab.vectors
+    sizes: dict[str, Any] = {"feature_dim": data.shard_set.feature_dim}
     if vectors is not None:
         sizes["word_dim"] = int(vectors.shape[1])
     evaluator_cfg = replace(evaluator_cfg, **sizes)
-    model, vocab = EvaluatorModel.from_config(evaluator_cfg, datamodule.vocab)
-    task = EvaluatorTask(model, vocab, datamodule.normalizer, datamodule.tagger, cfg.optim, cfg.trainer.max_steps,
-                         val_pairs=len(datamodule.val_items), seed=int(cfg.seed))
-    return task, datamodule
+    model, vocab = EvaluatorModel.from_config(evaluator_cfg, data.vocab)
+    task = EvaluatorTask(model, vocab, data.normalizer, data.tagger, cfg.optim, cfg.trainer.max_steps,
+                         val_pairs=len(data.val_items), seed=int(cfg.seed))
+    return task, data.datamodule

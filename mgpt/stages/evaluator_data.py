@@ -22,24 +22,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import Dataset
 
 from mgpt.data.config import DataConfig
-from mgpt.data.datamodule import resolve_path
+from mgpt.data.datamodule import StageDataModule, resolve_path
 from mgpt.data.loader import ShardSet
 from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats, make_example
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.records import Caption
-from mgpt.data.sampler import ResumableDataModule, StridedSampler
+from mgpt.data.sampler import split_key
 from mgpt.data.schema import decode_motion_sample
 from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.evaluator.default_tagger import default_tagger
 from mgpt.evaluator.pos_tagger import CaptionTagger
 from mgpt.evaluator.words import END, START, UNKNOWN, WordFileError, WordVocabulary, encode_captions
-from mgpt.lm.stage_data import EpochTaggedSampler, split_key
 
 WORD_FILES = ("our_vab_words.pkl", "our_vab_idx.pkl")
 
@@ -145,22 +143,23 @@ def _captioned(shards: ShardIndexDataset) -> tuple[list[int], list[Caption]]:
     return items, captions
 
 
-class EvaluatorDataModule(ResumableDataModule, L.LightningDataModule):
+class EvaluatorData:
+    """What the evaluator stage trains on: the captioned motions of the train and val splits, the
+    word vocabulary and tagger their captions are encoded with, and the DataModule over them."""
+
     def __init__(self, data: DataConfig, evaluator: EvaluatorConfig) -> None:
-        super().__init__()
         if data.window:
             raise EvaluatorDataError("the evaluator trains on whole motions: set data.window=null (stage=evaluator does)")
         self.cfg, self.evaluator_cfg = data, evaluator
         self.shard_set = ShardSet(resolve_path(data.shards))
         self.normalizer = self.shard_set.normalizer()
-        self.spec = ExampleSpec(window=None, max_frames=data.max_frames)
-        self.train_shards = self._index(data.train_split)
-        self.val_shards = self._index(data.val_split)
-        self.train_items, train_captions = _captioned(self.train_shards)
-        self.val_items, _ = _captioned(self.val_shards)
-        self.uncaptioned = {"train": len(self.train_shards) - len(self.train_items),
-                            "val": len(self.val_shards) - len(self.val_items)}
-        for split, items in ((data.train_split, self.train_items), (data.val_split, self.val_items)):
+        spec = ExampleSpec(window=None, max_frames=data.max_frames)
+        train_shards, val_shards = (ShardIndexDataset(self.shard_set, split, spec, normalize=False)
+                                    for split in (data.train_split, data.val_split))
+        train_items, train_captions = _captioned(train_shards)
+        self.val_items, _ = _captioned(val_shards)
+        self.uncaptioned = {"train": len(train_shards) - len(train_items), "val": len(val_shards) - len(self.val_items)}
+        for split, items in ((data.train_split, train_items), (data.val_split, self.val_items)):
             if len(items) < 2:
                 raise EvaluatorDataError(f"split {split!r} of {self.shard_set.root} holds {len(items)} captioned "
                                          "motions; contrastive training and validation need at least 2")
@@ -169,10 +168,9 @@ class EvaluatorDataModule(ResumableDataModule, L.LightningDataModule):
         encoder = CaptionEncoder(files_vocab or WordVocabulary([START, END, UNKNOWN]), self.tagger, evaluator.max_words)
         self.vocab = files_vocab or learned_vocabulary([encoder.tokens(c.text, c.tokens) for c in train_captions])
         self.captions = CaptionEncoder(self.vocab, self.tagger, evaluator.max_words)
-        self._collate = PairCollate(float32_stats(self.normalizer), self.captions)
-
-    def _index(self, split: str) -> ShardIndexDataset:
-        return ShardIndexDataset(self.shard_set, split, self.spec, normalize=False)
+        self.datamodule = StageDataModule(data, PairDataset(train_shards, train_items, spec, data.seed),
+                                          PairDataset(val_shards, self.val_items, spec, data.seed),
+                                          PairCollate(float32_stats(self.normalizer), self.captions))
 
     def _tagger(self, captions: list[Caption]) -> CaptionTagger | None:
         if self.evaluator_cfg.tagger is not None:
@@ -184,28 +182,3 @@ class EvaluatorDataModule(ResumableDataModule, L.LightningDataModule):
             return default_tagger()  # no dataset tagger can be fitted: the shipped one
         tagger, _ = CaptionTagger.fit(tagged, seed=self.cfg.seed)
         return tagger
-
-    @property
-    def feature_dim(self) -> int:
-        return int(self.shard_set.manifest["feature_dim"])
-
-    @property
-    def micro_batch(self) -> int:
-        return int(self.cfg.micro_batch_size or self.cfg.batch_size)
-
-    def _rank_world(self) -> tuple[int, int]:
-        trainer = getattr(self, "trainer", None)
-        return (trainer.global_rank, trainer.world_size) if trainer is not None else (0, 1)
-
-    def train_dataloader(self) -> DataLoader:
-        dataset = PairDataset(self.train_shards, self.train_items, self.spec, self.cfg.seed)
-        sampler = EpochTaggedSampler(self.train_sampler(len(dataset), self.cfg.seed))
-        return DataLoader(dataset, batch_size=self.micro_batch, sampler=sampler, num_workers=self.cfg.num_workers,
-                          collate_fn=self._collate, pin_memory=self.cfg.pin_memory, drop_last=False,
-                          generator=torch.Generator().manual_seed(self.cfg.seed))
-
-    def val_dataloader(self) -> DataLoader:
-        dataset = PairDataset(self.val_shards, self.val_items, self.spec, self.cfg.seed)
-        rank, world = self._rank_world()
-        return DataLoader(dataset, batch_size=self.micro_batch, sampler=StridedSampler(len(dataset), rank, world),
-                          num_workers=self.cfg.num_workers, collate_fn=self._collate, pin_memory=self.cfg.pin_memory)

@@ -15,12 +15,12 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
-from mgpt.lm.instruct_data import InstructFromPairs, InstructFromTokens
 from mgpt.lm.config import RANDOM_INIT
 from mgpt.lm.model import build_model, check_precision, check_start
 from mgpt.lm.stage_vocab import build_stage_vocab
-from mgpt.lm.token_data import PAIR_KIND, load_pair_split, read_manifest
+from mgpt.stages.instruct_data import InstructFromPairs, InstructFromTokens
 from mgpt.stages.lm_module import LMTask
+from mgpt.stages.token_data import PAIR_KIND, load_pair_split, read_manifest
 from mgpt.stages.lm_setup import (datamodule, init_model, init_vocab, lm_config, load_items, report_unused,
                                  token_codebook_size)
 

@@ -3,22 +3,24 @@ codebook size, and a pre-trained LM to start from (`init_from`)."""
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
 from lightning.pytorch.utilities import rank_zero_warn
 from omegaconf import OmegaConf
+from torch.utils.data import Dataset
 from transformers import T5ForConditionalGeneration
 
 from mgpt.bundle.spec import LM_DIR
-from mgpt.data.datamodule import resolve_path
-from mgpt.lm.config import LMConfig
-from mgpt.lm.stage_data import LMDataModule
-from mgpt.lm.stage_vocab import has_vocab
-from mgpt.lm.token_data import TOKEN_KIND, TokenDataError, TokenItem, codebook_size_of, load_token_split, read_manifest
-from mgpt.lm.vocab import MotionVocab
 from mgpt.checkpoint.digests import verify_checkpoint
 from mgpt.checkpoint.folders import find_checkpoint, is_complete
+from mgpt.data.datamodule import StageDataModule, resolve_path
+from mgpt.lm.config import LMConfig
+from mgpt.lm.examples import collate_with_tasks
+from mgpt.lm.stage_vocab import has_vocab
+from mgpt.lm.vocab import MotionVocab
+from mgpt.stages.token_data import TOKEN_KIND, TokenDataError, TokenItem, codebook_size_of, load_token_split, read_manifest
 from mgpt.train.checkpoint import load_model_weights
 
 
@@ -66,10 +68,8 @@ def report_unused(what: str, unusable: int, total: int, missing_tasks: list[str]
         rank_zero_warn(f"{what}: no motion can serve the task(s) {missing_tasks}; they are left out")
 
 
-def datamodule(cfg: Any, train_set, val_set, pad_id: int) -> LMDataModule:
-    batch = cfg.data.micro_batch_size or cfg.data.batch_size
-    return LMDataModule(train_set, val_set, int(batch), pad_id, seed=int(cfg.data.seed),
-                        num_workers=int(cfg.data.num_workers), pin_memory=bool(cfg.data.pin_memory))
+def datamodule(cfg: Any, train_set: Dataset, val_set: Dataset | None, pad_id: int) -> StageDataModule:
+    return StageDataModule(cfg.data, train_set, val_set, functools.partial(collate_with_tasks, pad_id=pad_id))
 
 
 class InitFromError(ValueError):

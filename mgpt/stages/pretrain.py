@@ -18,10 +18,10 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from mgpt.lm.model import build_model, check_precision, check_start
-from mgpt.lm.pretrain_data import PretrainMixture
 from mgpt.lm.stage_vocab import build_stage_vocab
 from mgpt.stages.lm_module import LMTask
 from mgpt.stages.lm_setup import datamodule, lm_config, load_items, report_unused, token_codebook_size
+from mgpt.stages.pretrain_data import PretrainMixture
 
 
 def build(cfg: Any):

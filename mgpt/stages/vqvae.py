@@ -28,9 +28,11 @@ import lightning as L
 import torch
 from omegaconf import OmegaConf
 
+from mgpt.data.datamodule import StageDataModule, resolve_path
+from mgpt.data.loader import ShardSet
 from mgpt.motion.normalizer import Normalizer
 from mgpt.stages.optim import build_optimizer_and_schedule, decay_groups
-from mgpt.stages.vqvae_data import TokenizerDataModule
+from mgpt.stages.vqvae_data import tokenizer_datamodule
 from mgpt.stages.vqvae_eval import ReconstructionMetrics, save_code_histogram, save_reconstruction
 from mgpt.vq.model import MotionVQVAE
 
@@ -188,12 +190,13 @@ def log_pictures(loggers: list[Any], pictures: dict[str, Path], step: int) -> No
                 logger.log_image(key=tag, images=[str(path)], step=step)
 
 
-def build(cfg: Any) -> tuple[VQVAETask, TokenizerDataModule]:
+def build(cfg: Any) -> tuple[VQVAETask, StageDataModule]:
     """The stage's LightningModule and DataModule; the feature size comes from the shard set."""
-    datamodule = TokenizerDataModule(cfg.data)
+    shard_set = ShardSet(resolve_path(cfg.data.shards))
+    datamodule = tokenizer_datamodule(cfg.data, shard_set)
     vq_values = OmegaConf.to_container(cfg.model.vq, resolve=True) if OmegaConf.is_config(cfg.model.vq) else dict(cfg.model.vq)
-    vq_values["feature_dim"] = datamodule.feature_dim
+    vq_values["feature_dim"] = shard_set.feature_dim
     model = MotionVQVAE(vq_values)
-    task = VQVAETask(model, cfg.optim, cfg.trainer.max_steps, datamodule.normalizer, datamodule.skeleton,
+    task = VQVAETask(model, cfg.optim, cfg.trainer.max_steps, shard_set.normalizer(), shard_set.skeleton,
                      cfg.trainer.val_every_steps)
     return task, datamodule

@@ -7,25 +7,23 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Any
 
-import numpy as np
 from torch.utils.data import IterableDataset, get_worker_info
 
 from mgpt.data.loader import ShardSet
 from mgpt.data.schema import decode_motion_sample
 from mgpt.data.tario import iter_shard
-from mgpt.motion.normalizer import Normalizer
 
 
 class StreamedWholeMotions(IterableDataset):
-    """Every motion of a split, normalised, its first `max_frames` frames. Each of the R x W
-    reading slots (ranks x workers) streams the split and keeps samples slot, slot + R*W, ...:
+    """Every motion of a split, un-normalised (the collate normalises), its first `max_frames`
+    frames. Each of the R x W reading slots (ranks x workers) streams the split and keeps samples
+    slot, slot + R*W, ...:
     a stream cannot skip, and validation sets are small. Ranks may hold different counts, as in
     the folder reader's validation (no collective runs per batch)."""
 
-    def __init__(self, shard_set: ShardSet, split: str, normalizer: Normalizer, max_frames: int | None,
-                 rank: int, world: int) -> None:  # fmt: skip
+    def __init__(self, shard_set: ShardSet, split: str, max_frames: int | None, rank: int, world_size: int) -> None:
         self.shards = shard_set.shards(split)
-        self.normalizer, self.max_frames, self.rank, self.world = normalizer, max_frames, rank, world
+        self.max_frames, self.rank, self.world = max_frames, rank, world_size
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
         info = get_worker_info()
@@ -37,6 +35,5 @@ class StreamedWholeMotions(IterableDataset):
                 if position % slots == slot:
                     sample = decode_motion_sample(raw)
                     feats = sample.features[: self.max_frames] if self.max_frames else sample.features
-                    yield {"id": sample.meta.id, "features": self.normalizer.normalize(feats).astype(np.float32),
-                           "caption": "", "tokens": [], "repeat": False}  # fmt: skip
+                    yield {"id": sample.meta.id, "features": feats, "caption": "", "tokens": [], "repeat": False}
                 position += 1

@@ -33,8 +33,8 @@ def _train_sampler(trainer: L.Trainer):
 class DataPosition(L.Callback):
     """Advances the train sampler's global position after every batch.
 
-    The position itself is saved and restored by the DataModule (`ResumableDataModule` in
-    mgpt.data.sampler), because Lightning builds and starts iterating the train loader before any
+    The position itself is saved and restored by the DataModule (`StageDataModule` in
+    mgpt.data.datamodule), because Lightning builds and starts iterating the train loader before any
     callback hook runs on resume. Comes before PeriodicCheckpoint in the callback list, so a save
     sees the batch counted.
     """

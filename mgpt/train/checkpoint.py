@@ -42,10 +42,7 @@ from mgpt.checkpoint.folders import (  # noqa: F401 - the names training code an
     list_checkpoints,
 )
 from mgpt.checkpoint.torch_file import load_weights_only
-
-
-def _rank() -> int:
-    return dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
+from mgpt.devices import rank_world
 
 
 def _barrier() -> None:
@@ -57,7 +54,7 @@ def save_sharded(path: Path, model: torch.nn.Module, optimizers: list[torch.opti
                  trainer_state: dict[str, Any], extra_files: dict[str, str] | None = None) -> None:
     """Collective: every rank calls this with the same `path`."""
     partial = path.with_name(path.name + ".partial")
-    rank = _rank()
+    rank = rank_world()[0]
     if rank == 0 and partial.exists():
         shutil.rmtree(partial)
     _barrier()

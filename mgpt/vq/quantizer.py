@@ -23,8 +23,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mgpt.devices import rank_world
 from mgpt.vq.config import CODEBOOK_INITS, RESET_POLICIES, VQConfig
-from mgpt.vq.distributed import all_reduce_sum_, broadcast_from_rank0_, rank
+from mgpt.vq.distributed import all_reduce_sum_, broadcast_from_rank0_
 from mgpt.vq.errors import VQConfigError, VQInputError
 
 
@@ -187,7 +188,7 @@ class EMAVectorQuantizer(nn.Module):
         if available.item() == 0:
             return
         seeds = torch.empty_like(self.codebook)
-        if rank() == 0:
+        if rank_world()[0] == 0:
             if rows.shape[0] > self.init_max_rows:
                 rows = rows[torch.randperm(rows.shape[0], device=rows.device)[: self.init_max_rows]]
             if self.codebook_init == "kmeans++":
@@ -227,7 +228,7 @@ class EMAVectorQuantizer(nn.Module):
         if num_dead == 0:
             return none_reset
         candidates = self.codebook[dead].clone()
-        if rank() == 0 and rows.shape[0] > 0:
+        if rank_world()[0] == 0 and rows.shape[0] > 0:
             candidates = random_rows(rows, num_dead)
         broadcast_from_rank0_(candidates)
         # A revived code starts at the threshold's usage: it keeps its place only if it wins

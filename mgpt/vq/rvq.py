@@ -24,8 +24,9 @@ import math
 import torch
 from torch import nn
 
+from mgpt.devices import rank_world
 from mgpt.vq.config import VQConfig
-from mgpt.vq.distributed import broadcast_from_rank0_, rank
+from mgpt.vq.distributed import broadcast_from_rank0_
 from mgpt.vq.errors import VQConfigError
 from mgpt.vq.quantizer import EMAVectorQuantizer, QuantizerOutput, checked_rows, usage_stats
 
@@ -84,7 +85,7 @@ class ResidualVectorQuantizer(nn.Module):
         if not self.training or count == 1 or self.dropout == 0.0 or not self.is_initialised:
             return count
         chosen = torch.tensor([count], dtype=torch.long, device=device)
-        if rank() == 0 and torch.rand(()).item() < self.dropout:
+        if rank_world()[0] == 0 and torch.rand(()).item() < self.dropout:
             chosen.fill_(int(torch.randint(1, count, ()).item()))
         return int(broadcast_from_rank0_(chosen).item())
 

@@ -12,9 +12,11 @@ from pathlib import Path
 
 import lightning as L
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import Dataset, default_collate
 
-from mgpt.data.sampler import ResumableDataModule
+from mgpt.data.config import DataConfig
+from mgpt.data.datamodule import StageDataModule
+from mgpt.data.sampler import split_key
 from mgpt.train.callbacks import DataPosition, PeriodicCheckpoint, StepSeeding
 from mgpt.train.checkpoint import latest_checkpoint
 from mgpt.train.environment import build_strategy
@@ -24,7 +26,8 @@ class Numbers(Dataset):
     def __len__(self) -> int:
         return 40
 
-    def __getitem__(self, i: int):
+    def __getitem__(self, key):
+        i, _ = split_key(key)
         return torch.randn(8, generator=torch.Generator().manual_seed(i)), torch.tensor(i / 40.0)
 
 
@@ -43,11 +46,6 @@ class Regressor(L.LightningModule):
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
 
-class NumbersData(ResumableDataModule, L.LightningDataModule):
-    def train_dataloader(self):
-        return DataLoader(Numbers(), batch_size=3, sampler=self.train_sampler(len(Numbers()), seed=1))
-
-
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("out", type=Path)
@@ -64,7 +62,8 @@ def main() -> None:
         callbacks=[DataPosition(), StepSeeding(0), PeriodicCheckpoint(args.out / "ckpt", 4, keep_last=2)],
     )
     ckpt = latest_checkpoint(args.out / "ckpt")
-    trainer.fit(Regressor(), datamodule=NumbersData(), ckpt_path=str(ckpt) if ckpt else None)
+    data = StageDataModule(DataConfig(batch_size=3, seed=1, num_workers=0), Numbers(), None, default_collate)
+    trainer.fit(Regressor(), datamodule=data, ckpt_path=str(ckpt) if ckpt else None)
 
 
 if __name__ == "__main__":

@@ -21,13 +21,14 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from torch.utils.data import Dataset
 
+from mgpt.data.datamodule import FixedExamples
+from mgpt.data.sampler import example_rng, split_key
 from mgpt.lm.config import LMConfig
 from mgpt.lm.examples import Seq2SeqExample, instruction_example, span_corruption_example
 from mgpt.lm.span_corruption import SpanCorruptionError
 from mgpt.lm.stage_config import PRETRAIN_OBJECTIVES
-from mgpt.lm.stage_data import FixedExamples, example_rng, split_key
-from mgpt.lm.token_data import TokenItem, can_serve, draw_template_sample
 from mgpt.lm.vocab import MotionVocab
+from mgpt.stages.token_data import TokenItem, can_serve, draw_template_sample
 
 _SPAN_SOURCE = {"span_motion": "motion", "span_text": "text", "span_mixed": "mixed"}
 _NEEDS_CAPTION = {"span_text", "span_mixed", "t2m", "m2t"}

@@ -26,9 +26,9 @@ from mgpt.data.schema import SCHEMA_VERSION, PairSample, encode_pair_sample
 from mgpt.data.shards import ShardRule, file_entry
 from mgpt.data.tario import write_tar
 from mgpt.lm.templates import fill
-from mgpt.lm.token_data import PAIR_KIND, TokenDataError, TokenItem, can_serve, check_tasks, draw_template_sample
 from mgpt.lm.vocab import MASKED_CODE, MOTION_END, MOTION_MASK, MOTION_START, VocabError, motion_token
 from mgpt.progress import progress
+from mgpt.stages.token_data import PAIR_KIND, TokenDataError, TokenItem, can_serve, check_tasks, draw_template_sample
 
 
 class MotionStringer:

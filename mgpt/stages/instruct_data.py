@@ -1,6 +1,6 @@
 """Instruction-tuning data: pairs read from pair shards, or templates filled on the fly.
 
-Both sources give map-style datasets keyed by (index, epoch) (see mgpt/lm/stage_data.py) whose
+Both sources give map-style datasets keyed by (index, epoch) (see mgpt/data/datamodule.py) whose
 examples record their task. `tasks` restricts the data to some tasks (task-specific fine-tuning,
 `data.tasks=[t2m]`). Task sampling (`instruct.sampling`):
   balanced  each allowed task with probability proportional to instruct.task_weights (default 1);
@@ -19,13 +19,14 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from torch.utils.data import Dataset
 
+from mgpt.data.datamodule import FixedExamples
+from mgpt.data.sampler import example_rng, split_key
 from mgpt.data.schema import PairSample
 from mgpt.lm.config import LMConfig
 from mgpt.lm.examples import ExampleTooLongError, Seq2SeqExample, instruction_example
 from mgpt.lm.stage_config import TASK_SAMPLING
-from mgpt.lm.stage_data import FixedExamples, example_rng, split_key
-from mgpt.lm.token_data import Eligibility, TokenDataError, TokenItem, check_tasks, draw_template_sample
 from mgpt.lm.vocab import MotionVocab
+from mgpt.stages.token_data import Eligibility, TokenDataError, TokenItem, check_tasks, draw_template_sample
 
 
 def task_probabilities(tasks: Sequence[str], sampling: str, task_weights: Mapping[str, float]) -> np.ndarray | None:
