@@ -53,7 +53,7 @@ class TokenShardBuildError(RuntimeError):
 
 
 def _check_compatible(source: ShardSet, tokenizer: LoadedTokenizer) -> None:
-    dim, want = int(source.manifest["feature_dim"]), tokenizer.model.cfg.feature_dim
+    dim, want = source.feature_dim, tokenizer.model.cfg.feature_dim
     if dim != want:
         raise TokenShardBuildError(f"the motion shards have {dim}-d features, the tokenizer was trained on {want}-d")
     skeleton = source.manifest.get("skeleton")

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 @dataclass
 class DataConfig:
     # Folder holding manifest.json and the split folders of shards (motion, token or pair shards).
-    shards: str = "${oc.env:MGPT_DATA,data/procedural/shards}"
+    shards: str = "data/procedural/shards"
     train_split: str = "train"
     val_split: str = "val"
     test_split: str = "test"
@@ -23,12 +23,11 @@ class DataConfig:
     num_workers: int = 2
     # Random windows of this many frames (tokenizer stage); None = whole motions.
     window: int | None = None
-    min_frames: int = 40
     max_frames: int = 196
+    # Samples each reader holds to shuffle a streamed shard set (data.shards a URL; tokenizer stage).
     shuffle_buffer: int = 1000
-    # Seed of shard order, shuffle buffer, window starts and caption picks (with the epoch).
+    # Seed of sample order, window starts and caption picks (with the epoch).
     seed: int = 0
-    drop_last: bool = False  # train loader only; val/test always keep the last partial batch
     pin_memory: bool = False
     # Restrict instruction data to these tasks (None = all of the protocol).
     tasks: list[str] | None = None

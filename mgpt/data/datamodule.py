@@ -9,7 +9,7 @@ whose position is (epoch, batches). Either position goes into the checkpoint: Li
 DataPosition callback (mgpt.train.callbacks) advances it after every batch.
 
 Validation data is a map-style dataset read in order, rank r taking items r, r + W, ...
-(`StridedSampler`), or a factory of an IterableDataset that splits itself over the ranks, or none.
+(`StridedSampler`), or none.
 Run the Trainer with ``use_distributed_sampler=False``: the samplers split the data themselves.
 """
 
@@ -21,7 +21,7 @@ from typing import Any
 
 import lightning as L
 import torch
-from torch.utils.data import DataLoader, Dataset, IterableDataset
+from torch.utils.data import DataLoader, Dataset
 
 from mgpt.data.config import DataConfig
 from mgpt.data.remote import is_remote
@@ -30,8 +30,6 @@ from mgpt.devices import rank_world
 
 # (batch_size=, rank=, world_size=, epoch_fn=) -> a DataLoader with advance/state_dict/load_state_dict
 StreamFactory = Callable[..., DataLoader]
-# (rank=, world_size=) -> the rank's share of the validation data
-ValStreamFactory = Callable[..., IterableDataset]
 
 
 def resolve_path(value: str) -> Path | str:
@@ -56,7 +54,7 @@ class FixedExamples(Dataset):
 
 
 class StageDataModule(L.LightningDataModule):
-    def __init__(self, cfg: DataConfig, train: Dataset | StreamFactory, val: Dataset | ValStreamFactory | None,
+    def __init__(self, cfg: DataConfig, train: Dataset | StreamFactory, val: Dataset | None,
                  collate_fn: Callable[[list[Any]], Any]) -> None:
         super().__init__()
         self.cfg, self.train_set, self.val_set, self.collate_fn = cfg, train, val, collate_fn
@@ -96,9 +94,7 @@ class StageDataModule(L.LightningDataModule):
         if self.val_set is None:
             return []
         rank, world = rank_world(self.trainer)
-        if isinstance(self.val_set, Dataset):
-            return self._loader(self.val_set, sampler=StridedSampler(len(self.val_set), rank, world))
-        return self._loader(self.val_set(rank=rank, world_size=world))
+        return self._loader(self.val_set, sampler=StridedSampler(len(self.val_set), rank, world))
 
     def state_dict(self) -> dict[str, int]:
         if self._position is not None:

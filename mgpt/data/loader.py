@@ -159,14 +159,14 @@ class ShardStream(IterableDataset):
     batch_size=None and the same num_workers)."""
 
     def __init__(self, shard_set: ShardSet, split: str, spec: ExampleSpec, batch_size: int, *, seed: int = 0,
-                 shuffle: bool = True, shuffle_buffer: int = 1000, drop_last: bool = False, normalize: bool = True,
-                 num_workers: int = 0, rank: int | None = None, world_size: int | None = None) -> None:
+                 shuffle: bool = True, shuffle_buffer: int = 1000, normalize: bool = True, num_workers: int = 0,
+                 rank: int | None = None, world_size: int | None = None) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
         self.shards = shard_set.shards(split)
         self.sizes = [s.samples for s in self.shards]
         self.spec, self.batch_size, self.seed = spec, batch_size, seed
-        self.shuffle, self.shuffle_buffer, self.drop_last = shuffle, shuffle_buffer, drop_last
+        self.shuffle, self.shuffle_buffer = shuffle, shuffle_buffer
         self.normalizer = shard_set.normalizer() if normalize else None
         self.stats = float32_stats(self.normalizer) if self.normalizer is not None else None
         self.num_workers = num_workers
@@ -182,7 +182,7 @@ class ShardStream(IterableDataset):
         return plan_epoch(self.sizes, self.world_size * max(1, self.num_workers), self.seed, self.epoch, self.shuffle)
 
     def _batches_per_slot(self, per_slot: int) -> int:
-        return per_slot // self.batch_size if self.drop_last else -(-per_slot // self.batch_size)
+        return -(-per_slot // self.batch_size)
 
     def __len__(self) -> int:
         """Batches this rank yields in the current epoch (the same on every rank)."""
@@ -251,7 +251,7 @@ class ShardStream(IterableDataset):
             if len(batch) == self.batch_size:
                 yield collate_examples(batch, pad_to=self.spec.window, stats=self.stats)
                 batch = []
-        if batch and not self.drop_last:
+        if batch:
             yield collate_examples(batch, pad_to=self.spec.window, stats=self.stats)
 
 
@@ -315,15 +315,14 @@ class ShardLoader(DataLoader):
 
 
 def make_loader(shards: str | Path | ShardSet, split: str, *, batch_size: int, window: int | None = None,
-                max_frames: int | None = None, seed: int = 0, shuffle: bool = True, shuffle_buffer: int = 1000,
-                drop_last: bool = False, num_workers: int = 0, rank: int | None = None, world_size: int | None = None,
-                normalize: bool = True, epoch_fn: Callable[[], int | None] | None = None, **loader_kwargs: Any) -> ShardLoader:
-    """The streaming loader of one split (windows when `window` is set, whole motions otherwise)."""
+                max_frames: int | None = None, epoch_fn: Callable[[], int | None] | None = None,
+                pin_memory: bool = False, **stream_options: Any) -> ShardLoader:
+    """The streaming loader of one split (windows when `window` is set, whole motions otherwise);
+    `stream_options` are ShardStream's (seed, shuffle, num_workers, rank, ...)."""
     shard_set = shards if isinstance(shards, ShardSet) else ShardSet(shards)
-    stream = ShardStream(shard_set, split, ExampleSpec(window=window, max_frames=max_frames), batch_size, seed=seed,
-                         shuffle=shuffle, shuffle_buffer=shuffle_buffer, drop_last=drop_last, normalize=normalize,
-                         num_workers=num_workers, rank=rank, world_size=world_size)
-    return ShardLoader(stream, epoch_fn=epoch_fn, **loader_kwargs)
+    stream = ShardStream(shard_set, split, ExampleSpec(window=window, max_frames=max_frames), batch_size,
+                         **stream_options)
+    return ShardLoader(stream, epoch_fn=epoch_fn, pin_memory=pin_memory)
 
 
 def split_seed(seed: int, split: str) -> int:

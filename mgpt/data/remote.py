@@ -7,9 +7,10 @@
 Every file of the set (the manifest, the statistics, the shards) is opened through webdataset's
 gopen (`pipe:`, `http(s)://` through curl, `gs://` ...). webdataset 1.0.2 has no `s3://` scheme, so
 s3 URLs go through the AWS command line as a pipe. Every remote shard is checked against the
-manifest's SHA-256. The tokenizer stage streams its motion shards (mgpt.data.loader: no index, no
-seeking; hashed while they stream); the stages that need random access read each shard whole (mgpt.data.tario.read_shard_samples): token and pair shards for the LM stages, motion
-shards for the evaluator stage (mgpt.data.random_access).
+manifest's SHA-256. The tokenizer stage streams its training motion shards (mgpt.data.loader: no
+index, no seeking; hashed while they stream); the rest is read shard by shard whole
+(mgpt.data.tario.read_shard_samples): token and pair shards for the LM stages, motion shards for
+the evaluator stage and the tokenizer's validation split (mgpt.data.random_access).
 """
 
 from __future__ import annotations

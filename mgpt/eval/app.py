@@ -195,7 +195,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             "tokenizer": args.tokenizer, "uncaptioned_motions": uncaptioned,
             "bertscore_model": args.bertscore_model}
     report = run_protocol(cfg, embedder, entries, generators=generators, tokenizers=tokenizers,
-                          skeleton=str(shard_set.manifest.get("skeleton") or "humanml3d"), bertscore=bertscore, info=info)
+                          skeleton=shard_set.skeleton, bertscore=bertscore, info=info)
     report["protocol"]["empty_motion_answers"] = {name: g.empty_motion_answers for name, g in generators.items()}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

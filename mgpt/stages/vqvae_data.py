@@ -26,7 +26,6 @@ from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.sampler import split_key
 from mgpt.data.schema import decode_motion_sample
-from mgpt.stages.vqvae_stream import StreamedWholeMotions
 
 
 class TokenizerDataError(ValueError):
@@ -83,7 +82,8 @@ def _index(shard_set: ShardSet, split: str) -> ShardIndexDataset:
 
 
 def tokenizer_datamodule(cfg: DataConfig, shard_set: ShardSet) -> StageDataModule:
-    """Windows for training and whole motions for validation; from a URL both are streamed."""
+    """Windows for training and whole motions for validation. From a URL the training windows are
+    streamed (mgpt.data.loader) and the validation split is read whole into memory (mgpt.data.random_access)."""
     if not cfg.window:
         raise TokenizerDataError("the tokenizer stage trains on windows: set data.window (64 in stage=vqvae)")
     # Pads and normalises a batch in float32, as Normalizer.normalize does on float32 input.
@@ -92,8 +92,6 @@ def tokenizer_datamodule(cfg: DataConfig, shard_set: ShardSet) -> StageDataModul
         train: Any = functools.partial(make_loader, shard_set, cfg.train_split, window=cfg.window,
                                        seed=split_seed(cfg.seed, cfg.train_split), shuffle_buffer=cfg.shuffle_buffer,
                                        num_workers=cfg.num_workers, pin_memory=cfg.pin_memory)
-        val: Any = functools.partial(StreamedWholeMotions, shard_set, cfg.val_split, cfg.max_frames)
     else:
         train = WindowDataset(_index(shard_set, cfg.train_split), cfg.window, cfg.seed)
-        val = WholeMotionDataset(_index(shard_set, cfg.val_split), cfg.max_frames)
-    return StageDataModule(cfg, train, val, collate)
+    return StageDataModule(cfg, train, WholeMotionDataset(_index(shard_set, cfg.val_split), cfg.max_frames), collate)
