@@ -1,5 +1,5 @@
 """Read token shards (motions tokenised by a trained VQ-VAE; written by
-data_pipelines/build_token_shards.py).
+data_pipelines/build_token_shards.py) and instruction-pair shards (data_pipelines/build_instruction_pairs.py).
 
 Layout: <root>/manifest.json (kind "token_shards", the tokenizer and the source motion shards
 with their hashes, splits with their shard lists) and <root>/<split>/shard-XXXXXX.tar (+ .index.json),
@@ -19,6 +19,8 @@ from mgpt.data.schema import TokenSample, decode_token_sample
 from mgpt.data.tario import read_shard_samples
 
 TOKEN_SHARDS_KIND = "token_shards"
+PAIR_SHARDS_KIND = "pair_shards"
+_BUILDERS = {TOKEN_SHARDS_KIND: "build_token_shards.py", PAIR_SHARDS_KIND: "build_instruction_pairs.py"}
 
 
 class TokenShardError(ShardSetError):
@@ -26,18 +28,21 @@ class TokenShardError(ShardSetError):
 
 
 class TokenShardSet:
-    """Opening checks the manifest and the presence and sizes of the shards; each shard's SHA-256
-    and sample count are checked as it is read (mgpt.data.integrity)."""
+    """A token-shard folder (or, with kind=PAIR_SHARDS_KIND, an instruction-pair one), or its URL.
 
-    def __init__(self, root: str | Path) -> None:
+    Opening checks the manifest and the presence and sizes of the shards; each shard's SHA-256
+    and sample count are checked as it is read (mgpt.data.integrity). Problems raise `error`."""
+
+    def __init__(self, root: str | Path, kind: str = TOKEN_SHARDS_KIND,
+                 error: type[ValueError] = TokenShardError) -> None:
+        self.error = error
         # A URL (mgpt.data.remote) is kept as a string that joins like a Path; its shards are read whole.
         if is_remote(str(root)):
             self.root: Any = UrlRoot(str(root))
-            self.manifest: dict[str, Any] = read_remote_manifest(self.root, TOKEN_SHARDS_KIND)
+            self.manifest: dict[str, Any] = read_remote_manifest(self.root, kind)
             return
         self.root = Path(root)
-        self.manifest = read_shard_manifest(
-            self.root, TOKEN_SHARDS_KIND, TokenShardError, " (build them with data_pipelines/build_token_shards.py)")
+        self.manifest = read_shard_manifest(self.root, kind, error, f" (build them with data_pipelines/{_BUILDERS[kind]})")
 
     @property
     def splits(self) -> list[str]:
@@ -53,14 +58,13 @@ class TokenShardSet:
 
     def shard_paths(self, split: str) -> list[Path]:
         if split not in self.manifest["splits"]:
-            raise TokenShardError(f"split {split!r} is not in {self.root} (has {', '.join(self.splits)})")
+            raise self.error(f"split {split!r} is not in {self.root} (has {', '.join(self.splits) or 'none'})")
         return [self.root / s["path"] for s in self.manifest["splits"][split]["shards"]]
 
-    def iter_split(self, split: str) -> Iterator[TokenSample]:
-        """Every sample of the split in shard order; checks each shard's count against the manifest."""
+    def iter_members(self, split: str) -> Iterator[dict[str, Any]]:
+        """Every sample's members in shard order; checks each shard's count against the manifest."""
         for entry, path in zip(self.manifest["splits"][split]["shards"], self.shard_paths(split), strict=True):
-            for members in read_shard_samples(path, entry.get("sha256"), int(entry["samples"]), TokenShardError):
-                yield decode_token_sample(members)
+            yield from read_shard_samples(path, entry.get("sha256"), int(entry["samples"]), self.error)
 
     def read_split(self, split: str) -> list[TokenSample]:
-        return list(self.iter_split(split))
+        return [decode_token_sample(members) for members in self.iter_members(split)]

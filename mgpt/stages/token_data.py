@@ -15,18 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-from mgpt.data.integrity import read_shard_manifest
-from mgpt.data.remote import UrlRoot, is_remote, read_remote_manifest
 from mgpt.data.records import Caption
 from mgpt.data.schema import PairSample, decode_pair_sample
-from mgpt.data.token_shards import TOKEN_SHARDS_KIND, TokenShardError, TokenShardSet
-from mgpt.data.tario import read_shard_samples
+from mgpt.data.token_shards import PAIR_SHARDS_KIND, TOKEN_SHARDS_KIND, TokenShardSet
 from mgpt.lm.templates import PLACEHOLDERS, Template, TemplateError, TemplateSample, load_templates, split_for_task
 
-TOKEN_KIND = TOKEN_SHARDS_KIND
+TOKEN_KIND, PAIR_KIND = TOKEN_SHARDS_KIND, PAIR_SHARDS_KIND
 # Placeholders that state a length (exact or a bound derived from it).
 LENGTH_PLACEHOLDERS = PLACEHOLDERS - {"caption", "motion"}
-PAIR_KIND = "pair_shards"
 
 
 class TokenDataError(ValueError):
@@ -68,18 +64,7 @@ class TokenItem:
 
 def read_manifest(root: str | Path, kind: str) -> dict:
     """The checked manifest of a token or pair shard folder (mgpt.data.integrity) or URL (mgpt.data.remote)."""
-    if is_remote(str(root)):
-        return read_remote_manifest(str(root), kind)
-    return read_shard_manifest(Path(root), kind, TokenDataError)
-
-
-def _split_members(root: Path, manifest: dict, split: str):
-    """Every sample of a split, each shard checked against its SHA-256 and sample count."""
-    splits = manifest.get("splits", {})
-    if split not in splits:
-        raise TokenDataError(f"split {split!r} is not in {root} (has {', '.join(sorted(splits)) or 'none'})")
-    for shard in splits[split]["shards"]:
-        yield from read_shard_samples(root / shard["path"], shard.get("sha256"), shard["samples"], TokenDataError)
+    return TokenShardSet(root, kind, TokenDataError).manifest
 
 
 def codebook_size_of(manifest: dict) -> int | None:
@@ -92,11 +77,7 @@ def codebook_size_of(manifest: dict) -> int | None:
 
 def load_token_split(root: str | Path, split: str) -> list[TokenItem]:
     """Every motion of one split of a token-shard folder, in shard order."""
-    try:
-        shard_set = TokenShardSet(root)
-        samples = shard_set.read_split(split)
-    except TokenShardError as err:
-        raise TokenDataError(str(err)) from err
+    samples = TokenShardSet(root, TOKEN_KIND, TokenDataError).read_split(split)
     items = [TokenItem(s.meta.id, s.codes.astype(np.int64), list(s.captions), int(s.meta.num_frames), float(s.meta.fps),
                        int(s.meta.downsample)) for s in samples]
     if not items:
@@ -105,9 +86,7 @@ def load_token_split(root: str | Path, split: str) -> list[TokenItem]:
 
 
 def load_pair_split(root: str | Path, split: str) -> list[PairSample]:
-    root = UrlRoot(str(root)) if is_remote(str(root)) else Path(root)
-    manifest = read_manifest(root, PAIR_KIND)
-    pairs = [decode_pair_sample(members) for members in _split_members(root, manifest, split)]
+    pairs = [decode_pair_sample(m) for m in TokenShardSet(root, PAIR_KIND, TokenDataError).iter_members(split)]
     if not pairs:
         raise TokenDataError(f"split {split!r} of {root} holds no instruction pairs")
     return pairs
