@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 
 import pytest
+import torch
 
 from mgpt.data.sampler import ResumableDistributedSampler
 from mgpt.train.batching import BatchSizeError, resolve_batching
@@ -62,3 +63,42 @@ def test_validation_split_smaller_than_the_world_is_a_clear_error():
     assert [list(StridedSampler(5, r, 2)) for r in range(2)] == [[0, 2, 4], [1, 3]]
     with pytest.raises(ValueError, match="fewer than the 2 ranks"):
         StridedSampler(1, 1, 2)
+
+
+def test_the_stage_datamodule_resumes_its_position_and_refuses_another_kind_of_position():
+    from types import SimpleNamespace
+
+    from mgpt.data.config import DataConfig
+    from mgpt.data.datamodule import StageDataModule
+
+    class Keys(torch.utils.data.Dataset):
+        """Seven items, each its own key (index, epoch)."""
+
+        def __len__(self):
+            return 7
+
+        def __getitem__(self, key):
+            return key
+
+    def module(val=None):
+        return StageDataModule(DataConfig(batch_size=2, num_workers=0, seed=4), Keys(), val, list)
+
+    first = module()
+    loader = first.train_dataloader()
+    batches = iter(loader)
+    for _ in range(2):
+        next(batches)
+        loader.sampler.advance(2)
+    expected = next(batches)
+    resumed = module()
+    resumed.load_state_dict(first.state_dict())
+    assert next(iter(resumed.train_dataloader())) == expected  # (index, epoch) keys of the next batch
+    streamed = module()
+    streamed.load_state_dict({"epoch": 0, "batches": 3})  # a streamed (URL) run's position
+    with pytest.raises(ValueError, match="kind \\(folder or URL\\) the run started with"):
+        streamed.train_dataloader()
+    # Every stage's validation split goes through StridedSampler and its clear error.
+    tiny_val = module(val=[0])
+    tiny_val.trainer = SimpleNamespace(global_rank=1, world_size=2)
+    with pytest.raises(ValueError, match="fewer than the 2 ranks"):
+        tiny_val.val_dataloader()

@@ -74,13 +74,13 @@ class StageDataModule(L.LightningDataModule):
 
     def train_dataloader(self) -> DataLoader:
         rank, world = rank_world(self.trainer)
-        if isinstance(self.train_set, Dataset):
+        if callable(self.train_set):  # a StreamFactory (a dataset is indexed, not called)
+            loader = position = self.train_set(batch_size=self.micro_batch, rank=rank, world_size=world,
+                                               epoch_fn=self._current_epoch)
+        else:
             seed = int(self.cfg.seed)
             position = EpochTaggedSampler(ResumableDistributedSampler(len(self.train_set), rank, world, seed))
             loader = self._loader(self.train_set, sampler=position, generator=torch.Generator().manual_seed(seed))
-        else:
-            loader = position = self.train_set(batch_size=self.micro_batch, rank=rank, world_size=world,
-                                               epoch_fn=self._current_epoch)
         if self._restored_position is not None:
             if set(self._restored_position) != set(position.state_dict()):
                 raise ValueError(f"the checkpoint's data position {sorted(self._restored_position)} is not one of "
