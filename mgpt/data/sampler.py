@@ -40,13 +40,17 @@ class ResumableDistributedSampler(Sampler[int]):
         return np.random.default_rng((self.seed, epoch)).permutation(self.num_samples)
 
     def __iter__(self) -> Iterator[int]:
-        # Positions rank, rank + W, rank + 2W, ... of the global stream, starting after `consumed`.
+        return (index for index, _ in self.keys())
+
+    def keys(self) -> Iterator[tuple[int, int]]:
+        """(index, epoch) of this rank's items: positions rank, rank + W, rank + 2W, ... of the
+        global stream, starting after `consumed`."""
         first = self.consumed + ((self.rank - self.consumed) % self.world_size)
         epoch, offset = divmod(first, self.num_samples)
         order = self._epoch_order(epoch)
         while True:
             while offset < self.num_samples:
-                yield int(order[offset])
+                yield int(order[offset]), epoch
                 offset += self.world_size
             epoch += 1
             offset -= self.num_samples
@@ -90,22 +94,15 @@ class StridedSampler(Sampler[int]):
 class EpochTaggedSampler(Sampler):
     """Yields `(index, epoch)` for the items of a ResumableDistributedSampler, so a dataset can
     draw an item's randomness from (seed, epoch, index) alone: the same for any worker count,
-    world size or resume point, new on every pass.
-
-    That sampler's stream is the concatenation of per-epoch permutations, and the rank reads
-    positions first, first + W, ... (W = world size) from the current global position, so the
-    epoch of the k-th item is (first + k * W) // num_samples. Position and state stay the inner
-    sampler's (the DataPosition callback advances it through this wrapper).
+    world size or resume point, new on every pass. Position and state stay the inner sampler's
+    (the DataPosition callback advances it through this wrapper).
     """
 
     def __init__(self, inner: ResumableDistributedSampler) -> None:
         self.inner = inner
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
-        s = self.inner
-        first = s.consumed + ((s.rank - s.consumed) % s.world_size)
-        for k, index in enumerate(s):
-            yield index, (first + k * s.world_size) // s.num_samples
+        return self.inner.keys()
 
     def advance(self, samples: int) -> None:
         self.inner.advance(samples)
