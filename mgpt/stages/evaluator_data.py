@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from lightning.pytorch.utilities import rank_zero_warn
 from torch.utils.data import Dataset
 
 from mgpt.data.config import DataConfig
@@ -158,8 +159,11 @@ class EvaluatorData:
                                     for split in (data.train_split, data.val_split))
         train_items, train_captions = _captioned(train_shards)
         self.val_items, _ = _captioned(val_shards)
-        self.uncaptioned = {"train": len(train_shards) - len(train_items), "val": len(val_shards) - len(self.val_items)}
-        for split, items in ((data.train_split, train_items), (data.val_split, self.val_items)):
+        for split, shards, items in ((data.train_split, train_shards, train_items),
+                                     (data.val_split, val_shards, self.val_items)):
+            if len(items) < len(shards):
+                rank_zero_warn(f"evaluator: {len(shards) - len(items)} of the {len(shards)} motions of split {split!r} "
+                               "have no caption and are left out")
             if len(items) < 2:
                 raise EvaluatorDataError(f"split {split!r} of {self.shard_set.root} holds {len(items)} captioned "
                                          "motions; contrastive training and validation need at least 2")
