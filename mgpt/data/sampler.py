@@ -15,6 +15,7 @@ and a per-epoch length, so a run cannot change its world size on resume, and ste
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 from torch.utils.data import Sampler
@@ -39,13 +40,17 @@ class ResumableDistributedSampler(Sampler[int]):
         return np.random.default_rng((self.seed, epoch)).permutation(self.num_samples)
 
     def __iter__(self) -> Iterator[int]:
-        # Positions rank, rank + W, rank + 2W, ... of the global stream, starting after `consumed`.
+        return (index for index, _ in self.keys())
+
+    def keys(self) -> Iterator[tuple[int, int]]:
+        """(index, epoch) of this rank's items: positions rank, rank + W, rank + 2W, ... of the
+        global stream, starting after `consumed`."""
         first = self.consumed + ((self.rank - self.consumed) % self.world_size)
         epoch, offset = divmod(first, self.num_samples)
         order = self._epoch_order(epoch)
         while True:
             while offset < self.num_samples:
-                yield int(order[offset])
+                yield int(order[offset]), epoch
                 offset += self.world_size
             epoch += 1
             offset -= self.num_samples
@@ -86,30 +91,35 @@ class StridedSampler(Sampler[int]):
         return len(self.indices)
 
 
-class ResumableDataModule:
-    """Mixin for a LightningDataModule: its train sampler's position goes into the checkpoint.
-
-    Lightning saves `datamodule.state_dict()` and calls `load_state_dict` on resume before it
-    builds the train loader, so `train_sampler()` can start the stream where the run stopped.
+class EpochTaggedSampler(Sampler):
+    """Yields `(index, epoch)` for the items of a ResumableDistributedSampler, so a dataset can
+    draw an item's randomness from (seed, epoch, index) alone: the same for any worker count,
+    world size or resume point, new on every pass. Position and state stay the inner sampler's
+    (the DataPosition callback advances it through this wrapper).
     """
 
-    _restored_position: dict[str, int] | None = None
-    _train_sampler: ResumableDistributedSampler | None = None
+    def __init__(self, inner: ResumableDistributedSampler) -> None:
+        self.inner = inner
 
-    def train_sampler(self, num_samples: int, seed: int) -> ResumableDistributedSampler:
-        trainer = getattr(self, "trainer", None)
-        rank = trainer.global_rank if trainer is not None else 0
-        world = trainer.world_size if trainer is not None else 1
-        sampler = ResumableDistributedSampler(num_samples, rank=rank, world_size=world, seed=seed)
-        if self._restored_position is not None:
-            sampler.load_state_dict(self._restored_position)
-        self._train_sampler = sampler
-        return sampler
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        return self.inner.keys()
+
+    def advance(self, samples: int) -> None:
+        self.inner.advance(samples)
 
     def state_dict(self) -> dict[str, int]:
-        if self._train_sampler is not None:
-            return self._train_sampler.state_dict()
-        return dict(self._restored_position or {})
+        return self.inner.state_dict()
 
-    def load_state_dict(self, state_dict: dict[str, int]) -> None:
-        self._restored_position = dict(state_dict) if state_dict else None
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        self.inner.load_state_dict(state)
+
+
+def split_key(key: Any) -> tuple[int, int]:
+    """(index, epoch) of a dataset key; a bare index (a plain sampler, a test) is epoch 0."""
+    if isinstance(key, (tuple, list)):
+        return int(key[0]), int(key[1])
+    return int(key), 0
+
+
+def example_rng(seed: int, epoch: int, index: int, salt: int = 0) -> np.random.Generator:
+    return np.random.default_rng([seed, salt, epoch, index])
