@@ -41,8 +41,8 @@ from mgpt.data.shards import file_entry
 from mgpt.data.tario import iter_samples, write_tar
 from mgpt.data.token_shards import TOKEN_SHARDS_KIND
 from mgpt.devices import DeviceError, resolve_device
-from mgpt.hashing import sha256_file
-from mgpt.stages.tokenizer_io import LoadedTokenizer, TokenizerLoadError, checkpoint_sha256, load_tokenizer
+from mgpt.hashing import folder_sha256, sha256_file
+from mgpt.vq.checkpoint import LoadedTokenizer, TokenizerLoadError, load_tokenizer
 from mgpt.progress import progress
 
 MANIFEST = "manifest.json"
@@ -179,7 +179,7 @@ def _manifest(source: ShardSet, loaded: LoadedTokenizer, jobs: list, done: dict[
         "kind": TOKEN_SHARDS_KIND,
         "schema_version": SCHEMA_VERSION,
         "command": command or [],
-        "tokenizer": {"checkpoint": str(loaded.checkpoint.resolve()), "sha256": checkpoint_sha256(loaded.checkpoint),
+        "tokenizer": {"checkpoint": str(loaded.checkpoint.resolve()), "sha256": folder_sha256(loaded.checkpoint),
                       "codebook_size": cfg.codebook_size, "frames_per_code": loaded.frames_per_code,
                       "preset": cfg.preset, "code_dim": cfg.code_dim, "skeleton": loaded.skeleton},
         "source": {"path": str(source.root.resolve()), "manifest_sha256": sha256_file(source.root / MANIFEST),

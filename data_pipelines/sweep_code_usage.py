@@ -41,7 +41,7 @@ def split_features(shards: Path, split: str) -> list[np.ndarray]:
 
 
 def code_usage(run: Path, features: list[np.ndarray], batch_size: int = 16) -> dict:
-    from mgpt.stages.tokenizer_io import load_tokenizer
+    from mgpt.vq.checkpoint import load_tokenizer
 
     tokenizer = load_tokenizer(run)
     size = tokenizer.model.codebook_size
@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--shards", type=Path, required=True, help="the motion shards the sweep trained on")
     parser.add_argument("--split", default="train", help="split to encode (default train)")
     args = parser.parse_args(argv)
-    from mgpt.stages.tokenizer_io import TokenizerLoadError
+    from mgpt.vq.checkpoint import TokenizerLoadError
 
     try:
         runs = find_run_folders(args.multirun_dir)

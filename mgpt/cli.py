@@ -13,6 +13,8 @@ import os
 import sys
 from collections.abc import Sequence
 
+from mgpt.cli_commands import run
+
 DEFAULT_MODEL = os.path.join("runs", "quickstart", "bundle")
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
 OUTPUTS = ("the suffix picks the format: .gif / .mp4 (animation; .mp4 needs ffmpeg), .png (film strip), .bvh, "
@@ -80,7 +82,7 @@ def _formatter(prog: str) -> argparse.HelpFormatter:
 def _model_options() -> argparse.ArgumentParser:
     parent = argparse.ArgumentParser(add_help=False)
     group = parent.add_argument_group("model")
-    group.add_argument("--model", metavar="BUNDLE_DIR", default=None,
+    group.add_argument("--model", metavar="BUNDLE_DIR", default=os.environ.get("MGPT_MODEL") or DEFAULT_MODEL,
                        help=f"model bundle folder (default: $MGPT_MODEL, else {DEFAULT_MODEL})")  # fmt: skip
     group.add_argument("--device", default="auto", help="auto (CUDA when available), cpu, cuda:0, ... (default: auto)")
     return parent
@@ -190,10 +192,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def model_folder(value: str | None) -> str:
-    return value or os.environ.get("MGPT_MODEL") or DEFAULT_MODEL
-
-
 def _one_line(err: BaseException) -> str:
     return " ".join(str(err).split()) or type(err).__name__
 
@@ -208,9 +206,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        from mgpt import cli_commands
-
-        return int(cli_commands.run(args) or EXIT_OK)
+        return int(run(args) or EXIT_OK)
     except KeyboardInterrupt:
         print(f"mgpt {args.verb}: interrupted", file=sys.stderr)
         return 130

@@ -1,18 +1,22 @@
 """What each `mgpt` verb does (the parser is in mgpt/cli.py).
 
 Every verb checks what it can before loading a model (output names, ffmpeg, motion files,
-durations against the bundle's bundle.json), so bad input fails in a fraction of a second.
+durations against the bundle's bundle.json), so bad input fails in a fraction of a second. For the
+same reason what imports torch or transformers is imported inside the verb that needs it: `mgpt
+--help` and the input checks run without them (tests/test_cli.py checks).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
 from mgpt.bundle.errors import BundleError, MotionInputError, RequestError
-from mgpt.bundle.motion_io import MotionInput, check_output, load_motion, numbered
+from mgpt.bundle.motion_io import MotionInput, check_output, load_motion, numbered, write_motion
+from mgpt.checkpoint.folders import COMPLETE_MARKER, CheckpointError
 
 
 def run(args: argparse.Namespace) -> int:
@@ -26,8 +30,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _quiet() -> None:
     """No progress bars or single-process notices from the libraries in a command's output."""
-    import warnings
-
     warnings.filterwarnings("ignore", message="torch.distributed is disabled")
     from transformers.utils import logging
 
@@ -37,9 +39,8 @@ def _quiet() -> None:
 
 def _bundle(args: argparse.Namespace):
     from mgpt.bundle.spec import BUNDLE_FILE, BundleSpec
-    from mgpt.cli import model_folder
 
-    folder = Path(model_folder(args.model))
+    folder = Path(args.model)
     if not (folder / BUNDLE_FILE).is_file():
         where = "does not exist" if not folder.exists() else f"has no {BUNDLE_FILE}"
         raise BundleError(f"model bundle {folder} {where}: pass --model BUNDLE_DIR or set MGPT_MODEL "
@@ -233,7 +234,6 @@ def export(args: argparse.Namespace) -> int:
     if kind not in ("bvh", "joints", "features"):
         raise RequestError(f"a motion exports to .bvh, .joints.npy or .npy, not {Path(args.output).name!r} "
                            "(use `mgpt render` for pictures)")  # fmt: skip
-    from mgpt.bundle.motion_io import write_motion
 
     motion = _motion(str(source), args)
     arrays = {"features" if motion.kind == "features" else "joints": motion.array}
@@ -266,7 +266,6 @@ def info(args: argparse.Namespace) -> int:
 
 def verify(args: argparse.Namespace) -> int:
     """Every PATH against its manifest or COMPLETE marker; one line per problem, 2 when any."""
-    from mgpt.checkpoint.folders import COMPLETE_MARKER, CheckpointError
     from mgpt.data.integrity import MANIFEST, verify_shard_set
 
     failed = False

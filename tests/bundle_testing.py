@@ -77,7 +77,7 @@ def run_config(stage: str, shards: Path, vq_cfg, **overrides) -> str:
 
 
 def _save(run: Path, module: torch.nn.Module, step: int, files: dict[str, str]) -> None:
-    from mgpt.train.checkpoint import save_sharded
+    from mgpt.checkpoint.dcp import save_sharded
 
     optimizer = torch.optim.AdamW(module.parameters())
     with warnings.catch_warnings():

@@ -12,8 +12,9 @@ import pytest
 import torch
 from torch.distributed.checkpoint.format_utils import dcp_to_torch_save
 
-from mgpt.train import checkpoint as ckpt_mod
-from mgpt.train.checkpoint import CheckpointError, latest_checkpoint, load_sharded, save_sharded
+from mgpt.checkpoint import dcp as ckpt_mod
+from mgpt.checkpoint.dcp import load_sharded, save_sharded
+from mgpt.checkpoint.folders import CheckpointError, latest_checkpoint
 
 SCRIPT = Path(__file__).parent / "scripts" / "toy_train.py"
 
@@ -70,7 +71,7 @@ def test_crash_during_save_leaves_previous_checkpoint_loadable(tmp_path, monkeyp
         (partial / "__0_0.distcp").write_bytes(b"half a file")
         raise OSError("disk full")
 
-    monkeypatch.setattr(ckpt_mod.dcp, "save", crash)
+    monkeypatch.setattr(ckpt_mod.tdcp, "save", crash)
     with torch.no_grad():
         model.weight.add_(1.0)
     with pytest.raises(OSError):

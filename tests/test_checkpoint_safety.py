@@ -31,8 +31,8 @@ from mgpt.cli import main as mgpt_main
 from mgpt.evaluator.checkpoint import EVALUATOR_FILE, EvaluatorLoadError, load_evaluator
 from mgpt.lm.config import LMConfig
 from mgpt.stages.lm_setup import init_model, init_vocab
-from mgpt.stages.vqvae import TOKENIZER_FILE, tokenizer_description
-from mgpt.train.checkpoint import load_model_weights, load_sharded, save_sharded
+from mgpt.vq.checkpoint import TOKENIZER_FILE, tokenizer_description
+from mgpt.checkpoint.dcp import load_model_weights, load_sharded, save_sharded
 from mgpt.train.environment import build_strategy
 
 

@@ -16,6 +16,7 @@ from PIL import Image
 from mgpt.bundle import MotionGPT
 from mgpt.cli import VERBS, main
 from mgpt.export import read_bvh_joints
+from mgpt.hashing import folder_sha256
 from mgpt.motion import features_to_joints
 
 REPO = Path(__file__).resolve().parents[1]
@@ -173,7 +174,9 @@ def test_export_consolidates_sharded_checkpoints(model, tmp_path, capsys):
     roles = {s["role"]: s for s in manifest["sources"]}
     lm_source, vq_source = roles["language_model"], roles["motion_tokenizer"]
     assert lm_source["path"].endswith("step-00000050") and lm_source["stage"] == "instruct"
-    assert vq_source["path"].endswith("step-00000030") and len(vq_source["sha256"]) == 64
+    assert vq_source["path"].endswith("step-00000030")
+    # The same folder hash as a token-shard manifest records for its tokenizer.
+    assert vq_source["sha256"] == folder_sha256(vq_source["path"])
     assert exported.spec.stage == "instruct" and exported.spec.tasks == model.spec.tasks
     # Without --vq the LM run's tokenizer_ckpt is used; an existing bundle needs --force.
     assert run(["export", lm_run / "checkpoints", "-o", tmp_path / "b"], capsys)[0] == 2

@@ -262,7 +262,7 @@ def test_mpjpe_pa_mpjpe_accl() -> None:
 
 def _every_metric() -> list[tuple[str, object, int, object]]:
     """(name, metric factory, number of rows, rows -> (update args, update kwargs without index))."""
-    from mgpt.stages.vqvae_eval import CodeUsage
+    from mgpt.eval.metrics import CodeUsage
 
     gen = torch.Generator().manual_seed(2)
     text, motion = torch.randn(40, 4, generator=gen), torch.randn(40, 4, generator=gen)

@@ -220,8 +220,8 @@ def test_tokenizer_checkpoint_gives_table8(inputs, tmp_path):
     import torch
     from bundle_testing import tiny_normalizer, tiny_vq
 
-    from mgpt.stages.vqvae import TOKENIZER_FILE, tokenizer_description
-    from mgpt.train.checkpoint import save_sharded
+    from mgpt.vq.checkpoint import TOKENIZER_FILE, tokenizer_description
+    from mgpt.checkpoint.dcp import save_sharded
 
     shards, evaluator, _ = inputs
     holder = torch.nn.Module()  # the tokenizer stage keeps its model as `self.model`

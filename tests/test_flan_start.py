@@ -28,7 +28,7 @@ from mgpt.lm.model import LMBuildError, build_model, new_model
 from mgpt.lm.text_tokenizer import train_sentencepiece_tokenizer
 from mgpt.lm.vocab import MotionVocab
 from mgpt.train.app import CONF_DIR
-from mgpt.train.checkpoint import latest_checkpoint
+from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.train.run import run
 
 PADDING_ROWS = 28  # embedding rows past the tokenizer, as in Flan-T5

@@ -29,7 +29,7 @@ from mgpt.lm.config import DecodingConfig
 from mgpt.lm.generate import GenerationRequest
 from mgpt.lm.templates import task_names, template_ids
 from mgpt.train.app import CONF_DIR
-from mgpt.train.checkpoint import latest_checkpoint
+from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.train.run import run
 from vq_testing import QUIET, SMALL_VQ, procedural_shards
 

@@ -17,7 +17,7 @@ from mgpt.bundle.consolidate import export_checkpoints
 from mgpt.cli import main as mgpt_main
 from mgpt.data.token_shards import TokenShardSet
 from mgpt.train.app import CONF_DIR
-from mgpt.train.checkpoint import latest_checkpoint
+from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.train.run import run
 from vq_testing import QUIET, SMALL_VQ, procedural_shards
 

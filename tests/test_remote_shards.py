@@ -135,7 +135,7 @@ def test_a_run_resumes_exactly(motion_shards, tmp_path, remote):
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    from mgpt.stages.tokenizer_io import load_tokenizer
+    from mgpt.vq.checkpoint import load_tokenizer
     from mgpt.train.app import CONF_DIR
     from mgpt.train.run import run
 

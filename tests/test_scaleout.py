@@ -21,7 +21,7 @@ from torch.distributed.checkpoint.format_utils import dcp_to_torch_save
 from data_pipelines.build_motion_shards import main as build_motion_shards_main
 from lm_stage_fakes import tiny_token_set
 from mgpt.data.procedural import ProceduralConfig, build_folder
-from mgpt.train.checkpoint import is_complete, latest_checkpoint, list_checkpoints
+from mgpt.checkpoint.folders import is_complete, latest_checkpoint, list_checkpoints
 from vq_testing import SMALL_VQ
 
 REPO = Path(__file__).resolve().parents[1]

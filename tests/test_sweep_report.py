@@ -120,7 +120,7 @@ def test_code_usage_counts_every_code_of_the_split(tmp_path):
 
     from data_pipelines.sweep_code_usage import main as code_usage_main
     from data_pipelines.sweep_code_usage import split_features
-    from mgpt.stages.tokenizer_io import load_tokenizer
+    from mgpt.vq.checkpoint import load_tokenizer
     from mgpt.train.run import run
     from vq_testing import compose_vqvae
 

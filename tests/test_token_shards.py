@@ -21,7 +21,8 @@ from mgpt.data.schema import decode_motion_sample
 from mgpt.data.tario import iter_samples, open_shard
 from mgpt.data.token_shards import TokenShardError, TokenShardSet
 from mgpt.lm.token_data import load_token_split
-from mgpt.stages.tokenizer_io import TokenizerLoadError, checkpoint_sha256, load_tokenizer, resolve_checkpoint
+from mgpt.hashing import folder_sha256
+from mgpt.vq.checkpoint import TokenizerLoadError, load_tokenizer, resolve_checkpoint
 from mgpt.train.run import run
 from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards
 
@@ -79,7 +80,7 @@ def test_every_motion_is_tokenised_and_reads_back(trained, tmp_path):
     assert len(np.unique(all_codes)) > 1 and all_codes.max() < 64
     manifest = tokens.manifest
     checkpoint = resolve_checkpoint(run_dir)
-    assert manifest["tokenizer"]["sha256"] == checkpoint_sha256(checkpoint)
+    assert manifest["tokenizer"]["sha256"] == folder_sha256(checkpoint)
     assert manifest["tokenizer"]["checkpoint"] == str(checkpoint.resolve())
     assert manifest["source"]["path"] == str(shards.resolve())
     assert manifest["source"]["manifest_sha256"] == hashlib.sha256((shards / "manifest.json").read_bytes()).hexdigest()

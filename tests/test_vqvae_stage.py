@@ -14,11 +14,12 @@ from data_pipelines.build_motion_shards import main as build_motion_shards_main
 from mgpt.data.config import DataConfig
 from mgpt.data.schema import decode_motion_sample
 from mgpt.motion.normalizer import Normalizer
-from mgpt.stages.tokenizer_io import load_tokenizer
-from mgpt.stages.vqvae import TOKENIZER_FILE
+from mgpt.vq.checkpoint import load_tokenizer
+from mgpt.vq.checkpoint import TOKENIZER_FILE
 from mgpt.stages.vqvae_data import TokenizerDataModule
-from mgpt.stages.vqvae_eval import CodeUsage, ReconstructionMetrics
-from mgpt.train.checkpoint import latest_checkpoint
+from mgpt.eval.metrics import CodeUsage
+from mgpt.stages.vqvae_eval import ReconstructionMetrics
+from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.train.run import run
 from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards, val_curve
 

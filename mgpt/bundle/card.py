@@ -39,8 +39,10 @@ def _eval_results(report: dict[str, Any], row: str, dataset: str) -> list[EvalRe
     return results
 
 
-def model_card(spec: BundleSpec, name: str, report: dict[str, Any] | None = None, row: str | None = None) -> ModelCard:
-    """The card of a bundle; `report` (an `mgpt-eval` metrics.json) adds the results of its `row`."""
+def model_card(spec: BundleSpec, name: str, report: dict[str, Any] | None = None, row: str | None = None,
+               evaluation: str = "") -> ModelCard:
+    """The card of a bundle; `report` (an `mgpt-eval` metrics.json) adds the results of its `row` to
+    the header, `evaluation` (its markdown table, from mgpt.eval.tables) to the body."""
     datasets = DATASETS.get(spec.skeleton, [spec.skeleton])
     tags = ["motion-generation", "text-to-motion", "motion-captioning", "motiongpt", "t5", spec.skeleton]
     data = ModelCardData(library_name=LIBRARY_NAME, tags=tags, datasets=datasets, model_name=name,
@@ -60,19 +62,15 @@ def model_card(spec: BundleSpec, name: str, report: dict[str, Any] | None = None
         "model.generate(\"a person waves the right hand\", seconds=4)[0].save(\"wave.gif\")",
         "```",
     ]
-    if report:
-        from mgpt.eval.tables import caption, table2
-
-        generation = [t for t in ("t2m", "m2t", "prediction", "inbetween") if t in report.get("results", {})]
-        if generation:
-            body += ["", "## Evaluation", "", table2(report), "", caption(report, generation)]
+    if evaluation:
+        body += ["", "## Evaluation", "", evaluation]
     return ModelCard(f"---\n{data.to_yaml()}\n---\n\n" + "\n".join(body) + "\n")
 
 
 def write_model_card(folder: Path, spec: BundleSpec, name: str | None = None, report: dict[str, Any] | None = None,
-                     row: str | None = None) -> Path:  # fmt: skip
+                     row: str | None = None, evaluation: str = "") -> Path:  # fmt: skip
     """Write `<folder>/README.md`; `name` defaults to the folder's name."""
     folder = Path(folder)
     path = folder / CARD_FILE
-    model_card(spec, name or folder.resolve().name, report, row).save(path)
+    model_card(spec, name or folder.resolve().name, report, row, evaluation).save(path)
     return path

@@ -23,12 +23,23 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import yaml
 
 from mgpt.bundle.errors import BundleError
-from mgpt.bundle.spec import DEFAULT_MAX_FRAMES, BundleSpec, hash_tree, lm_config_from_dict, sha256_file, tree_digest
+from mgpt.bundle.pipeline import MotionGPT
+from mgpt.bundle.spec import DEFAULT_MAX_FRAMES, BundleSpec, lm_config_from_dict
 from mgpt.checkpoint.dcp import read_tensors
 from mgpt.checkpoint.digests import verify_checkpoint
 from mgpt.checkpoint.folders import COMPLETE_MARKER, CheckpointError, find_checkpoint, is_complete
+from mgpt.hashing import file_hashes, folder_digest, sha256_file
+from mgpt.lm.model import new_model
+from mgpt.lm.presets import LMBuildError
+from mgpt.lm.templates import task_names
+from mgpt.lm.vocab import MotionVocab, VocabError
+from mgpt.motion.normalizer import Normalizer
+from mgpt.motion.skeleton import get_skeleton, skeleton_for_feature_dim
+from mgpt.vq.checkpoint import TOKENIZER_FILE, TokenizerLoadError, description_normalizer, read_description, tokenizer_model
+from mgpt.vq.model import MotionVQVAE
 
 LM_STAGES = ("pretrain", "instruct")
 VQ_STAGE = "vqvae"
@@ -36,9 +47,6 @@ VQ_STAGE = "vqvae"
 TRANSLATION_TASKS = ("t2m", "m2t")
 # The files of a statistics folder (mgpt.motion.Normalizer.from_folder reads these).
 STATS_NAMES = ("Mean.npy", "Std.npy", "mean.npy", "std.npy")
-# Written into every tokenizer checkpoint by mgpt/stages/vqvae.py (not imported: it needs Lightning).
-TOKENIZER_FILE = "tokenizer.json"
-TOKENIZER_FORMAT = "mgpt-vq-tokenizer/1"
 
 
 def resolve_checkpoint(path: str | Path, what: str, verify_sha256: bool = True) -> Path:
@@ -61,8 +69,6 @@ def resolve_checkpoint(path: str | Path, what: str, verify_sha256: bool = True) 
 
 
 def read_run_config(checkpoint: Path) -> dict[str, Any]:
-    import yaml
-
     path = checkpoint / "config.yaml"
     if not path.is_file():
         raise BundleError(f"{checkpoint} has no config.yaml: cannot tell what model it holds")
@@ -122,10 +128,6 @@ def _section(cfg: dict[str, Any], *keys: str) -> Any:
 
 
 def _language_model(checkpoint: Path, cfg: dict[str, Any]):
-    from mgpt.lm.model import new_model
-    from mgpt.lm.presets import LMBuildError
-    from mgpt.lm.vocab import MotionVocab, VocabError
-
     lm_cfg = lm_config_from_dict(_section(cfg, "model", "lm") or {}, f"{checkpoint}/config.yaml model.lm")
     try:
         vocab = MotionVocab.from_pretrained(checkpoint)
@@ -149,52 +151,26 @@ def _language_model(checkpoint: Path, cfg: dict[str, Any]):
     return model.eval(), vocab, lm_cfg
 
 
-def _tokenizer_description(checkpoint: Path) -> dict[str, Any] | None:
-    """The tokenizer.json the tokenizer stage writes into its checkpoints (VQ settings, skeleton,
-    statistics), or None for checkpoints that predate it."""
-    import json
-
-    path = checkpoint / TOKENIZER_FILE
-    if not path.is_file():
-        return None
+def _tokenizer(checkpoint: Path, cfg: dict[str, Any]) -> tuple[MotionVQVAE, dict[str, Any] | None]:
+    """The tokenizer and its tokenizer.json; checkpoints that predate that file give the settings in
+    their config.yaml."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise BundleError(f"cannot read {path}: {err}") from None
-    if not isinstance(data, dict) or data.get("format") != TOKENIZER_FORMAT:
-        raise BundleError(f"{path} is not a tokenizer description of format {TOKENIZER_FORMAT}")
-    return data
-
-
-def _tokenizer(checkpoint: Path, cfg: dict[str, Any], description: dict[str, Any] | None):
-    from mgpt.vq import MotionVQVAE
-    from mgpt.vq.config import as_vq_config
-
-    settings = description["vq"] if description else _section(cfg, "model", "vq")
-    try:
-        vq_cfg = as_vq_config(settings or {})
-    except ValueError as err:
-        raise BundleError(f"{checkpoint}: tokenizer settings: {err}") from None
-    vq = MotionVQVAE(vq_cfg)
-    load_into(vq, read_model_tensors(checkpoint), "motion tokenizer")
-    if not vq.quantizer.is_initialised:
-        raise BundleError(f"{checkpoint}: the tokenizer's codebook was never initialised (saved before training)")
-    return vq.eval(), vq_cfg
+        description = read_description(checkpoint)
+        settings = description["vq"] if description else _section(cfg, "model", "vq")
+        return tokenizer_model(checkpoint, settings), description
+    except (TokenizerLoadError, CheckpointError) as err:
+        raise BundleError(str(err)) from None
 
 
 def _statistics(stats: str | Path | None, description: dict[str, Any] | None, vq_run: dict[str, Any],
                 vq_checkpoint: Path):  # fmt: skip
     """--stats if given, else the statistics recorded in tokenizer.json, else Mean.npy / Std.npy
     of the motion shards the tokenizer was trained on. Returns (normalizer, source path)."""
-    from mgpt.motion.normalizer import Normalizer
-
     if stats is None and description and isinstance(description.get("normalizer"), dict):
-        recorded = description["normalizer"]
         try:
-            normalizer = Normalizer(recorded["mean"], recorded["std"], float(recorded.get("eps", 1e-8)))
-            return normalizer, vq_checkpoint / TOKENIZER_FILE
-        except (KeyError, TypeError, ValueError) as err:
-            raise BundleError(f"{vq_checkpoint / TOKENIZER_FILE}: unusable statistics: {err}") from None
+            return description_normalizer(description, vq_checkpoint), vq_checkpoint / TOKENIZER_FILE
+        except TokenizerLoadError as err:
+            raise BundleError(str(err)) from None
     if stats is None:
         shards = _section(vq_run, "data", "shards")
         if not shards or "${" in str(shards) or not Path(shards).is_dir():
@@ -208,8 +184,6 @@ def _statistics(stats: str | Path | None, description: dict[str, Any] | None, vq
 
 
 def _served_tasks(stage: str, cfg: dict[str, Any]) -> list[str]:
-    from mgpt.lm.templates import task_names
-
     if stage == "pretrain":
         mixture = _section(cfg, "pretrain", "mixture") or {name: 1.0 for name in TRANSLATION_TASKS}
         return [t for t in TRANSLATION_TASKS if float(mixture.get(t, 0.0)) > 0]
@@ -220,10 +194,10 @@ def _source(role: str, path: Path, extra: dict[str, Any], only: tuple[str, ...] 
     """Provenance of one input; `only` limits a folder's hash to the named files (the statistics
     inside a shard folder, not the shards)."""
     if path.is_dir():
-        hashes = hash_tree(path)
+        hashes = file_hashes(path)
         if only:
             hashes = {k: v for k, v in hashes.items() if k in only}
-        digest = tree_digest(hashes)
+        digest = folder_digest(hashes)
     else:
         digest = sha256_file(path)
     return {"role": role, "path": str(path.resolve()), "sha256": digest, **extra}
@@ -239,9 +213,6 @@ def export_checkpoints(lm_checkpoint: str | Path, output: str | Path, vq_checkpo
     to Mean.npy / Std.npy of the motion shards the tokenizer was trained on. Both checkpoints are
     verified (sizes always, SHA-256 unless `verify_sha256` is False) before anything is read.
     """
-    from mgpt.bundle.pipeline import MotionGPT
-    from mgpt.motion.skeleton import get_skeleton, skeleton_for_feature_dim
-
     lm_path = resolve_checkpoint(lm_checkpoint, "LM checkpoint", verify_sha256)
     lm_run = read_run_config(lm_path)
     stage = str(lm_run.get("stage"))
@@ -257,8 +228,8 @@ def export_checkpoints(lm_checkpoint: str | Path, output: str | Path, vq_checkpo
     vq_run = read_run_config(vq_path)
     if vq_run.get("stage") != VQ_STAGE:
         raise BundleError(f"{vq_path} was written by stage {vq_run.get('stage')!r}, not by the tokenizer stage (vqvae)")
-    description = _tokenizer_description(vq_path)
-    vq, vq_cfg = _tokenizer(vq_path, vq_run, description)
+    vq, description = _tokenizer(vq_path, vq_run)
+    vq_cfg = vq.cfg
     lm, vocab, lm_cfg = _language_model(lm_path, lm_run)
     if vocab.codebook_size != vq_cfg.codebook_size:
         raise BundleError(f"the LM was trained on {vocab.codebook_size} motion codes but the tokenizer {vq_path} has "

@@ -14,7 +14,6 @@ a bundle executes no code from it.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import time
@@ -26,7 +25,7 @@ from mgpt.bundle.errors import BundleError, RequestError
 from mgpt.lm.config import (CompletionConfig, DecodingConfig, DecodingMode, LMConfig, SpanCorruptionConfig,
                              TaskDecoding)
 from mgpt.vq.config import VQConfig, as_vq_config
-from mgpt.hashing import sha256_file
+from mgpt.hashing import file_hashes, folder_digest, sha256_file
 
 # 2: the LM config names its preset family (t5-* / flan-t5-*) and decodes per task.
 BUNDLE_FORMAT_VERSION = 2
@@ -196,23 +195,10 @@ def read_json(path: Path) -> dict[str, Any]:
     return data
 
 
-def hash_tree(folder: Path, skip: frozenset[str] = frozenset()) -> dict[str, str]:
-    """sha256 of every file under `folder` by POSIX relative path (names in `skip` left out)."""
-    folder = Path(folder)
-    files = sorted(p for p in folder.rglob("*") if p.is_file() and p.relative_to(folder).as_posix() not in skip)
-    return {p.relative_to(folder).as_posix(): sha256_file(p) for p in files}
-
-
-def tree_digest(hashes: dict[str, str]) -> str:
-    """One sha256 for a folder: over the sorted `path<TAB>sha256` lines of its files."""
-    lines = "".join(f"{path}\t{digest}\n" for path, digest in sorted(hashes.items()))
-    return hashlib.sha256(lines.encode()).hexdigest()
-
-
 def write_manifest(folder: Path, producer: str, sources: list[dict[str, Any]]) -> Path:
     """manifest.json: who made the bundle, from what, and the sha256 of each of its files."""
     folder = Path(folder)
-    files = hash_tree(folder, skip=frozenset({MANIFEST_FILE}))
+    files = file_hashes(folder, skip=frozenset({MANIFEST_FILE}))
     manifest = {
         "kind": "mgpt-bundle-manifest",
         "format_version": BUNDLE_FORMAT_VERSION,
@@ -221,7 +207,7 @@ def write_manifest(folder: Path, producer: str, sources: list[dict[str, Any]]) -
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "sources": sources,
         "files": files,
-        "digest": tree_digest(files),
+        "digest": folder_digest(files),
     }
     path = folder / MANIFEST_FILE
     path.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")

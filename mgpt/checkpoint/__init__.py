@@ -4,8 +4,8 @@
   the newest complete one;
 - `digests`: the size and SHA-256 of every file, recorded in COMPLETE by the ranks that wrote the
   files, and checked before anything is read;
-- `dcp`: reading torch.distributed.checkpoint folders without executing code (a restricted
-  unpickler for `.metadata`, weights-only loading of every other object);
+- `dcp`: writing, verifying and reading torch.distributed.checkpoint folders without executing
+  code (atomic saves, a restricted unpickler for `.metadata`, weights-only loading of the rest);
 - `torch_file`: weights-only `torch.load` of single files (trainer state, official checkpoints).
 
 This package is the bottom layer: it imports torch and the standard library, nothing else of mgpt

@@ -1,4 +1,4 @@
-"""Read and write torch.distributed.checkpoint (DCP) folders without ever executing their content.
+"""Sharded checkpoints as torch.distributed.checkpoint (DCP) folders: write, verify, read, never execute.
 
 DCP's `FileSystemReader.read_metadata` unpickles `.metadata` with `pickle.load`, and its
 `DefaultLoadPlanner.load_bytes` loads every non-tensor entry with `torch.load(weights_only=False)`:
@@ -14,28 +14,53 @@ either runs whatever a crafted file asks for. Here:
 - `RecordingWriter` is DCP's writer that remembers which files this rank wrote (for the digests).
 
 Everything else is DCP's own code: planning, resharding N -> M ranks, reading the tensor files.
+
+Writing (`save_sharded`) is atomic: every rank writes into `step-XXXXXXXX.partial/` and hashes the
+files it wrote; the digests are gathered to rank 0, which writes COMPLETE and renames the folder.
+A crash before the rename leaves only a `.partial` folder, which `latest_checkpoint` ignores and
+the next save of that step replaces. Loading (`load_sharded`, `load_model_weights`) verifies every
+file against COMPLETE first (size always, SHA-256 unless turned off), then reads through the safe
+reader. DCP stores global tensor layouts, so a checkpoint written on N ranks loads on M.
 """
 
 from __future__ import annotations
 
 import io
 import pickle
+import shutil
 import warnings
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 import torch
+import torch.distributed as dist
 import torch.distributed.checkpoint as tdcp
 from torch.distributed.checkpoint import FileSystemReader, FileSystemWriter
 from torch.distributed.checkpoint.api import CheckpointException
 from torch.distributed.checkpoint.default_planner import DefaultLoadPlanner
 from torch.distributed.checkpoint.metadata import Metadata, StorageMeta, TensorStorageMetadata
+from torch.distributed.checkpoint.state_dict import (
+    StateDictOptions,
+    get_model_state_dict,
+    get_optimizer_state_dict,
+    set_model_state_dict,
+    set_optimizer_state_dict,
+)
 
 # DCP's planner puts non-tensor values back with this helper; private in torch, so the safe
 # planner below uses the one the default planner uses rather than a copy of it.
 from torch.distributed.checkpoint._traverse import set_element
 
-from mgpt.checkpoint.folders import METADATA_FILE, CheckpointError
+from mgpt.checkpoint.digests import file_digests, gather_digests, verify_checkpoint, write_complete
+from mgpt.checkpoint.folders import (
+    COMPLETE_MARKER,
+    METADATA_FILE,
+    TRAINER_STATE,
+    CheckpointError,
+    is_complete,
+    list_checkpoints,
+)
+from mgpt.checkpoint.torch_file import load_weights_only
 
 _META = "torch.distributed.checkpoint.metadata"
 # What the `.metadata` pickle of a DCP checkpoint references (torch 2.4 .. 2.13, single process,
@@ -182,3 +207,73 @@ class RecordingWriter(FileSystemWriter):
         future = super().write_data(plan, planner)
         self.written.extend(result.storage_data.relative_path for result in future.value())
         return future
+
+
+def _rank() -> int:
+    return dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
+
+
+def _barrier() -> None:
+    if dist.is_available() and dist.is_initialized():
+        dist.barrier()
+
+
+def save_sharded(path: Path, model: torch.nn.Module, optimizers: list[torch.optim.Optimizer],
+                 trainer_state: dict[str, Any], extra_files: dict[str, str] | None = None) -> None:
+    """Collective: every rank calls this with the same `path`."""
+    partial = path.with_name(path.name + ".partial")
+    rank = _rank()
+    if rank == 0 and partial.exists():
+        shutil.rmtree(partial)
+    _barrier()
+    tensors: dict[str, Any] = {"model": get_model_state_dict(model)}
+    for i, opt in enumerate(optimizers):
+        tensors[f"optimizer_{i}"] = get_optimizer_state_dict(model, opt)
+    writer = RecordingWriter(partial)
+    tdcp.save(tensors, checkpoint_id=str(partial), storage_writer=writer)
+    written = list(writer.written)
+    if rank == 0:  # DCP's coordinator (rank 0) writes the metadata; the rest is ours
+        torch.save(trainer_state, partial / TRAINER_STATE)
+        for name, text in (extra_files or {}).items():
+            (partial / name).write_text(text)
+        written += [METADATA_FILE, TRAINER_STATE, *(extra_files or {})]
+    per_rank = gather_digests(file_digests(partial, written, rank))
+    if rank == 0:
+        write_complete(partial, per_rank)
+        if path.exists():
+            shutil.rmtree(path)
+        partial.rename(path)
+    _barrier()
+
+
+def _open(path: Path, verify_sha256: bool) -> None:
+    if not is_complete(path):
+        raise CheckpointError(f"{path} is not a complete checkpoint (no {COMPLETE_MARKER} marker)")
+    verify_checkpoint(path, sha256=verify_sha256)
+
+
+def load_sharded(path: Path, model: torch.nn.Module, optimizers: list[torch.optim.Optimizer],
+                 strict: bool = True, verify_sha256: bool = True) -> dict[str, Any]:
+    """Collective: verify, load model/optimizer tensors in place (any world size); return the trainer state."""
+    _open(path, verify_sha256)
+    model_state = {"model": get_model_state_dict(model)}
+    load_state(model_state, path)
+    set_model_state_dict(model, model_state["model"], options=StateDictOptions(strict=strict))
+    for i, opt in enumerate(optimizers):
+        opt_state = {f"optimizer_{i}": get_optimizer_state_dict(model, opt)}
+        load_state(opt_state, path)
+        set_optimizer_state_dict(model, opt, optim_state_dict=opt_state[f"optimizer_{i}"])
+    return load_weights_only(path / TRAINER_STATE)
+
+
+def load_model_weights(path: Path, model: torch.nn.Module, strict: bool = True, verify_sha256: bool = True) -> None:
+    """Verify, then load only the model tensors of a sharded checkpoint into an unwrapped model (one process)."""
+    _open(path, verify_sha256)
+    state = {"model": model.state_dict()}
+    load_state(state, path)
+    model.load_state_dict(state["model"], strict=strict)
+
+
+def prune(folder: Path, keep_last: int) -> None:
+    for old in list_checkpoints(folder)[:-keep_last] if keep_last > 0 else []:
+        shutil.rmtree(old, ignore_errors=True)

@@ -58,7 +58,7 @@ def read_manifest_file(path: Path, error: type[ValueError] = ShardSetError) -> d
     return data
 
 
-def _check_entries(root: Path, manifest: dict[str, Any], error: type[ValueError]) -> None:
+def check_entries(root: Path, manifest: dict[str, Any], error: type[ValueError]) -> None:
     splits = manifest.get("splits")
     if not isinstance(splits, dict):
         raise error(f"{root / MANIFEST} has no 'splits' object")
@@ -108,7 +108,7 @@ def read_shard_manifest(root: Path, kind: str, error: type[ValueError] = ShardSe
         raise error(f"{path} has schema version {version}, this code reads {SCHEMA_VERSION}; rebuild the shards")
     if manifest.get("kind") != kind:
         raise error(f"{path} describes {manifest.get('kind')!r}, not {kind.replace('_', ' ')}")
-    _check_entries(Path(root), manifest, error)
+    check_entries(Path(root), manifest, error)
     check_present(Path(root), manifest, error)
     return manifest
 

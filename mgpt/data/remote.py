@@ -85,7 +85,7 @@ class UrlRoot(str):
 def read_remote_manifest(root: str, kind: str) -> dict[str, Any]:
     """The manifest of a remote shard set, checked like a folder's (kind, schema, shard entries);
     the shards' presence and hashes are checked when they stream."""
-    from mgpt.data.integrity import MANIFEST, _check_entries
+    from mgpt.data.integrity import MANIFEST, check_entries
     from mgpt.data.schema import SCHEMA_VERSION
 
     url = member_url(root, MANIFEST)
@@ -95,5 +95,5 @@ def read_remote_manifest(root: str, kind: str) -> dict[str, Any]:
                                f"{SCHEMA_VERSION}; rebuild the shards")  # fmt: skip
     if manifest.get("kind") != kind:
         raise RemoteShardError(f"{url} describes {manifest.get('kind')!r}, not {kind.replace('_', ' ')}")
-    _check_entries(UrlRoot(root), manifest, RemoteShardError)  # type: ignore[arg-type]
+    check_entries(UrlRoot(root), manifest, RemoteShardError)  # type: ignore[arg-type]
     return manifest

@@ -27,6 +27,30 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import torch
+
+from mgpt.bundle import MotionGPT
+from mgpt.bundle.card import write_model_card
+from mgpt.bundle.errors import BundleError
+from mgpt.checkpoint.folders import CheckpointError
+from mgpt.data.loader import ShardSet, ShardSetError
+from mgpt.data.schema import SchemaError
+from mgpt.devices import DeviceError, resolve_device
+from mgpt.eval.generators import BundleGenerator, GeneratorError
+from mgpt.eval.metrics import BERTScore
+from mgpt.eval.protocol import ProtocolConfig, run_protocol
+from mgpt.eval.protocol_data import ProtocolInputError, load_split
+from mgpt.eval.reconstruction import Reconstructor
+from mgpt.eval.tables import caption, generation_summary, render_report, table8
+from mgpt.evaluator.checkpoint import EvaluatorLoadError, load_evaluator, load_official_bundle
+from mgpt.evaluator.default_tagger import default_tagger
+from mgpt.evaluator.embedding import Embedder, EmbeddingError
+from mgpt.evaluator.official import OfficialCheckpointError
+from mgpt.evaluator.pos_tagger import CaptionTagger, TaggerError
+from mgpt.evaluator.words import WordFileError
+from mgpt.motion.errors import MotionError
+from mgpt.vq.checkpoint import TokenizerLoadError, load_tokenizer
+
 TASK_CHOICES = ("t2m", "m2t", "prediction", "inbetween", "reconstruction")
 
 
@@ -102,8 +126,6 @@ def _without_evaluator(args: argparse.Namespace, tasks: list[str]) -> bool:
 
 
 def _load_evaluator(args: argparse.Namespace):
-    from mgpt.evaluator.checkpoint import load_evaluator, load_official_bundle
-
     if args.official_evaluator:
         official = _existing(args.official_evaluator, "--official-evaluator")
         if not args.glove or not args.eval_meta:
@@ -116,9 +138,6 @@ def _load_evaluator(args: argparse.Namespace):
 
 
 def _tagger(args: argparse.Namespace, evaluator: Any, shards: Path, needs_tagger: bool):
-    from mgpt.evaluator.pos_tagger import CaptionTagger
-    from mgpt.eval.protocol_data import load_split
-
     if args.tagger:
         return CaptionTagger.load(_existing(args.tagger, "--tagger"))
     if evaluator.tagger is not None or not needs_tagger:
@@ -126,8 +145,6 @@ def _tagger(args: argparse.Namespace, evaluator: Any, shards: Path, needs_tagger
     entries, _ = load_split(shards, "train", keep_features=False)
     tagged = [(c.text, c.tokens) for e in entries for c in e.captions if c.tokens]
     if not tagged:  # nothing to fit a dataset tagger on: the one shipped with mgpt
-        from mgpt.evaluator.default_tagger import default_tagger
-
         return default_tagger()
     return CaptionTagger.fit(tagged, seed=args.seed)[0]
 
@@ -142,21 +159,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     if args.protocol == "paper" and args.length == "predicted":
         raise EvalInputError("--length predicted belongs to --protocol length; the paper protocol prompts with the "
                              "caption only and cuts the motion to the ground-truth length")
-
-    import torch
-
-    from mgpt.devices import resolve_device
-
     resolve_device(args.device)  # a bad --device fails before anything is loaded
-
-    from mgpt.data.loader import ShardSet
-    from mgpt.evaluator.embedding import Embedder
-    from mgpt.eval.generators import BundleGenerator
-    from mgpt.eval.protocol import ProtocolConfig, run_protocol
-    from mgpt.eval.protocol_data import load_split
-    from mgpt.eval.reconstruction import Reconstructor
-    from mgpt.eval.tables import render_report
-
     torch.manual_seed(args.seed)
     shard_set = ShardSet(shards)
     needs_tagger = "m2t" in tasks
@@ -168,8 +171,6 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     entries, uncaptioned = load_split(shard_set, args.split)
     generators, tokenizers = {}, {}
     if bundle_path is not None:
-        from mgpt.bundle import MotionGPT
-
         bundle = MotionGPT.from_pretrained(bundle_path, device=args.device)
         decoding = {"mode": args.decoding} if args.decoding else {}
         generators[args.name] = BundleGenerator(bundle, batch_size=args.batch_size, show_progress=not args.no_progress,
@@ -177,13 +178,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         if tokenizer_path is None:
             tokenizers[args.name] = Reconstructor.from_bundle(bundle)
     if tokenizer_path is not None and "reconstruction" in tasks:
-        from mgpt.stages.tokenizer_io import load_tokenizer
-
         tokenizers[args.name] = Reconstructor.from_tokenizer(load_tokenizer(tokenizer_path, args.device))
     bertscore = None
     if args.bertscore_model and needs_tagger:
-        from mgpt.eval.metrics import BERTScore
-
         bertscore = BERTScore(args.bertscore_model)
     cfg = ProtocolConfig(replications=args.replications, seed=args.seed, protocol=args.protocol,
                          length=args.length or "gt", tasks=tasks,
@@ -208,51 +205,31 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
 
 def _card_with_results(folder: Path, spec: Any, report: dict[str, Any], row: str) -> None:
     """The bundle's model card gets this evaluation (its table and the Hub's model-index)."""
-    from mgpt.bundle.card import write_model_card
-
     try:
-        path = write_model_card(folder, spec, report=report, row=row)
+        path = write_model_card(folder, spec, report=report, row=row, evaluation=generation_summary(report))
     except OSError as err:  # a read-only bundle keeps its card; the results are in --out anyway
         print(f"mgpt-eval: model card of {folder} not updated: {err}", file=sys.stderr)
         return
     print(f"model card with these results: {path}")
 
 
-def _input_errors() -> tuple[type[BaseException], ...]:
-    """Every error type that means "bad input" (reported in one line, exit code 2)."""
-    from mgpt.bundle.errors import BundleError
-    from mgpt.checkpoint.folders import CheckpointError
-    from mgpt.data.loader import ShardSetError
-    from mgpt.devices import DeviceError
-    from mgpt.data.schema import SchemaError
-    from mgpt.evaluator.embedding import EmbeddingError
-    from mgpt.evaluator.checkpoint import EvaluatorLoadError
-    from mgpt.eval.generators import GeneratorError
-    from mgpt.evaluator.official import OfficialCheckpointError
-    from mgpt.evaluator.pos_tagger import TaggerError
-    from mgpt.eval.protocol_data import ProtocolInputError
-    from mgpt.evaluator.words import WordFileError
-    from mgpt.motion.errors import MotionError
-    from mgpt.stages.tokenizer_io import TokenizerLoadError
-
-    return (EvalInputError, BundleError, ShardSetError, SchemaError, EmbeddingError, EvaluatorLoadError,
-            GeneratorError, OfficialCheckpointError, TaggerError, ProtocolInputError, WordFileError, MotionError,
-            TokenizerLoadError, CheckpointError, DeviceError, FileNotFoundError)
+# Every error type that means "bad input" (reported in one line, exit code 2).
+INPUT_ERRORS = (EvalInputError, BundleError, ShardSetError, SchemaError, EmbeddingError, EvaluatorLoadError,
+                GeneratorError, OfficialCheckpointError, TaggerError, ProtocolInputError, WordFileError, MotionError,
+                TokenizerLoadError, CheckpointError, DeviceError, FileNotFoundError)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         report = evaluate(args)
-    except _input_errors() as err:
+    except INPUT_ERRORS as err:
         print(f"mgpt-eval: error: {err}", file=sys.stderr)
         return 2
-    from mgpt.eval.tables import caption, table2, table8
 
     results = report["results"]
-    generation = [t for t in ("t2m", "m2t", "prediction", "inbetween") if t in results]
-    if generation:
-        print(table2(report) + "\n\n" + caption(report, generation) + "\n")
+    if generation_summary(report):
+        print(generation_summary(report) + "\n")
     if "reconstruction" in results:
         print(table8(report) + "\n\n" + caption(report, ["reconstruction"]) + "\n")
     print(f"wrote {Path(args.out) / 'metrics.json'} and {Path(args.out) / 'tables.md'}")

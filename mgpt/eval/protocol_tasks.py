@@ -80,7 +80,7 @@ def _retrieval(ctx: TaskContext, text: torch.Tensor, motion: torch.Tensor) -> Va
     return out
 
 
-def _distribution(ctx: TaskContext, real: torch.Tensor, generated: torch.Tensor) -> Values:
+def distribution_metrics(ctx: TaskContext, real: torch.Tensor, generated: torch.Tensor) -> Values:
     fid = FrechetDistance()
     fid.update(real=real, generated=generated)
     div = Diversity(num_pairs=ctx.diversity_pairs, seed=ctx.seed)
@@ -115,7 +115,7 @@ def text_to_motion(ctx: TaskContext, generator: Generator, samples: list[EvalSam
     text = emb.captions([_tokens(ctx, s) for s in samples])
     generated = emb.motions(_t2m_motions(ctx, generator, samples))
     out = _retrieval(ctx, text, generated)
-    out.update(_distribution(ctx, real, generated))
+    out.update(distribution_metrics(ctx, real, generated))
     # Real motions have one version per caption: the paper leaves their MultiModality empty.
     out["multimodality"] = None if real_row or ctx.mm_captions == 0 else _multimodality(ctx, generator, samples)
     return out
@@ -195,7 +195,7 @@ def completion(ctx: TaskContext, generator: Generator, samples: list[EvalSample]
     call = generator.predict if task == "prediction" else generator.inbetween
     outputs = _checked(call(features, keep), len(samples), task)
     cut = [np.asarray(o)[: len(f)] for o, f in zip(outputs, features)]
-    out = _distribution(ctx, emb.motions(features), emb.motions(cut))
+    out = distribution_metrics(ctx, emb.motions(features), emb.motions(cut))
     metrics = {"ade": AverageDisplacementError(), "fde": FinalDisplacementError(),
                "ade_per_joint": AverageDisplacementError(per_joint=True),
                "fde_per_joint": FinalDisplacementError(per_joint=True)}

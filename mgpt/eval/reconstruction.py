@@ -14,12 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from mgpt.eval.metrics import MPJPE, PAMPJPE, AccelerationError
+from mgpt.eval.metrics import MPJPE, PAMPJPE, AccelerationError, CodeUsage, joints_scale_to_mm
 from mgpt.eval.protocol_data import EvalSample
-from mgpt.eval.protocol_tasks import TaskContext, Values, _distribution
+from mgpt.eval.protocol_tasks import TaskContext, Values, distribution_metrics
 from mgpt.motion import features_to_joints
 from mgpt.motion.normalizer import Normalizer
-from mgpt.stages.vqvae_eval import CodeUsage, joints_scale_to_mm
 
 
 @dataclass
@@ -33,7 +32,7 @@ class Reconstructor:
 
     @classmethod
     def from_tokenizer(cls, loaded) -> "Reconstructor":
-        """From `mgpt.stages.tokenizer_io.load_tokenizer(...)`."""
+        """From `mgpt.vq.checkpoint.load_tokenizer(...)`."""
         return cls(loaded.model, loaded.normalizer, loaded.skeleton)
 
     @classmethod
@@ -71,7 +70,7 @@ def reconstruction(ctx: TaskContext, tokenizer: Reconstructor | None, samples: l
     emb = ctx.embedder
     real = emb.motions([s.features for s in samples]) if emb is not None else None
     if tokenizer is None:
-        return {"mpjpe": None, "pa_mpjpe": None, "accl": None, **_distribution(ctx, real, real),
+        return {"mpjpe": None, "pa_mpjpe": None, "accl": None, **distribution_metrics(ctx, real, real),
                 "perplexity": None, "used_codes": None}
     results = tokenizer(samples)
     scale = joints_scale_to_mm(ctx.skeleton)
@@ -89,7 +88,7 @@ def reconstruction(ctx: TaskContext, tokenizer: Reconstructor | None, samples: l
     perplexity, used = usage.compute()[:2]
     out: Values = {"mpjpe": float(mpjpe.compute()), "pa_mpjpe": float(pa.compute()), "accl": float(accl.compute())}
     if emb is not None:
-        out.update(_distribution(ctx, real, emb.motions([r for r, _ in results])))
+        out.update(distribution_metrics(ctx, real, emb.motions([r for r, _ in results])))
     else:  # FID and Diversity live in an evaluator's embedding space
         out.update({"fid": None, "diversity": None})
     out.update({"perplexity": float(perplexity), "used_codes": float(used)})

@@ -111,13 +111,23 @@ def caption(report: dict[str, Any], tasks: list[str]) -> str:
     return "*" + ". ".join(parts) + ".*"
 
 
+def generation_tasks(report: dict[str, Any]) -> list[str]:
+    return [t for t in ("t2m", "m2t", "prediction", "inbetween") if t in report.get("results", {})]
+
+
+def generation_summary(report: dict[str, Any]) -> str:
+    """Table 2 with its caption ("" for a report without generation tasks): the console and the model card."""
+    generation = generation_tasks(report)
+    return table2(report) + "\n\n" + caption(report, generation) if generation else ""
+
+
 def render_report(report: dict[str, Any]) -> str:
     """The whole markdown document: Table 2, then one table per task run (and Table 8), each captioned."""
     p = report["protocol"]
     parts = [f"# Evaluation ({p.get('split', 'test')} split, {p['num_samples']} motions, {p['replications']} "
              f"replications, seed {p['seed']}, protocol {p.get('protocol', 'length')})", ""]
     results = report["results"]
-    generation = [t for t in ("t2m", "m2t", "prediction", "inbetween") if t in results]
+    generation = generation_tasks(report)
     if generation:
         parts += ["## Table 2: four motion-related tasks (captioning against raw captions)", "", table2(report), "",
                   caption(report, generation), ""]

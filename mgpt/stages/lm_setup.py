@@ -19,7 +19,7 @@ from mgpt.lm.token_data import TOKEN_KIND, TokenDataError, TokenItem, codebook_s
 from mgpt.lm.vocab import MotionVocab
 from mgpt.checkpoint.digests import verify_checkpoint
 from mgpt.checkpoint.folders import find_checkpoint, is_complete
-from mgpt.train.checkpoint import load_model_weights
+from mgpt.checkpoint.dcp import load_model_weights
 
 
 def lm_config(cfg: Any) -> LMConfig:

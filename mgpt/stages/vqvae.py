@@ -14,13 +14,12 @@ when those loggers are active.
 
 Every checkpoint folder also gets `tokenizer.json` (the VQ settings the weights were built with,
 the normalisation statistics and the skeleton), so the tokenizer can be rebuilt from the folder
-alone (mgpt/stages/tokenizer_io.py).
+alone (mgpt/vq/checkpoint.py).
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -32,18 +31,8 @@ from mgpt.motion.normalizer import Normalizer
 from mgpt.stages.optim import build_optimizer_and_schedule, decay_groups
 from mgpt.stages.vqvae_data import TokenizerDataModule
 from mgpt.stages.vqvae_eval import ReconstructionMetrics, save_code_histogram, save_reconstruction
+from mgpt.vq.checkpoint import TOKENIZER_FILE, tokenizer_description
 from mgpt.vq.model import MotionVQVAE
-
-TOKENIZER_FILE = "tokenizer.json"
-TOKENIZER_FORMAT = "mgpt-vq-tokenizer/1"
-
-
-def tokenizer_description(model: MotionVQVAE, normalizer: Normalizer, skeleton: str) -> dict[str, Any]:
-    """What rebuilds the tokenizer next to its weights (keys of the weights start with `model.`)."""
-    return {"format": TOKENIZER_FORMAT, "vq": asdict(model.cfg), "skeleton": skeleton,
-            "frames_per_code": model.frames_per_code, "weights_prefix": "model.",
-            "normalizer": {"mean": normalizer.mean.tolist(), "std": normalizer.std.tolist(), "eps": normalizer.eps}}
-
 
 class VQVAETask(L.LightningModule):
     def __init__(self, model: MotionVQVAE, optim: Any, max_steps: int, normalizer: Normalizer, skeleton: str,

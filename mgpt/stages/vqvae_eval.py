@@ -1,9 +1,7 @@
 """Validation of the tokenizer on whole motions: joint errors, codebook usage and two pictures.
 
-Joint errors use the eval room's torchmetrics (mgpt.eval.metrics.reconstruction), so the
-tokenizer is judged by the same code as the benchmark tables. Codebook usage is a histogram of
-the codes over the whole validation set (summed over ranks), from which the perplexity
-exp(entropy) and the number of used codes follow.
+Joint errors and codebook usage are the benchmark's torchmetrics (mgpt.eval.metrics), so the
+tokenizer is judged by the same code as the benchmark tables.
 """
 
 from __future__ import annotations
@@ -13,42 +11,11 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-from torchmetrics import Metric
 
-from mgpt.eval.metrics.reconstruction import MPJPE, PAMPJPE, AccelerationError
+from mgpt.eval.metrics.code_usage import CodeUsage
+from mgpt.eval.metrics.reconstruction import MPJPE, PAMPJPE, AccelerationError, joints_scale_to_mm
 from mgpt.motion.features import features_to_joints_torch
 from mgpt.motion.normalizer import Normalizer
-
-# KIT-ML joints are stored in millimetres, HumanML3D joints in metres.
-MM_PER_UNIT = {"kit": 1.0}
-
-
-def joints_scale_to_mm(skeleton: str) -> float:
-    return MM_PER_UNIT.get(skeleton, 1000.0)
-
-
-class CodeUsage(Metric):
-    """Histogram of code indices; `compute` gives (perplexity, used codes)."""
-
-    full_state_update = False
-
-    def __init__(self, codebook_size: int, **kwargs: object) -> None:
-        super().__init__(**kwargs)
-        self.codebook_size = codebook_size
-        self.add_state("counts", torch.zeros(codebook_size, dtype=torch.float64), dist_reduce_fx="sum")
-
-    def update(self, indices: torch.Tensor) -> None:
-        """indices: any shape; negative entries (padding) are ignored."""
-        valid = indices[indices >= 0].reshape(-1)
-        self.counts += torch.bincount(valid, minlength=self.codebook_size).to(self.counts)
-
-    def compute(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(perplexity, used codes, the histogram itself), all over every rank's updates."""
-        total = self.counts.sum().clamp_min(1.0)
-        probs = self.counts / total
-        entropy = -(probs * torch.log(probs.clamp_min(1e-12))).sum()
-        return entropy.exp().float(), (self.counts > 0).sum().float(), self.counts.clone()
-
 
 class ReconstructionMetrics(nn.Module):
     """Denormalise features, recover joints and feed MPJPE, PA-MPJPE and ACCL (all in mm)."""

@@ -17,7 +17,7 @@ import lightning as L
 import torch
 
 from mgpt.checkpoint.folders import step_dir_name
-from mgpt.train.checkpoint import prune
+from mgpt.checkpoint.dcp import prune
 
 
 def _train_sampler(trainer: L.Trainer):
@@ -42,12 +42,12 @@ class DataPosition(L.Callback):
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         sampler = _train_sampler(trainer)
         if sampler is not None:
-            sampler.advance(_batch_size(batch) * trainer.world_size)
+            sampler.advance(samples_in_batch(batch) * trainer.world_size)
         elif hasattr(trainer.train_dataloader, "advance"):  # a streaming ShardLoader counts batches
             trainer.train_dataloader.advance(1)
 
 
-def _batch_size(batch: Any) -> int:
+def samples_in_batch(batch: Any) -> int:
     if isinstance(batch, dict):
         for v in batch.values():
             if isinstance(v, torch.Tensor):
@@ -55,7 +55,7 @@ def _batch_size(batch: Any) -> int:
             if isinstance(v, list):
                 return len(v)
     if isinstance(batch, (list, tuple)) and batch:
-        return _batch_size(batch[0]) if not isinstance(batch[0], torch.Tensor) else int(batch[0].shape[0])
+        return samples_in_batch(batch[0]) if not isinstance(batch[0], torch.Tensor) else int(batch[0].shape[0])
     if isinstance(batch, torch.Tensor):
         return int(batch.shape[0])
     raise TypeError(f"cannot tell the batch size of a {type(batch).__name__}")

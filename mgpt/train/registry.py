@@ -6,15 +6,11 @@ ranks, strategies or checkpoint formats (those are applied from outside, in `mgp
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
-STAGES = {
-    "vqvae": "mgpt.stages.vqvae",
-    "pretrain": "mgpt.stages.pretrain",
-    "instruct": "mgpt.stages.instruct",
-    "evaluator": "mgpt.stages.evaluator",
-}
+from mgpt.stages import evaluator, instruct, pretrain, vqvae
+
+STAGES = {"vqvae": vqvae.build, "pretrain": pretrain.build, "instruct": instruct.build, "evaluator": evaluator.build}
 
 
 class UnknownStageError(ValueError):
@@ -22,9 +18,8 @@ class UnknownStageError(ValueError):
 
 
 def build_stage(cfg: Any):
-    """Import the stage's module and let it build its LightningModule and DataModule."""
+    """Let the stage's module build its LightningModule and DataModule."""
     name = cfg.stage
     if name not in STAGES:
         raise UnknownStageError(f"unknown stage {name!r}; choose one of {', '.join(sorted(STAGES))}")
-    module = importlib.import_module(STAGES[name])
-    return module.build(cfg)
+    return STAGES[name](cfg)

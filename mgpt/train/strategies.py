@@ -1,4 +1,4 @@
-"""Lightning strategies whose checkpoints are sharded DCP folders (see mgpt.train.checkpoint).
+"""Lightning strategies whose checkpoints are sharded DCP folders (see mgpt.checkpoint.dcp).
 
 Three strategies, one checkpoint format, so a run can move between them (and between world sizes)
 on resume:
@@ -17,7 +17,7 @@ from typing import Any, Mapping
 import torch
 from lightning.pytorch.strategies import DDPStrategy, ModelParallelStrategy, SingleDeviceStrategy
 
-from mgpt.train.checkpoint import load_sharded, save_sharded
+from mgpt.checkpoint.dcp import load_sharded, save_sharded
 
 
 class _DCPCheckpointing:

@@ -7,7 +7,7 @@ import time
 import lightning as L
 import torch
 
-from mgpt.train.callbacks import _batch_size
+from mgpt.train.callbacks import samples_in_batch
 
 
 class Throughput(L.Callback):
@@ -22,7 +22,7 @@ class Throughput(L.Callback):
             self._t0 = time.perf_counter()
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        self._samples += _batch_size(batch) * trainer.world_size
+        self._samples += samples_in_batch(batch) * trainer.world_size
         if isinstance(batch, dict) and "num_tokens" in batch:
             self._tokens += int(batch["num_tokens"]) * trainer.world_size
         if trainer.global_step % self.every_n_steps or self._t0 is None:

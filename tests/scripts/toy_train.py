@@ -16,7 +16,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from mgpt.data.sampler import ResumableDataModule
 from mgpt.train.callbacks import DataPosition, PeriodicCheckpoint, StepSeeding
-from mgpt.train.checkpoint import latest_checkpoint
+from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.train.environment import build_strategy
 
 

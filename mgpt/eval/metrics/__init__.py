@@ -6,10 +6,11 @@ update and sort by it after gathering, so any number of ranks gives the single-p
 
 from mgpt.eval.metrics._ordering import MetricInputError
 from mgpt.eval.metrics.bertscore import BERTScore
+from mgpt.eval.metrics.code_usage import CodeUsage
 from mgpt.eval.metrics.captioning import CIDErD, RougeL, bleu_score, cider_d, normalize_caption, rouge_l
 from mgpt.eval.metrics.completion import AverageDisplacementError, FinalDisplacementError
 from mgpt.eval.metrics.distribution import Diversity, FrechetDistance, MultiModality, frechet_distance
-from mgpt.eval.metrics.reconstruction import MPJPE, PAMPJPE, AccelerationError, procrustes_align
+from mgpt.eval.metrics.reconstruction import MPJPE, PAMPJPE, AccelerationError, joints_scale_to_mm, procrustes_align
 from mgpt.eval.metrics.retrieval import MultimodalDistance, RPrecision
 
 __all__ = [
@@ -19,6 +20,7 @@ __all__ = [
     "BERTScore",
     "AverageDisplacementError",
     "CIDErD",
+    "CodeUsage",
     "Diversity",
     "FinalDisplacementError",
     "FrechetDistance",
@@ -30,6 +32,7 @@ __all__ = [
     "bleu_score",
     "cider_d",
     "frechet_distance",
+    "joints_scale_to_mm",
     "normalize_caption",
     "procrustes_align",
     "rouge_l",

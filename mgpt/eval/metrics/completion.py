@@ -44,7 +44,7 @@ def valid_lengths(lengths: torch.Tensor | None, batch: int, frames: int, minimum
     return lengths
 
 
-class _RunningMean(Metric):
+class RunningMean(Metric):
     """A sum and a count (DDP reduces both by summing); subclasses decide what one count is."""
 
     full_state_update = False
@@ -62,7 +62,7 @@ class _RunningMean(Metric):
         return (self.total / self.count * self.scale).float()
 
 
-class _DisplacementError(_RunningMean):
+class _DisplacementError(RunningMean):
     """Per-frame errors of the flattened pose (default) or, with per_joint, the mean joint error."""
 
     def __init__(self, per_joint: bool = False, scale: float = 1.0, **kwargs: object) -> None:

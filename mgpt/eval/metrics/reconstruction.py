@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import torch
 
-from mgpt.eval.metrics.completion import _RunningMean, frame_errors, valid_lengths
+from mgpt.eval.metrics.completion import RunningMean, frame_errors, valid_lengths
+
+# KIT-ML joints are stored in millimetres, HumanML3D joints in metres.
+MM_PER_UNIT = {"kit": 1.0}
+
+
+def joints_scale_to_mm(skeleton: str) -> float:
+    return MM_PER_UNIT.get(skeleton, 1000.0)
 
 
 def procrustes_align(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -28,7 +35,7 @@ def procrustes_align(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return scale[..., None, None] * p0 @ rotation.transpose(-1, -2) + mu_t
 
 
-class _FrameMean(_RunningMean):
+class _FrameMean(RunningMean):
     """Mean over all valid frames of all samples (every frame weighs the same)."""
 
     def _add(self, errors: torch.Tensor, lengths: torch.Tensor) -> None:
