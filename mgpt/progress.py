@@ -15,6 +15,8 @@ import time
 from collections.abc import Iterable, Iterator
 from typing import IO, Any
 
+from tqdm.auto import tqdm
+
 EVERY_S_ENV = "MGPT_PROGRESS_EVERY_S"
 
 
@@ -104,8 +106,8 @@ def quiet_library_bars() -> None:
     downloads); off a terminal they are turned off, as ours turn into plain lines."""
     if is_terminal():
         return
-    from huggingface_hub.utils import disable_progress_bars
-    from transformers.utils import logging as transformers_logging
+    from huggingface_hub.utils import disable_progress_bars  # heavy: this module is imported without them
+    from transformers.utils import logging as transformers_logging  # heavy: as above
 
     disable_progress_bars()
     transformers_logging.disable_progress_bar()
@@ -122,7 +124,5 @@ def progress(iterable: Iterable[Any] | None = None, total: int | None = None, de
     if disable:
         return _Silent(iterable, total=total, desc=desc, unit=unit, initial=initial)
     if is_terminal():
-        from tqdm.auto import tqdm
-
         return tqdm(iterable, total=total, desc=desc, unit=unit, leave=leave, initial=initial)
     return PlainProgress(iterable, total=total, desc=desc, unit=unit, initial=initial, leave=leave)

@@ -11,6 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from huggingface_hub import HfApi, snapshot_download
+from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError, OfflineModeIsEnabled
+
 from mgpt.bundle.errors import BundleError
 
 
@@ -28,8 +31,6 @@ def resolve_bundle(name_or_path: str | Path, revision: str | None = None, cache_
     text = str(name_or_path)
     if not looks_like_repo_id(text):
         return Path(text).expanduser()
-    from huggingface_hub import snapshot_download
-    from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError, OfflineModeIsEnabled
 
     try:
         # huggingface_hub itself falls back to the cached snapshot of `revision` when the Hub
@@ -51,8 +52,6 @@ def push_folder(folder: Path, repo_id: str, *, private: bool | None = None, toke
     """Create `repo_id` if needed and upload `folder` as one commit; returns the commit URL.
     `api`: a huggingface_hub.HfApi (tests pass a stand-in; nothing else calls the Hub)."""
     if api is None:
-        from huggingface_hub import HfApi
-
         api = HfApi(token=token)
     api.create_repo(repo_id=repo_id, private=private, exist_ok=True, repo_type="model")
     info = api.upload_folder(folder_path=str(folder), repo_id=repo_id, repo_type="model", revision=revision,

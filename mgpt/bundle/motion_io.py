@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from mgpt.bundle.errors import MotionInputError, RequestError
+from mgpt.motion import features_to_joints, joints_to_features
 from mgpt.motion.skeleton import get_skeleton, skeleton_names
 
 # Longest suffix first: ".joints.npy" must win over ".npy".
@@ -141,15 +142,13 @@ def write_motion(path: str | Path, skeleton: str, fps: float | None = None, feat
     """Write one motion in the format the suffix names. Joints are recovered from features when
     only features are given; features are computed from joints (one frame fewer) when a .npy
     is asked for and only joints are given. `given` marks frames given rather than generated."""
-    from mgpt.motion import features_to_joints, joints_to_features
-
     path = Path(path)
     kind = check_output(path)
     if features is None and joints is None:
         raise RequestError(f"nothing to write to {path}: the answer holds no motion")
     fps = float(fps if fps is not None else get_skeleton(skeleton).fps)
     if kind == "features":
-        from mgpt.export import save_features
+        from mgpt.export import save_features  # scipy only for exports
 
         if features is None:
             features = joints_to_features(joints, skeleton=skeleton)
@@ -158,19 +157,19 @@ def write_motion(path: str | Path, skeleton: str, fps: float | None = None, feat
         joints = features_to_joints(features, skeleton=skeleton)
     joints = np.asarray(joints)
     if kind == "joints":
-        from mgpt.export import save_joints
+        from mgpt.export import save_joints  # scipy only for exports
 
         return save_joints(path, joints, skeleton)
     if kind == "bvh":
-        from mgpt.export import BvhExportConfig, export_bvh
+        from mgpt.export import BvhExportConfig, export_bvh  # scipy only for exports
 
         return export_bvh(path, joints, skeleton, BvhExportConfig(fps=fps)).path
     masks = None if given is None else [np.asarray(given, dtype=bool)]
     if kind == "png":
-        from mgpt.render import render_filmstrip
+        from mgpt.render import render_filmstrip  # matplotlib/ffmpeg only for pictures
 
         return render_filmstrip(joints, path, captions=[caption], given_masks=masks, skeleton=skeleton)
-    from mgpt.render import render_video
+    from mgpt.render import render_video  # matplotlib/ffmpeg only for pictures
 
     render_video(joints, path, captions=[caption], given_masks=masks, fps=fps, skeleton=skeleton)
     return path

@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import math
 import shutil
+import tempfile
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from safetensors.torch import load_file, save_file
 from transformers import T5ForConditionalGeneration
 
 from mgpt.bundle.card import write_model_card
@@ -104,8 +106,6 @@ class MotionGPT:
         at `revision`, through `cache_dir`; the local Hub cache serves it offline). `verify` checks
         every file against the sha256 of manifest.json first. `device`: "auto" (CUDA when
         available), "cpu", "cuda:0"..."""
-        from safetensors.torch import load_file
-
         device = resolve_device(device)  # a bad --device fails before anything is loaded
         quiet_library_bars()
         folder = resolve_bundle(repo_id_or_path, revision=revision, cache_dir=cache_dir,
@@ -134,8 +134,6 @@ class MotionGPT:
     def save_pretrained(self, folder: str | Path, overwrite: bool = False, sources: list[dict[str, Any]] | None = None,
                         producer: str = "MotionGPT.save_pretrained") -> Path:  # fmt: skip
         """Write the bundle atomically (into `<folder>.partial`, then renamed)."""
-        from safetensors.torch import save_file
-
         quiet_library_bars()
         target = Path(folder)
         if target.exists() and (not target.is_dir() or any(target.iterdir())) and not overwrite:
@@ -161,8 +159,6 @@ class MotionGPT:
                     revision: str | None = None, commit_message: str = "Upload mgpt bundle", api: Any = None) -> str:
         """Upload this model as a bundle (with its model card) to the Hub repo `repo_id`, one commit;
         returns the commit URL. `api`: a huggingface_hub.HfApi to use instead of a new one."""
-        import tempfile
-
         with tempfile.TemporaryDirectory() as tmp:
             folder = self.save_pretrained(Path(tmp) / repo_id.split("/")[-1])
             return push_folder(folder, repo_id, private=private, token=token, revision=revision,

@@ -18,14 +18,16 @@ import json
 import math
 import time
 from dataclasses import asdict, dataclass, field, fields
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 from mgpt.bundle.errors import BundleError, RequestError
 from mgpt.lm.config import (CompletionConfig, DecodingConfig, DecodingMode, LMConfig, SpanCorruptionConfig,
                              TaskDecoding)
-from mgpt.vq.config import VQConfig, as_vq_config
 from mgpt.hashing import file_hashes, folder_digest, sha256_file
+from mgpt.motion.skeleton import get_skeleton
+from mgpt.vq.config import VQConfig, as_vq_config
 
 # 2: the LM config names its preset family (t5-* / flan-t5-*) and decodes per task.
 BUNDLE_FORMAT_VERSION = 2
@@ -85,8 +87,6 @@ class BundleSpec:
 
     def check(self) -> None:
         """Raise BundleError when the sizes recorded in different places disagree."""
-        from mgpt.motion.skeleton import get_skeleton
-
         try:
             skel = get_skeleton(self.skeleton)
         except KeyError as err:
@@ -215,8 +215,6 @@ def write_manifest(folder: Path, producer: str, sources: list[dict[str, Any]]) -
 
 
 def _mgpt_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
     try:
         return version("mgpt")
     except PackageNotFoundError:

@@ -132,7 +132,7 @@ def verify_once(path: str | Path, sha256: str | None, data: bytes | memoryview |
 def read_verified(path: str | Path, sha256: str | None, error: type[ValueError] = ShardSetError) -> bytes:
     """A whole shard's bytes, checked against the manifest's SHA-256 (once per process); a URL
     (mgpt.data.remote) is read through webdataset's gopen."""
-    from mgpt.data.remote import is_remote, read_url
+    from mgpt.data.remote import is_remote, read_url  # remote imports this module: imported late
 
     data = read_url(str(path)) if is_remote(str(path)) else Path(path).read_bytes()
     verify_once(path, sha256, data, error)

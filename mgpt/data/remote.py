@@ -20,6 +20,8 @@ from typing import IO, Any
 
 import numpy as np
 
+from mgpt.data.schema import SCHEMA_VERSION
+
 PLACEHOLDER = "{}"
 
 
@@ -43,7 +45,7 @@ def member_url(root: str, rel: str) -> str:
 
 
 def open_url(url: str) -> IO[bytes]:
-    from webdataset.gopen import gopen
+    from webdataset.gopen import gopen  # webdataset only for remote shards
 
     if url.startswith("s3://"):
         return gopen(f"pipe:aws s3 cp {url} -", "rb")
@@ -85,8 +87,7 @@ class UrlRoot(str):
 def read_remote_manifest(root: str, kind: str) -> dict[str, Any]:
     """The manifest of a remote shard set, checked like a folder's (kind, schema, shard entries);
     the shards' presence and hashes are checked when they stream."""
-    from mgpt.data.integrity import MANIFEST, check_entries
-    from mgpt.data.schema import SCHEMA_VERSION
+    from mgpt.data.integrity import MANIFEST, check_entries  # integrity imports this module: imported late
 
     url = member_url(root, MANIFEST)
     manifest = read_json(url)

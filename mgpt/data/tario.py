@@ -225,7 +225,7 @@ def open_shard(url: str) -> IO[bytes]:
     """A binary stream of a shard: local paths directly, other URLs through webdataset's gopen."""
     if is_local(url):
         return open(url, "rb", buffering=0)  # iter_members reads in large chunks itself
-    from mgpt.data.remote import open_url
+    from mgpt.data.remote import open_url  # remote -> integrity -> tario: imported late
 
     return open_url(url)
 

@@ -32,9 +32,12 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 import torch
 
-from mgpt.eval.protocol_data import EvalSample, ProtocolInputError
+from mgpt.eval.protocol_data import EvalSample, ProtocolInputError, completion_window
 from mgpt.eval.protocols import (LENGTH_DECODING, MULTIMODALITY_SAMPLING, PAPER, PAPER_DECODING, PAPER_SAMPLING,
                                  check_protocol)
+from mgpt.lm.generate import GenerationRequest
+from mgpt.lm.templates import INBETWEEN_KEPT, PREDICTION_GIVEN, split_for_task
+from mgpt.lm.vocab import MASKED_CODE
 from mgpt.motion.normalizer import Normalizer
 from mgpt.progress import progress
 
@@ -111,8 +114,6 @@ class NoiseGenerator:
         return [" ".join(self.rng.choice(self.WORDS, size=6)) for _ in features]
 
     def _replace(self, features: list[np.ndarray], task: str, keep: float) -> list[np.ndarray]:
-        from mgpt.eval.protocol_data import completion_window
-
         out = []
         for f in features:
             first, stop = completion_window(len(f), task, keep)
@@ -215,8 +216,6 @@ class BundleGenerator:
         return out
 
     def t2m(self, captions: list[str], lengths: list[int] | None) -> list[np.ndarray]:
-        from mgpt.lm.generate import GenerationRequest
-
         fps = self.bundle.spec.fps
         if lengths is None:
             requests = [GenerationRequest("t2m", caption=c, fps=fps) for c in captions]
@@ -226,8 +225,6 @@ class BundleGenerator:
         return self._features(self._generate(requests, "t2m"), list(lengths or [4] * len(captions)))
 
     def m2t(self, features: list[np.ndarray]) -> list[str]:
-        from mgpt.lm.generate import GenerationRequest
-
         fpc, fps = self.bundle.spec.frames_per_code, self.bundle.spec.fps
         requests = []
         for f in features:
@@ -236,10 +233,6 @@ class BundleGenerator:
         return [r.text for r in self._generate(requests, "m2t")]
 
     def _complete(self, task: str, features: list[np.ndarray], keep: float, expected: float) -> list[np.ndarray]:
-        from mgpt.lm.generate import GenerationRequest
-        from mgpt.lm.templates import split_for_task
-        from mgpt.lm.vocab import MASKED_CODE
-
         if abs(keep - expected) > 1e-9:
             raise ProtocolInputError(f"the LM's {task} templates keep {expected:g} of the motion; got keep={keep:g}")
         fpc, fps = self.bundle.spec.frames_per_code, self.bundle.spec.fps
@@ -261,13 +254,9 @@ class BundleGenerator:
         return self.bundle.decode_codes([torch.tensor(c, dtype=torch.long) for c in full])
 
     def predict(self, features: list[np.ndarray], keep: float) -> list[np.ndarray]:
-        from mgpt.lm.templates import PREDICTION_GIVEN
-
         return self._complete("prediction", features, keep, PREDICTION_GIVEN)
 
     def inbetween(self, features: list[np.ndarray], keep: float) -> list[np.ndarray]:
-        from mgpt.lm.templates import INBETWEEN_KEPT
-
         return self._complete("inbetween", features, keep, INBETWEEN_KEPT)
 
 

@@ -26,12 +26,14 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors.torch import load_file, save_file
 
 from mgpt.checkpoint.dcp import read_tensors
 from mgpt.checkpoint.digests import verify_checkpoint
 from mgpt.checkpoint.folders import CheckpointError, is_complete, latest_checkpoint
 from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.evaluator.model import EvaluatorModel
+from mgpt.evaluator.official import load_official_evaluator
 from mgpt.evaluator.pos_tagger import CaptionTagger, TaggerError
 from mgpt.evaluator.words import WordFileError, WordVocabulary
 from mgpt.motion.normalizer import Normalizer
@@ -67,8 +69,6 @@ def evaluator_description(cfg: EvaluatorConfig, vocab: WordVocabulary, normalize
 def save_evaluator(folder: str | Path, model: EvaluatorModel, vocab: WordVocabulary, normalizer: Normalizer,
                    tagger: CaptionTagger | None = None) -> Path:
     """Write an evaluator folder (see the module docstring)."""
-    from safetensors.torch import save_file
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / EVALUATOR_FILE).write_text(json.dumps(evaluator_description(model.cfg, vocab, normalizer)) + "\n")
@@ -134,8 +134,6 @@ def _tagger(folder: Path) -> CaptionTagger | None:
 
 
 def _load_folder(folder: Path) -> LoadedEvaluator:
-    from safetensors.torch import load_file
-
     description = _read_description(folder)
     if not (folder / WEIGHTS_FILE).is_file():
         raise EvaluatorLoadError(f"{folder} lacks {WEIGHTS_FILE}")
@@ -179,8 +177,6 @@ def load_evaluator(path: str | Path) -> LoadedEvaluator:
 def load_official_bundle(checkpoint: str | Path, glove_dir: str | Path, eval_meta: str | Path,
                          vectors_name: str = "our_vab_data.npy", tagger: str | Path | None = None) -> LoadedEvaluator:
     """The official T2M evaluator with its own mean/std (`eval_meta/` holds mean.npy, std.npy)."""
-    from mgpt.evaluator.official import load_official_evaluator
-
     model, vocab = load_official_evaluator(checkpoint, glove_dir, vectors_name)
     try:
         normalizer = Normalizer.from_folder(eval_meta)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
+from mgpt.data.procedural.generator import ProceduralConfig, plan_motion
 from mgpt.evaluator.pos_tagger import CaptionTagger, TaggerError
 
 DEFAULT_TAGGER_PATH = Path(__file__).with_name("default_tagger.json")
@@ -40,8 +41,6 @@ def default_tagger() -> CaptionTagger:
 
 def procedural_captions(num_motions: int = FIT_MOTIONS, seed: int = 0) -> list[tuple[str, list[str]]]:
     """(text, tokens) of the captions the procedural grammar writes for `num_motions` motions."""
-    from mgpt.data.procedural.generator import ProceduralConfig, plan_motion
-
     cfg = ProceduralConfig(num_motions=num_motions, seed=seed)
     return [(c.text, list(c.tokens)) for i in range(num_motions) for c in plan_motion(i, cfg).captions]
 

@@ -28,6 +28,7 @@ from mgpt.lm.constraints import TaskConstraintProcessor
 from mgpt.lm.lean_decode import LeanDecoder, Sampling
 from mgpt.lm.templates import TemplateSample, answer_kind, fill_input, split_for_task
 from mgpt.lm.vocab import MASKED_CODE, MotionVocab
+from mgpt.motion import features_to_joints
 
 DecodeCodes = Callable[[list[torch.LongTensor]], list[np.ndarray]]
 # Tasks whose motion answer has the requested duration: exactly num_frames, or within
@@ -254,8 +255,6 @@ class MotionGenerator:
         for result, feats in zip(with_motion, features):
             result.features = np.asarray(feats)
         if self.skeleton is not None:
-            from mgpt.motion import features_to_joints
-
             for result in with_motion:
                 result.joints = np.asarray(features_to_joints(result.features, skeleton=self.skeleton))
 

@@ -13,6 +13,7 @@ import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
+import sentencepiece as spm
 from transformers import T5Tokenizer
 
 
@@ -33,8 +34,6 @@ def train_sentencepiece_tokenizer(
     SentencePiece may produce fewer pieces than asked (soft limit), never more.
     `seed_folder`: where spiece.model is written (a temporary folder when None).
     """
-    import sentencepiece as spm
-
     sentences = [t.strip() for t in texts if t and t.strip()]
     if not sentences:
         raise TextTokenizerError("no non-empty text to train the SentencePiece model on")

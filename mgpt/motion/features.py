@@ -50,7 +50,7 @@ def joints_to_features(joints: Any, skeleton: SkeletonLike = "humanml3d",
     """
     skel = get_skeleton(skeleton)
     if _is_torch(joints):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         out = joints_to_features(joints.detach().cpu().numpy(), skel, foot_threshold)
         return torch.from_numpy(out).to(device=joints.device)
@@ -105,7 +105,7 @@ def root_rotation_and_position(features: Any) -> tuple[Any, Any]:
     the previous frames' velocities, each rotated by the inverse of its frame's root rotation.
     """
     if _is_torch(features):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         f = features
         angle = torch.cumsum(torch.cat([torch.zeros_like(f[..., :1, 0]), f[..., :-1, 0]], -1), -1)
@@ -130,7 +130,7 @@ def root_rotation_and_position(features: Any) -> tuple[Any, Any]:
 
 def features_to_joints_torch(features: Any, skeleton: SkeletonLike = "humanml3d") -> Any:
     """Differentiable (..., T, D) torch features -> (..., T, J, 3) torch joint positions."""
-    import torch
+    import torch  # only for tensor input: mgpt.motion imports without torch
 
     skel = get_skeleton(skeleton)
     if not isinstance(features, torch.Tensor):

@@ -29,7 +29,7 @@ def _is_torch(x: Any) -> bool:
 
 def _const(values: np.ndarray, like: Any) -> Any:
     if _is_torch(like):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         return torch.as_tensor(values, dtype=like.dtype, device=like.device)
     return values.astype(like.dtype if np.issubdtype(like.dtype, np.floating) else np.float64)
@@ -88,7 +88,7 @@ def mirror_features(features: Any, skeleton: str | Skeleton = "humanml3d") -> An
         )
     index, sign = _feature_permutation_and_sign(skel)
     if _is_torch(features):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         return features[..., torch.as_tensor(index, device=features.device)] * _const(sign, features)
     return features[..., index] * _const(sign, features)

@@ -66,7 +66,7 @@ class Normalizer:
     def _params(self, like: Any) -> tuple[Any, Any]:
         scale = np.maximum(self.std, self.eps)
         if _is_torch(like):
-            import torch
+            import torch  # only for tensor input: mgpt.motion imports without torch
 
             dtype = like.dtype if like.is_floating_point() else torch.float32
             return (torch.as_tensor(self.mean, dtype=dtype, device=like.device),

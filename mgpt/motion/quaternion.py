@@ -21,7 +21,7 @@ def _is_torch(x: Array) -> bool:
 
 def _stack(parts: list[Array], like: Array) -> Array:
     if _is_torch(like):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         return torch.stack(parts, dim=-1)
     return np.stack(parts, axis=-1)
@@ -29,7 +29,7 @@ def _stack(parts: list[Array], like: Array) -> Array:
 
 def _cat(parts: list[Array], like: Array) -> Array:
     if _is_torch(like):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         return torch.cat(parts, dim=-1)
     return np.concatenate(parts, axis=-1)
@@ -37,7 +37,7 @@ def _cat(parts: list[Array], like: Array) -> Array:
 
 def _where(cond: Array, a: Array, b: Array) -> Array:
     if _is_torch(cond):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         return torch.where(cond, a, b)
     return np.where(cond, a, b)
@@ -124,7 +124,7 @@ def qfix(q: Array) -> Array:
     q is (T, ..., 4). Rotations are unchanged; differences q[t+1] * q[t]^-1 become short arcs.
     """
     if _is_torch(q):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         dots = (q[1:] * q[:-1]).sum(-1)
         flips = torch.cumsum((dots < 0).to(torch.int64), dim=0) % 2
@@ -140,7 +140,7 @@ def quat_from_axis_angle(axis: Array, angle: Array) -> Array:
     """Unit quaternion for a rotation of `angle` radians (shape axis.shape[:-1]) about `axis`."""
     axis = normalize(axis)
     if _is_torch(axis):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         half = torch.as_tensor(angle, dtype=axis.dtype, device=axis.device)[..., None] / 2
         return torch.cat([torch.cos(half) + 0 * axis[..., :1], torch.sin(half) * axis], -1)
@@ -151,7 +151,7 @@ def quat_from_axis_angle(axis: Array, angle: Array) -> Array:
 def quat_about_y(angle: Array) -> Array:
     """Rotation about +Y by `angle` radians, as (cos a/2, 0, sin a/2, 0)."""
     if _is_torch(angle):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         z = torch.zeros_like(angle)
         return torch.stack([torch.cos(angle / 2), z, torch.sin(angle / 2), z], -1)
@@ -169,7 +169,7 @@ def quat_to_matrix(q: Array) -> Array:
         _stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], q),
     ]
     if _is_torch(q):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         return torch.stack(rows, dim=-2)
     return np.stack(rows, axis=-2)
@@ -201,7 +201,7 @@ def matrix_to_quat(m: Array) -> Array:
     best = traces.argmax(-1)[..., None, None]
     cands = _stack([c_w, c_x, c_y, c_z], m)  # (..., 4 components, 4 candidates)
     if _is_torch(m):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         chosen = torch.take_along_dim(cands, best.expand(*best.shape[:-2], 4, 1), dim=-1)[..., 0]
     else:
@@ -222,7 +222,7 @@ def cont6d_to_matrix(d6: Array) -> Array:
     b2 = normalize(a2 - _dot(b1, a2) * b1)
     b3 = cross(b1, b2)
     if _is_torch(d6):
-        import torch
+        import torch  # only for tensor input: mgpt.motion imports without torch
 
         return torch.stack([b1, b2, b3], dim=-1)
     return np.stack([b1, b2, b3], axis=-1)

@@ -19,6 +19,7 @@ which `mgpt-eval --evaluator` reads.
 from __future__ import annotations
 
 import json
+import tempfile
 from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
@@ -62,8 +63,6 @@ class EvaluatorTask(L.LightningModule):
         strategy.extra_checkpoint_files = {**extra, **files}
 
     def _tagger_json(self) -> str:
-        import tempfile
-
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / TAGGER_FILE
             self.tagger.save(path)

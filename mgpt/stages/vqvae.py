@@ -24,7 +24,9 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import matplotlib.image
 import torch
+from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 from omegaconf import OmegaConf
 
 from mgpt.motion.normalizer import Normalizer
@@ -164,12 +166,8 @@ class VQVAETask(L.LightningModule):
 
 def log_pictures(loggers: list[Any], pictures: dict[str, Path], step: int) -> None:
     """Send PNGs to the loggers that take images (TensorBoard, W&B); CSV keeps only the files."""
-    from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
-
     for logger in loggers:
         if isinstance(logger, TensorBoardLogger):
-            import matplotlib.image
-
             for tag, path in pictures.items():
                 logger.experiment.add_image(tag, matplotlib.image.imread(str(path)), step, dataformats="HWC")
         elif isinstance(logger, WandbLogger):

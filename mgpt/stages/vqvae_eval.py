@@ -8,14 +8,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import torch
+from matplotlib.figure import Figure
 from torch import nn
 
 from mgpt.eval.metrics.code_usage import CodeUsage
 from mgpt.eval.metrics.reconstruction import MPJPE, PAMPJPE, AccelerationError, joints_scale_to_mm
 from mgpt.motion.features import features_to_joints_torch
 from mgpt.motion.normalizer import Normalizer
+from mgpt.render import render_filmstrip
 
 class ReconstructionMetrics(nn.Module):
     """Denormalise features, recover joints and feed MPJPE, PA-MPJPE and ACCL (all in mm)."""
@@ -61,10 +64,7 @@ class ReconstructionMetrics(nn.Module):
 
 def save_code_histogram(counts: np.ndarray, path: Path, title: str) -> Path:
     """Bar chart of code usage (codes sorted by index) as a PNG."""
-    import matplotlib
-
     matplotlib.use("Agg")
-    from matplotlib.figure import Figure
 
     fig = Figure(figsize=(6, 2.5), dpi=100)
     ax = fig.add_subplot(1, 1, 1)
@@ -79,7 +79,5 @@ def save_code_histogram(counts: np.ndarray, path: Path, title: str) -> Path:
 
 def save_reconstruction(truth: np.ndarray, recon: np.ndarray, path: Path, skeleton: str, caption: str) -> Path:
     """Film strip of a motion (top row) and its reconstruction (bottom row), joints (T, J, 3)."""
-    from mgpt.render import render_filmstrip
-
     return render_filmstrip([truth, recon], path, num_frames=6, captions=[f"{caption}: ground truth", "reconstruction"],
                             skeleton=skeleton)

@@ -13,7 +13,7 @@ import socket
 from pathlib import Path
 from typing import Any
 
-from lightning.pytorch.loggers import CSVLogger, Logger
+from lightning.pytorch.loggers import CSVLogger, Logger, TensorBoardLogger, WandbLogger
 
 from mgpt.train.hparams import flatten
 
@@ -48,8 +48,6 @@ def _tensorboard_installed() -> bool:
 
 
 def _wandb_logger(run_dir: Path, project: str | None, entity: str | None, group: str | None, run_name: str) -> Logger:
-    from lightning.pytorch.loggers import WandbLogger
-
     save_dir = Path(os.environ.get("WANDB_DIR") or run_dir)
     save_dir.mkdir(parents=True, exist_ok=True)
     # The run id is derived from the run folder, so a resumed run continues the same W&B run.
@@ -68,7 +66,6 @@ def build_loggers(kinds: list[str], run_dir: Path, project: str | None, group: s
         elif kind == "tensorboard":
             if not _tensorboard_installed():
                 raise ValueError(TENSORBOARD_MISSING)
-            from lightning.pytorch.loggers import TensorBoardLogger
 
             loggers.append(TensorBoardLogger(save_dir=str(run_dir), name="tb", version=""))
         elif kind == "wandb":
@@ -80,8 +77,6 @@ def build_loggers(kinds: list[str], run_dir: Path, project: str | None, group: s
 
 def log_hyperparameters(loggers: list[Logger], params: dict[str, Any]) -> None:
     """Give every logger the run's hyperparameters (rank zero only: Logger methods are rank-zero)."""
-    from lightning.pytorch.loggers import WandbLogger
-
     for logger in loggers:
         logger.log_hyperparams(flatten(params) if isinstance(logger, WandbLogger) else params)
 
@@ -89,8 +84,6 @@ def log_hyperparameters(loggers: list[Logger], params: dict[str, Any]) -> None:
 def finish_loggers(loggers: list[Logger]) -> None:
     """End the W&B run when training ends, so its files are complete when `fit` returns (Lightning
     leaves it open for notebooks; a CLI run would only close it at interpreter exit)."""
-    from lightning.pytorch.loggers import WandbLogger
-
     for logger in loggers:
         if isinstance(logger, WandbLogger) and logger._experiment is not None:
             logger.experiment.finish()

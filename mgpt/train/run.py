@@ -10,6 +10,9 @@ from pathlib import Path
 
 import lightning as L
 from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from lightning.fabric.plugins.environments import SLURMEnvironment
+from lightning.pytorch.callbacks import LearningRateMonitor
 from lightning.pytorch.utilities import rank_zero_info
 from omegaconf import DictConfig, OmegaConf, open_dict
 
@@ -49,8 +52,6 @@ def resolve_resume(resume: str, checkpoint_dir: Path) -> Path | None:
 
 def user_callbacks(entries: list) -> list[L.Callback]:
     """The config's `callbacks:` list, each `{_target_: ..., **kwargs}` built with Hydra's instantiate."""
-    from hydra.utils import instantiate
-
     built = []
     for i, entry in enumerate(entries):
         try:
@@ -79,7 +80,6 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
     strategy = build_strategy(strategy_name, accelerator, list(t.fsdp_wrap))
     strategy.extra_checkpoint_files = {"config.yaml": checkpoint_config}
     strategy.verify_checkpoint_sha256 = bool(t.verify_checkpoint_sha256)
-    from lightning.pytorch.callbacks import LearningRateMonitor
 
     callbacks = [DataPosition(), StepSeeding(cfg.seed), checkpoint, Preemption(checkpoint),
                  Throughput(), LearningRateMonitor(logging_interval="step"), *user_callbacks(cfg.callbacks)]
@@ -89,8 +89,6 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
     if SubmititLocalEnvironment.detect():
         plugins.append(SubmititLocalEnvironment())
     elif os.environ.get("SLURM_JOB_ID"):
-        from lightning.fabric.plugins.environments import SLURMEnvironment
-
         # Preemption (our callback) saves and requeues; Lightning's own SLURM requeue stays off.
         plugins.append(SLURMEnvironment(auto_requeue=False))
     lg = cfg.logger

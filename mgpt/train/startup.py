@@ -9,6 +9,7 @@ from pathlib import Path
 import lightning as L
 from omegaconf import DictConfig
 
+from mgpt.data.datamodule import resolve_path
 from mgpt.train.batching import Batching
 
 
@@ -20,8 +21,6 @@ def _count(n: int) -> str:
 
 
 def _data_line(shards: str) -> str:
-    from mgpt.data.datamodule import resolve_path
-
     path = resolve_path(shards)
     if not isinstance(path, Path):
         return f"{path} (streamed)"

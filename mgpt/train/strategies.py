@@ -16,6 +16,7 @@ from typing import Any, Mapping
 
 import torch
 from lightning.pytorch.strategies import DDPStrategy, ModelParallelStrategy, SingleDeviceStrategy
+from torch.distributed.fsdp import fully_shard
 
 from mgpt.checkpoint.dcp import load_sharded, save_sharded
 
@@ -97,8 +98,6 @@ class DCPFSDPStrategy(_DCPCheckpointing, ModelParallelStrategy):
         super().setup_environment()
 
     def setup(self, trainer) -> None:
-        from torch.distributed.fsdp import fully_shard
-
         module = self.lightning_module
         mesh = self.device_mesh["data_parallel"]
         for cls in _module_classes(self._wrap, module) if self._wrap else ():

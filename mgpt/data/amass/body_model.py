@@ -176,7 +176,7 @@ class _PickledObject:
     def to_array(self) -> np.ndarray:
         state = self.state
         if {"data", "indices", "indptr"} <= state.keys():
-            from scipy.sparse import csc_matrix, csr_matrix
+            from scipy.sparse import csc_matrix, csr_matrix  # scipy only for sparse body-model entries
 
             shape = state.get("_shape", state.get("shape"))
             kind = csr_matrix if state.get("format") == "csr" else csc_matrix

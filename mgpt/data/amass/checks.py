@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mgpt.motion.skeleton import get_skeleton
+
 from .engine import UnitResult
 
 REPORT_NAME = "build_report"
@@ -125,8 +127,6 @@ def check_outputs(
     out: str | Path, ids: dict[str, str], min_frames: int, max_frames: int, bone_tol: float, skeleton: str = "humanml3d"
 ) -> dict:
     """Check every written motion; counts per problem kind and per sub-dataset, and the list."""
-    from mgpt.motion.skeleton import get_skeleton
-
     parents = list(get_skeleton(skeleton).parents)
     per_kind: Counter = Counter()
     per_subdataset: dict[str, Counter] = defaultdict(Counter)

@@ -51,7 +51,7 @@ class BERTScore(Metric):
         model_dir = Path(model_dir)
         if not (model_dir / "config.json").is_file():
             raise FileNotFoundError(f"BERTScore needs a local transformers model folder with config.json; {model_dir} has none")
-        from transformers import AutoModel, AutoTokenizer
+        from transformers import AutoModel, AutoTokenizer  # transformers only when BERTScore is asked for
 
         tokenizer = AutoTokenizer.from_pretrained(model_dir, local_files_only=True)
         model = AutoModel.from_pretrained(model_dir, local_files_only=True).eval()
