@@ -8,9 +8,9 @@ folder above it; the newest complete checkpoint is taken.
 Each checkpoint is verified against its COMPLETE marker first (every file's size, and its SHA-256
 unless `verify_sha256` is off); then the model tensors are read with mgpt.checkpoint.dcp (DCP with
 a restricted unpickler: nothing in a checkpoint can run code) into plain tensors sized from the
-checkpoint's metadata, in one process, whatever the number of ranks that wrote them. They are
-matched to the models by name suffix, so the attribute under which a training module holds its
-model (`model.`, `vq.`, ...) does not matter.
+checkpoint's metadata, in one process, whatever the number of ranks that wrote them. The LM's are
+matched to the model by name suffix, so the attribute under which a training module holds it does
+not matter; the tokenizer is read by mgpt.vq.checkpoint, the one reader of its checkpoints.
 
 The feature statistics come from --stats, else from the `tokenizer.json` that the tokenizer stage
 writes into each of its checkpoints, else from the tokenizer run's motion shards.
@@ -36,7 +36,7 @@ from mgpt.lm.model import new_model
 from mgpt.lm.presets import LMBuildError
 from mgpt.lm.templates import task_names
 from mgpt.lm.vocab import MotionVocab, VocabError
-from mgpt.motion.normalizer import Normalizer
+from mgpt.motion.normalizer import STATS_FILE_NAMES, Normalizer
 from mgpt.motion.skeleton import get_skeleton, skeleton_for_feature_dim
 from mgpt.vq.checkpoint import TOKENIZER_FILE, TokenizerLoadError, description_normalizer, read_description, tokenizer_model
 from mgpt.vq.model import MotionVQVAE
@@ -45,8 +45,6 @@ LM_STAGES = ("pretrain", "instruct")
 VQ_STAGE = "vqvae"
 # Pre-training objectives that are instruction tasks of their own.
 TRANSLATION_TASKS = ("t2m", "m2t")
-# The files of a statistics folder (mgpt.motion.Normalizer.from_folder reads these).
-STATS_NAMES = ("Mean.npy", "Std.npy", "mean.npy", "std.npy")
 
 
 def resolve_checkpoint(path: str | Path, what: str, verify_sha256: bool = True) -> Path:
@@ -156,8 +154,8 @@ def _tokenizer(checkpoint: Path, cfg: dict[str, Any]) -> tuple[MotionVQVAE, dict
     their config.yaml."""
     try:
         description = read_description(checkpoint)
-        settings = description["vq"] if description else _section(cfg, "model", "vq")
-        return tokenizer_model(checkpoint, settings), description
+        model = tokenizer_model(checkpoint, description or {"vq": _section(cfg, "model", "vq")})
+        return model, description
     except (TokenizerLoadError, CheckpointError) as err:
         raise BundleError(str(err)) from None
 
@@ -255,7 +253,7 @@ def export_checkpoints(lm_checkpoint: str | Path, output: str | Path, vq_checkpo
     sources = [
         _source("language_model", lm_path, {"stage": stage}),
         _source("motion_tokenizer", vq_path, {"stage": VQ_STAGE}),
-        _source("feature_statistics", stats_path, {}, only=STATS_NAMES),
+        _source("feature_statistics", stats_path, {}, only=STATS_FILE_NAMES),
     ]
     model = MotionGPT(vq, lm, vocab, normalizer, spec)
     return model.save_pretrained(output, overwrite=overwrite, sources=sources, producer="mgpt export")

@@ -51,7 +51,7 @@ from torch.distributed.checkpoint.state_dict import (
 # planner below uses the one the default planner uses rather than a copy of it.
 from torch.distributed.checkpoint._traverse import set_element
 
-from mgpt.checkpoint.digests import file_digests, gather_digests, verify_checkpoint, write_complete
+from mgpt.checkpoint.digests import file_digests, gather_digests, rank_and_world, verify_checkpoint, write_complete
 from mgpt.checkpoint.folders import (
     COMPLETE_MARKER,
     METADATA_FILE,
@@ -209,10 +209,6 @@ class RecordingWriter(FileSystemWriter):
         return future
 
 
-def _rank() -> int:
-    return dist.get_rank() if dist.is_available() and dist.is_initialized() else 0
-
-
 def _barrier() -> None:
     if dist.is_available() and dist.is_initialized():
         dist.barrier()
@@ -222,7 +218,7 @@ def save_sharded(path: Path, model: torch.nn.Module, optimizers: list[torch.opti
                  trainer_state: dict[str, Any], extra_files: dict[str, str] | None = None) -> None:
     """Collective: every rank calls this with the same `path`."""
     partial = path.with_name(path.name + ".partial")
-    rank = _rank()
+    rank, _ = rank_and_world()
     if rank == 0 and partial.exists():
         shutil.rmtree(partial)
     _barrier()

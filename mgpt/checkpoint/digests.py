@@ -37,7 +37,7 @@ _SHOWN_PROBLEMS = 5
 _VERIFIED: set[tuple[str, str]] = set()
 
 
-def _rank_world() -> tuple[int, int]:
+def rank_and_world() -> tuple[int, int]:
     if dist.is_available() and dist.is_initialized():
         return dist.get_rank(), dist.get_world_size()
     return 0, 1
@@ -51,7 +51,7 @@ def file_digests(folder: Path, names: Iterable[str], rank: int) -> dict[str, dic
 
 def gather_digests(mine: dict[str, dict[str, Any]]) -> list[dict[str, dict[str, Any]]]:
     """Collective: every rank's digests, in rank order (one process: just `mine`)."""
-    _, world = _rank_world()
+    _, world = rank_and_world()
     if world == 1:
         return [mine]
     gathered: list[Any] = [None] * world
@@ -120,7 +120,7 @@ def verify_checkpoint(folder: Path, sha256: bool = True) -> None:
         warnings.warn(f"{folder} was written before checkpoints carried digests: its files are not verified",
                       stacklevel=2)  # fmt: skip
         return
-    rank, world = _rank_world()
+    rank, world = rank_and_world()
     seen = (str(folder.resolve()), (folder / COMPLETE_MARKER).read_text(encoding="utf-8"))
     if world == 1 and seen in _VERIFIED:
         return

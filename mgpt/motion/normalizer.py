@@ -19,6 +19,9 @@ import numpy as np
 from mgpt.motion.errors import MotionShapeError, MotionValueError
 from mgpt.motion.skeleton import Skeleton, get_skeleton
 
+# The statistics files of a folder (HumanML3D's names; lower-case names also accepted).
+STATS_FILE_NAMES = ("Mean.npy", "Std.npy", "mean.npy", "std.npy")
+
 
 def _is_torch(x: Any) -> bool:
     return type(x).__module__.startswith("torch")
@@ -92,7 +95,7 @@ class Normalizer:
         folder = Path(path)
         arrays = []
         for stem in ("Mean", "Std"):
-            candidates = [folder / f"{stem}.npy", folder / f"{stem.lower()}.npy"]
+            candidates = [folder / name for name in STATS_FILE_NAMES if name.lower() == f"{stem.lower()}.npy"]
             found = next((c for c in candidates if c.is_file()), None)
             if found is None:
                 raise FileNotFoundError(f"no {stem}.npy (or {stem.lower()}.npy) in {folder}")

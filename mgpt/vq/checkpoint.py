@@ -65,13 +65,14 @@ def description_normalizer(description: dict[str, Any], where: Path) -> Normaliz
         raise TokenizerLoadError(f"{where / TOKENIZER_FILE}: unusable statistics: {err!r}") from None
 
 
-def tokenizer_model(checkpoint: Path, settings: Any) -> MotionVQVAE:
-    """The tokenizer built from `settings` (VQConfig fields) with the checkpoint's weights, in eval mode."""
+def tokenizer_model(checkpoint: Path, description: dict[str, Any]) -> MotionVQVAE:
+    """The tokenizer a description's "vq" settings build, with the checkpoint's weights, in eval mode."""
+    prefix = description.get("weights_prefix", WEIGHTS_PREFIX)
     try:
-        model = MotionVQVAE(as_vq_config(settings or {}))
+        model = MotionVQVAE(as_vq_config(description.get("vq") or {}))
     except (TypeError, ValueError) as err:
         raise TokenizerLoadError(f"{checkpoint}: tokenizer settings: {err}") from None
-    own = {k[len(WEIGHTS_PREFIX) :]: v for k, v in read_tensors(checkpoint, "model").items() if k.startswith(WEIGHTS_PREFIX)}
+    own = {k[len(prefix) :]: v for k, v in read_tensors(checkpoint, "model").items() if k.startswith(prefix)}
     try:
         model.load_state_dict(own)
     except RuntimeError as err:
@@ -120,6 +121,6 @@ def load_tokenizer(path: str | Path, device: str | torch.device = "cpu", verify_
     description = read_description(checkpoint)
     if description is None:
         raise TokenizerLoadError(f"{checkpoint} has no {TOKENIZER_FILE}: it was not written by stage=vqvae")
-    model = tokenizer_model(checkpoint, description.get("vq")).to(device)
+    model = tokenizer_model(checkpoint, description).to(device)
     normalizer = description_normalizer(description, checkpoint)
     return LoadedTokenizer(model, normalizer, str(description["skeleton"]), checkpoint, description)
