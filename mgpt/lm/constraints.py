@@ -90,7 +90,7 @@ class TaskConstraintProcessor(LogitsProcessor):
     START, CODES, CODES_OR_END, END, EOS, TEXT_FIRST, TEXT, DONE = range(8)
     _tensors = ("is_motion", "min_codes", "max_codes", "code_mask", "table", "banned")
 
-    def _to(self, device: torch.device) -> None:
+    def move_to(self, device: torch.device) -> None:
         if self._device != device:
             for name in self._tensors:
                 setattr(self, name, getattr(self, name).to(device))
@@ -98,7 +98,7 @@ class TaskConstraintProcessor(LogitsProcessor):
 
     def states(self, input_ids: torch.LongTensor) -> torch.Tensor:
         """(N,) long: the grammar state of each decoding row."""
-        self._to(input_ids.device)
+        self.move_to(input_ids.device)
         rows = input_ids.shape[0]
         copies = rows // self.is_motion.shape[0]
         if copies * self.is_motion.shape[0] != rows:

@@ -90,7 +90,7 @@ class LeanDecoder:
         model, cfg = self.model, self.model.config
         device = input_ids.device
         batch = input_ids.shape[0]
-        constraint._to(device)
+        constraint.move_to(device)
         motion, min_c, max_c = constraint.is_motion, constraint.min_codes, constraint.max_codes
         if motion.shape[0] != batch:
             raise LeanDecodeError(f"the constraint describes {motion.shape[0]} rows, the batch has {batch}")

@@ -4,7 +4,7 @@ Order-dependent metrics (seeded shuffles and pair draws) accept a global sample 
 update and sort by it after gathering, so any number of ranks gives the single-process value.
 """
 
-from mgpt.eval.metrics._ordering import MetricInputError
+from mgpt.eval.metrics.ordering import MetricInputError
 from mgpt.eval.metrics.bertscore import BERTScore
 from mgpt.eval.metrics.code_usage import CodeUsage
 from mgpt.eval.metrics.captioning import CIDErD, RougeL, bleu_score, cider_d, normalize_caption, rouge_l

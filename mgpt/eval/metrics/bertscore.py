@@ -23,8 +23,8 @@ import torch
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
-from mgpt.eval.metrics._ordering import MetricInputError
-from mgpt.eval.metrics._strings import decode_samples, encode_samples
+from mgpt.eval.metrics.ordering import MetricInputError
+from mgpt.eval.metrics.strings import decode_samples, encode_samples
 
 
 class BERTScore(Metric):

@@ -22,8 +22,8 @@ from torchmetrics.functional.text import rouge_score
 from torchmetrics.text import BLEUScore
 from torchmetrics.utilities import dim_zero_cat
 
-from mgpt.eval.metrics._ordering import MetricInputError
-from mgpt.eval.metrics._strings import decode_samples, encode_samples
+from mgpt.eval.metrics.ordering import MetricInputError
+from mgpt.eval.metrics.strings import decode_samples, encode_samples
 
 _NON_WORD = re.compile(r"[^a-z0-9' ]+")
 

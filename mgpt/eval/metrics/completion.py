@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torchmetrics import Metric
 
-from mgpt.eval.metrics._ordering import MetricInputError
+from mgpt.eval.metrics.ordering import MetricInputError
 
 
 def _check_joints(pred: torch.Tensor, target: torch.Tensor) -> None:

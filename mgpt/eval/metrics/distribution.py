@@ -8,7 +8,7 @@ import torch
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
-from mgpt.eval.metrics._ordering import MetricInputError, index_rows, sort_by_index
+from mgpt.eval.metrics.ordering import MetricInputError, index_rows, sort_by_index
 
 
 def frechet_distance(a: np.ndarray, b: np.ndarray, eps: float = 1e-6) -> float:

@@ -6,7 +6,7 @@ import torch
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
-from mgpt.eval.metrics._ordering import MetricInputError, index_rows, sort_by_index
+from mgpt.eval.metrics.ordering import MetricInputError, index_rows, sort_by_index
 
 
 def _check_pairs(text: torch.Tensor, motion: torch.Tensor) -> None:
