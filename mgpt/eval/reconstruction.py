@@ -19,6 +19,7 @@ from mgpt.eval.protocol_data import EvalSample
 from mgpt.eval.protocol_tasks import TaskContext, Values, distribution_metrics
 from mgpt.motion import features_to_joints
 from mgpt.motion.normalizer import Normalizer
+from mgpt.vq.checkpoint import normalized_batch
 
 
 @dataclass
@@ -51,11 +52,7 @@ class Reconstructor:
         device = next(self.model.parameters()).device
         out = []
         for start in range(0, len(motions), self.batch_size):
-            chunk = motions[start : start + self.batch_size]
-            lengths = torch.tensor([len(m) for m in chunk], dtype=torch.long)
-            batch = torch.zeros(len(chunk), int(lengths.max()), chunk[0].shape[1])
-            for i, m in enumerate(chunk):
-                batch[i, : len(m)] = torch.as_tensor(np.asarray(self.normalizer.normalize(m), dtype=np.float32))
+            batch, lengths = normalized_batch(motions[start : start + self.batch_size], self.normalizer)
             codes, code_lengths = self.model.encode(batch.to(device), lengths.to(device))
             decoded = self.model.decode(codes, code_lengths).float().cpu().numpy()
             fpc = self.model.frames_per_code

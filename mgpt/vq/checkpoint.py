@@ -82,6 +82,15 @@ def tokenizer_model(checkpoint: Path, description: dict[str, Any]) -> MotionVQVA
     return model.eval()
 
 
+def normalized_batch(features: list[np.ndarray], normalizer: Normalizer) -> tuple[torch.Tensor, torch.Tensor]:
+    """Un-normalised (T_i, D) arrays -> the tokenizer's input: (B, T_max, D) normalised, zero-padded; (B,) lengths."""
+    lengths = torch.tensor([len(f) for f in features], dtype=torch.long)
+    batch = torch.zeros(len(features), int(lengths.max()), features[0].shape[1])
+    for i, f in enumerate(features):
+        batch[i, : len(f)] = torch.from_numpy(np.asarray(normalizer.normalize(f), dtype=np.float32))
+    return batch, lengths
+
+
 @dataclass
 class LoadedTokenizer:
     model: MotionVQVAE  # in eval mode
@@ -97,10 +106,7 @@ class LoadedTokenizer:
     @torch.no_grad()
     def encode_features(self, features: list[np.ndarray], device: str | torch.device = "cpu") -> list[np.ndarray]:
         """Un-normalised (T_i, D) feature arrays -> one int64 code array (T_i // f,) each."""
-        lengths = torch.tensor([len(f) for f in features], dtype=torch.long)
-        batch = torch.zeros(len(features), int(lengths.max()), self.model.cfg.feature_dim)
-        for i, f in enumerate(features):
-            batch[i, : len(f)] = torch.from_numpy(np.asarray(self.normalizer.normalize(f), dtype=np.float32))
+        batch, lengths = normalized_batch(features, self.normalizer)
         codes, code_lengths = self.model.encode(batch.to(device), lengths.to(device))
         return [codes[i, : int(n)].cpu().numpy() for i, n in enumerate(code_lengths)]
 
