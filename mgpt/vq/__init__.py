@@ -1,4 +1,5 @@
-"""Motion tokenizer: 1-D conv VQ-VAE with an EMA, FSQ or residual quantizer (public API: model.py)."""
+"""Motion tokenizer: 1-D conv VQ-VAE with an EMA, FSQ or residual quantizer (public API: model.py;
+its checkpoints, `tokenizer.json` beside the weights, are read and written by checkpoint.py)."""
 
 from mgpt.vq.config import CODE_PRESETS, VQ_PRESETS, VQConfig, vq_config_from_preset
 from mgpt.vq.errors import VQConfigError, VQError, VQInputError, VQStateError
