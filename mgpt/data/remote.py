@@ -21,6 +21,8 @@ from typing import IO, Any
 
 import numpy as np
 
+from mgpt.data.schema import SCHEMA_VERSION
+
 PLACEHOLDER = "{}"
 
 
@@ -44,7 +46,7 @@ def member_url(root: str, rel: str) -> str:
 
 
 def open_url(url: str) -> IO[bytes]:
-    from webdataset.gopen import gopen
+    from webdataset.gopen import gopen  # webdataset only for remote shards
 
     if url.startswith("s3://"):
         return gopen(f"pipe:aws s3 cp {url} -", "rb")
@@ -86,8 +88,7 @@ class UrlRoot(str):
 def read_remote_manifest(root: str, kind: str) -> dict[str, Any]:
     """The manifest of a remote shard set, checked like a folder's (kind, schema, shard entries);
     the shards' presence and hashes are checked when they stream."""
-    from mgpt.data.integrity import MANIFEST, _check_entries
-    from mgpt.data.schema import SCHEMA_VERSION
+    from mgpt.data.integrity import MANIFEST, check_entries  # integrity imports this module: imported late
 
     url = member_url(root, MANIFEST)
     manifest = read_json(url)
@@ -96,5 +97,5 @@ def read_remote_manifest(root: str, kind: str) -> dict[str, Any]:
                                f"{SCHEMA_VERSION}; rebuild the shards")  # fmt: skip
     if manifest.get("kind") != kind:
         raise RemoteShardError(f"{url} describes {manifest.get('kind')!r}, not {kind.replace('_', ' ')}")
-    _check_entries(UrlRoot(root), manifest, RemoteShardError)  # type: ignore[arg-type]
+    check_entries(UrlRoot(root), manifest, RemoteShardError)  # type: ignore[arg-type]
     return manifest

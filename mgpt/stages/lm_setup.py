@@ -21,7 +21,7 @@ from mgpt.lm.examples import collate_with_tasks
 from mgpt.lm.stage_vocab import has_vocab
 from mgpt.lm.vocab import MotionVocab
 from mgpt.stages.token_data import TOKEN_KIND, TokenDataError, TokenItem, codebook_size_of, load_token_split, read_manifest
-from mgpt.train.checkpoint import load_model_weights
+from mgpt.checkpoint.dcp import load_model_weights
 
 
 def lm_config(cfg: Any) -> LMConfig:

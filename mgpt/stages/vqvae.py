@@ -14,18 +14,19 @@ when those loggers are active.
 
 Every checkpoint folder also gets `tokenizer.json` (the VQ settings the weights were built with,
 the normalisation statistics and the skeleton), so the tokenizer can be rebuilt from the folder
-alone (mgpt/stages/tokenizer_io.py).
+alone (mgpt/vq/checkpoint.py).
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import lightning as L
+import matplotlib.image
 import torch
+from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 from omegaconf import OmegaConf
 
 from mgpt.data.datamodule import StageDataModule, resolve_path
@@ -34,18 +35,8 @@ from mgpt.motion.normalizer import Normalizer
 from mgpt.stages.optim import build_optimizer_and_schedule, decay_groups
 from mgpt.stages.vqvae_data import tokenizer_datamodule
 from mgpt.stages.vqvae_eval import ReconstructionMetrics, save_code_histogram, save_reconstruction
+from mgpt.vq.checkpoint import TOKENIZER_FILE, tokenizer_description
 from mgpt.vq.model import MotionVQVAE
-
-TOKENIZER_FILE = "tokenizer.json"
-TOKENIZER_FORMAT = "mgpt-vq-tokenizer/1"
-
-
-def tokenizer_description(model: MotionVQVAE, normalizer: Normalizer, skeleton: str) -> dict[str, Any]:
-    """What rebuilds the tokenizer next to its weights (keys of the weights start with `model.`)."""
-    return {"format": TOKENIZER_FORMAT, "vq": asdict(model.cfg), "skeleton": skeleton,
-            "frames_per_code": model.frames_per_code, "weights_prefix": "model.",
-            "normalizer": {"mean": normalizer.mean.tolist(), "std": normalizer.std.tolist(), "eps": normalizer.eps}}
-
 
 class VQVAETask(L.LightningModule):
     def __init__(self, model: MotionVQVAE, optim: Any, max_steps: int, normalizer: Normalizer, skeleton: str,
@@ -177,12 +168,8 @@ class VQVAETask(L.LightningModule):
 
 def log_pictures(loggers: list[Any], pictures: dict[str, Path], step: int) -> None:
     """Send PNGs to the loggers that take images (TensorBoard, W&B); CSV keeps only the files."""
-    from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
-
     for logger in loggers:
         if isinstance(logger, TensorBoardLogger):
-            import matplotlib.image
-
             for tag, path in pictures.items():
                 logger.experiment.add_image(tag, matplotlib.image.imread(str(path)), step, dataformats="HWC")
         elif isinstance(logger, WandbLogger):

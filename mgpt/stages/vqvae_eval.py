@@ -1,54 +1,24 @@
 """Validation of the tokenizer on whole motions: joint errors, codebook usage and two pictures.
 
-Joint errors use the eval room's torchmetrics (mgpt.eval.metrics.reconstruction), so the
-tokenizer is judged by the same code as the benchmark tables. Codebook usage is a histogram of
-the codes over the whole validation set (summed over ranks), from which the perplexity
-exp(entropy) and the number of used codes follow.
+Joint errors and codebook usage are the benchmark's torchmetrics (mgpt.eval.metrics), so the
+tokenizer is judged by the same code as the benchmark tables.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import torch
+from matplotlib.figure import Figure
 from torch import nn
-from torchmetrics import Metric
 
-from mgpt.eval.metrics.reconstruction import MPJPE, PAMPJPE, AccelerationError
+from mgpt.eval.metrics.code_usage import CodeUsage
+from mgpt.eval.metrics.reconstruction import MPJPE, PAMPJPE, AccelerationError, joints_scale_to_mm
 from mgpt.motion.features import features_to_joints_torch
 from mgpt.motion.normalizer import Normalizer
-
-# KIT-ML joints are stored in millimetres, HumanML3D joints in metres.
-MM_PER_UNIT = {"kit": 1.0}
-
-
-def joints_scale_to_mm(skeleton: str) -> float:
-    return MM_PER_UNIT.get(skeleton, 1000.0)
-
-
-class CodeUsage(Metric):
-    """Histogram of code indices; `compute` gives (perplexity, used codes)."""
-
-    full_state_update = False
-
-    def __init__(self, codebook_size: int, **kwargs: object) -> None:
-        super().__init__(**kwargs)
-        self.codebook_size = codebook_size
-        self.add_state("counts", torch.zeros(codebook_size, dtype=torch.float64), dist_reduce_fx="sum")
-
-    def update(self, indices: torch.Tensor) -> None:
-        """indices: any shape; negative entries (padding) are ignored."""
-        valid = indices[indices >= 0].reshape(-1)
-        self.counts += torch.bincount(valid, minlength=self.codebook_size).to(self.counts)
-
-    def compute(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(perplexity, used codes, the histogram itself), all over every rank's updates."""
-        total = self.counts.sum().clamp_min(1.0)
-        probs = self.counts / total
-        entropy = -(probs * torch.log(probs.clamp_min(1e-12))).sum()
-        return entropy.exp().float(), (self.counts > 0).sum().float(), self.counts.clone()
-
+from mgpt.render import render_filmstrip
 
 class ReconstructionMetrics(nn.Module):
     """Denormalise features, recover joints and feed MPJPE, PA-MPJPE and ACCL (all in mm)."""
@@ -94,10 +64,7 @@ class ReconstructionMetrics(nn.Module):
 
 def save_code_histogram(counts: np.ndarray, path: Path, title: str) -> Path:
     """Bar chart of code usage (codes sorted by index) as a PNG."""
-    import matplotlib
-
     matplotlib.use("Agg")
-    from matplotlib.figure import Figure
 
     fig = Figure(figsize=(6, 2.5), dpi=100)
     ax = fig.add_subplot(1, 1, 1)
@@ -112,7 +79,5 @@ def save_code_histogram(counts: np.ndarray, path: Path, title: str) -> Path:
 
 def save_reconstruction(truth: np.ndarray, recon: np.ndarray, path: Path, skeleton: str, caption: str) -> Path:
     """Film strip of a motion (top row) and its reconstruction (bottom row), joints (T, J, 3)."""
-    from mgpt.render import render_filmstrip
-
     return render_filmstrip([truth, recon], path, num_frames=6, captions=[f"{caption}: ground truth", "reconstruction"],
                             skeleton=skeleton)

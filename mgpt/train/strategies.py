@@ -1,4 +1,4 @@
-"""Lightning strategies whose checkpoints are sharded DCP folders (see mgpt.train.checkpoint).
+"""Lightning strategies whose checkpoints are sharded DCP folders (see mgpt.checkpoint.dcp).
 
 Three strategies, one checkpoint format, so a run can move between them (and between world sizes)
 on resume:
@@ -16,8 +16,9 @@ from typing import Any, Mapping
 
 import torch
 from lightning.pytorch.strategies import DDPStrategy, ModelParallelStrategy, SingleDeviceStrategy
+from torch.distributed.fsdp import fully_shard
 
-from mgpt.train.checkpoint import load_sharded, save_sharded
+from mgpt.checkpoint.dcp import load_sharded, save_sharded
 
 
 class _DCPCheckpointing:
@@ -97,8 +98,6 @@ class DCPFSDPStrategy(_DCPCheckpointing, ModelParallelStrategy):
         super().setup_environment()
 
     def setup(self, trainer) -> None:
-        from torch.distributed.fsdp import fully_shard
-
         module = self.lightning_module
         mesh = self.device_mesh["data_parallel"]
         for cls in _module_classes(self._wrap, module) if self._wrap else ():

@@ -18,7 +18,7 @@ from mgpt.data.config import DataConfig
 from mgpt.data.datamodule import StageDataModule
 from mgpt.data.sampler import split_key
 from mgpt.train.callbacks import DataPosition, PeriodicCheckpoint, StepSeeding
-from mgpt.train.checkpoint import latest_checkpoint
+from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.train.environment import build_strategy
 
 
