@@ -142,39 +142,53 @@ def main() -> None:
     codes = args.new_tokens - 3
     decoding = DecodingConfig(mode="greedy")
     plain_config = GenerationConfig(
-        do_sample=False, num_beams=1, max_new_tokens=args.new_tokens, min_new_tokens=args.new_tokens,
-        pad_token_id=vocab.pad_id, eos_token_id=vocab.eos_id, decoder_start_token_id=0, use_cache=True,
-    )  # fmt: skip
+        do_sample=False,
+        num_beams=1,
+        max_new_tokens=args.new_tokens,
+        min_new_tokens=args.new_tokens,
+        pad_token_id=vocab.pad_id,
+        eos_token_id=vocab.eos_id,
+        decoder_start_token_id=0,
+        use_cache=True,
+    )
     n_params = sum(p.numel() for p in model.parameters())
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"preset={args.preset} params={n_params / 1e6:.1f}M vocab={len(vocab)} device={args.device} "
-          f"dtype={args.dtype} threads={args.threads} new_tokens={args.new_tokens} load_average={load:.2f}")  # fmt: skip
+    print(
+        f"preset={args.preset} params={n_params / 1e6:.1f}M vocab={len(vocab)} device={args.device} "
+        f"dtype={args.dtype} threads={args.threads} new_tokens={args.new_tokens} load_average={load:.2f}"
+    )
     exact = template_ids("t2m_frames", "exact")
     summary = {}
     for batch in (int(b) for b in args.batches.split(",")):
         requests = [
-            GenerationRequest("t2m_frames", caption=CAPTIONS[i % len(CAPTIONS)], num_frames=4 * codes,
-                              template_id=exact[i % len(exact)])  # fmt: skip
+            GenerationRequest(
+                "t2m_frames",
+                caption=CAPTIONS[i % len(CAPTIONS)],
+                num_frames=4 * codes,
+                template_id=exact[i % len(exact)],
+            )
             for i in range(batch)
         ]
         enc = vocab.tokenizer([lean.prompt_for(r) for r in requests], padding=True, return_tensors="pt")
         enc = enc.to(args.device)
 
-        def ours(generator=lean):
+        def ours(generator=lean, requests=requests, batch=batch):
             results = generator.generate(requests, decoding, batch_size=batch)
             assert all(len(r.codes) == codes and not r.issues for r in results)
 
-        def plain():
+        def plain(enc=enc):
             with torch.no_grad():
                 out = model.generate(**enc, generation_config=plain_config)
             assert out.shape[1] == args.new_tokens + 1
 
         t_lean, t_plain, t_gen = timed([ours, plain, lambda: ours(through_generate)], args.repeats)
         tokens, frames = batch * args.new_tokens, batch * codes * 4
-        print(f"batch {batch:3d}: lean {t_lean:.3f}s {tokens / t_lean:8.1f} tok/s {frames / t_lean:8.1f} FPS | "
-              f"plain generate() {t_plain:.3f}s {frames / t_plain:8.1f} FPS | MotionGenerator on generate() "
-              f"{t_gen:.3f}s | ratio {t_plain / t_lean:.3f} (vs generate() path {t_gen / t_lean:.3f}) | "
-              f"lean {1000 * t_lean / args.new_tokens:.2f} ms per step")  # fmt: skip
+        print(
+            f"batch {batch:3d}: lean {t_lean:.3f}s {tokens / t_lean:8.1f} tok/s {frames / t_lean:8.1f} FPS | "
+            f"plain generate() {t_plain:.3f}s {frames / t_plain:8.1f} FPS | MotionGenerator on generate() "
+            f"{t_gen:.3f}s | ratio {t_plain / t_lean:.3f} (vs generate() path {t_gen / t_lean:.3f}) | "
+            f"lean {1000 * t_lean / args.new_tokens:.2f} ms per step"
+        )
         summary[batch] = (t_plain / t_lean, frames / t_lean, t_gen / t_lean)
 
     captions, source = test_captions(args.dataset, args.paper_captions)
@@ -187,8 +201,10 @@ def main() -> None:
             result = generator.generate([GenerationRequest("t2m", caption=caption)], paper)[0]
             frames += 4 * len(result.codes)
         paper_fps[name] = frames / (time.perf_counter() - start)
-    print(f"paper FPS (batch 1, {len(captions)} captions from {source}, t2m sampled top-k 50): "
-          f"lean {paper_fps['lean']:.1f}, MotionGenerator on generate() {paper_fps['generate']:.1f}")  # fmt: skip
+    print(
+        f"paper FPS (batch 1, {len(captions)} captions from {source}, t2m sampled top-k 50): "
+        f"lean {paper_fps['lean']:.1f}, MotionGenerator on generate() {paper_fps['generate']:.1f}"
+    )
     for batch in summary:
         ms = grammar_ms_per_step(model, vocab, batch, args.device)
         print(f"constraint (state, mask, counts) alone: {ms:.3f} ms per step at batch {batch}")

@@ -60,8 +60,15 @@ WINDOW = 64  # the tokenizer stage's window (stage=vqvae)
 class EagerFolderDataset(Dataset):
     """Reads a HumanML3D-layout folder completely at construction, one file at a time."""
 
-    def __init__(self, root: Path, split: str, min_frames: int = 40, max_frames: int = 196, seed: int = 0,
-                 window: int | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        root: Path,
+        split: str,
+        min_frames: int = 40,
+        max_frames: int = 196,
+        seed: int = 0,
+        window: int | None = None,
+    ) -> None:
         self.normalizer = Normalizer.from_folder(root)
         self.max_frames = window or max_frames
         self.rng = np.random.default_rng(seed)
@@ -94,8 +101,13 @@ class EagerFolderDataset(Dataset):
         if len(motion) > self.max_frames:
             start = int(self.rng.integers(0, len(motion) - self.max_frames + 1))
             motion = motion[start : start + self.max_frames]
-        return {"id": motion_id, "features": self.normalizer.normalize(motion).astype(np.float32),
-                "caption": text, "tokens": tokens, "repeat": False}
+        return {
+            "id": motion_id,
+            "features": self.normalizer.normalize(motion).astype(np.float32),
+            "caption": text,
+            "tokens": tokens,
+            "repeat": False,
+        }
 
 
 def write_synthetic_folder(root: Path, motions: int, seed: int = 0) -> None:
@@ -165,17 +177,25 @@ def main(argv: list[str] | None = None) -> int:
         from mgpt.data.sources import open_source
 
         t = time.perf_counter()
-        build_motion_shards(open_source("humanml3d", path=str(folder_root), split="train"), shards,
-                            ShardBuildOptions(overwrite=True))
+        build_motion_shards(
+            open_source("humanml3d", path=str(folder_root), split="train"), shards, ShardBuildOptions(overwrite=True)
+        )
         print(f"shards built in {time.perf_counter() - t:.1f} s (offline, not compared)")
 
-    data = DataConfig(shards=str(shards), train_split="train", val_split="train", batch_size=args.batch_size,
-                      num_workers=args.workers, window=WINDOW)  # fmt: skip
+    data = DataConfig(
+        shards=str(shards),
+        train_split="train",
+        val_split="train",
+        batch_size=args.batch_size,
+        num_workers=args.workers,
+        window=WINDOW,
+    )
 
     def folder(window: int | None):
         ds = EagerFolderDataset(folder_root, "train", window=window)
-        return DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=args.workers,
-                          collate_fn=collate_examples)  # fmt: skip
+        return DataLoader(
+            ds, batch_size=args.batch_size, shuffle=True, num_workers=args.workers, collate_fn=collate_examples
+        )
 
     def tokenizer_loader():
         return tokenizer_datamodule(data, ShardSet(shards)).train_dataloader()
@@ -184,8 +204,9 @@ def main(argv: list[str] | None = None) -> int:
         return EvaluatorData(replace(data, window=None), EvaluatorConfig()).datamodule.train_dataloader()
 
     def stream_loader():
-        return make_loader(shards, "train", batch_size=args.batch_size, num_workers=args.workers, max_frames=196,
-                           rank=0, world_size=1)  # fmt: skip
+        return make_loader(
+            shards, "train", batch_size=args.batch_size, num_workers=args.workers, max_frames=196, rank=0, world_size=1
+        )
 
     pairs = {
         "tokenizer": (tokenizer_loader, lambda: folder(WINDOW)),
@@ -201,14 +222,20 @@ def main(argv: list[str] | None = None) -> int:
             runs["folder"].append(measure(folder_loader, args.steady_batches))
         shard_first, folder_first = (min(r[0] for r in runs[k]) for k in ("shard", "folder"))
         shard_rate, folder_rate = (max(r[1] for r in runs[k]) for k in ("shard", "folder"))
-        print(f"{name:9s}: stage loader first batch {shard_first * 1e3:8.1f} ms, steady {shard_rate:7.0f} samples/s | "
-              f"folder loader first batch {folder_first * 1e3:8.1f} ms, steady {folder_rate:7.0f} samples/s")
+        print(
+            f"{name:9s}: stage loader first batch {shard_first * 1e3:8.1f} ms, steady {shard_rate:7.0f} samples/s | "
+            f"folder loader first batch {folder_first * 1e3:8.1f} ms, steady {folder_rate:7.0f} samples/s"
+        )
         results[name] = (folder_first / shard_first, shard_rate / folder_rate, shard_rate, folder_rate)
     if not args.work_dir:
         shutil.rmtree(work, ignore_errors=True)
     speedup, ratio, shard_rate, folder_rate = results["tokenizer"]
-    parts = [f"first_batch_speedup={speedup:.1f}", f"steady_ratio={ratio:.2f}", f"shard_samples_per_s={shard_rate:.0f}",
-             f"folder_samples_per_s={folder_rate:.0f}"]
+    parts = [
+        f"first_batch_speedup={speedup:.1f}",
+        f"steady_ratio={ratio:.2f}",
+        f"shard_samples_per_s={shard_rate:.0f}",
+        f"folder_samples_per_s={folder_rate:.0f}",
+    ]
     for name, prefix in (("evaluator", "eval"), ("stream", "stream")):
         speedup, ratio, _, _ = results[name]
         parts += [f"{prefix}_first_batch_speedup={speedup:.1f}", f"{prefix}_steady_ratio={ratio:.2f}"]

@@ -34,8 +34,9 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def train_throughput(model: MotionVQVAE, batch: int, window: int, steps: int, warmup: int,
-                     device: torch.device) -> float:
+def train_throughput(
+    model: MotionVQVAE, batch: int, window: int, steps: int, warmup: int, device: torch.device
+) -> float:
     gen = torch.Generator().manual_seed(0)
     data = torch.randn(batch, window, FEATURE_DIM, generator=gen).to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
@@ -86,8 +87,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    print(f"device={device} threads={torch.get_num_threads()} batch={args.batch} window={args.window} "
-          f"steps={args.steps} motions={args.motions} encode_batch={args.encode_batch}")
+    print(
+        f"device={device} threads={torch.get_num_threads()} batch={args.batch} window={args.window} "
+        f"steps={args.steps} motions={args.motions} encode_batch={args.encode_batch}"
+    )
     results: dict[str, tuple[float, float]] = {}
     for preset in args.presets.split(","):
         torch.manual_seed(0)
@@ -95,8 +98,10 @@ def main(argv: list[str] | None = None) -> None:
         train = train_throughput(model, args.batch, args.window, args.steps, args.warmup, device)
         encode = encode_throughput(model, args.motions, args.encode_batch, device)
         results[preset] = (train, encode)
-        print(f"{preset}: {model.num_parameters() / 1e6:.2f}M parameters, train {train:.1f} windows/s, "
-              f"encode {encode:.1f} motions/s")
+        print(
+            f"{preset}: {model.num_parameters() / 1e6:.2f}M parameters, train {train:.1f} windows/s, "
+            f"encode {encode:.1f} motions/s"
+        )
     if "base" in results:
         train, encode = results["base"]
         print(f"bench_tokenizer: train_windows_per_s={train:.1f} encode_motions_per_s={encode:.1f}")

@@ -69,12 +69,23 @@ def step_time(ends: list[tuple[float, float]], warmup: int) -> tuple[float, floa
 def config(tokens: Path, preset: str, batch: int, steps: int):
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(REPO / "mgpt" / "conf"), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[
-            "stage=pretrain", "trainer=cpu", f"model/lm={preset}", "model.lm.pretrained=none",
-            f"data.shards={tokens}", f"data.batch_size={batch}", "data.num_workers=0",
-            f"trainer.max_steps={steps}", f"trainer.val_every_steps={10 * steps}", "trainer.enable_progress_bar=false",
-            f"trainer.checkpoint_every_steps={10 * steps}", "model.lm.text_vocab_size=2000",
-        ])  # fmt: skip
+        cfg = compose(
+            config_name="config",
+            overrides=[
+                "stage=pretrain",
+                "trainer=cpu",
+                f"model/lm={preset}",
+                "model.lm.pretrained=none",
+                f"data.shards={tokens}",
+                f"data.batch_size={batch}",
+                "data.num_workers=0",
+                f"trainer.max_steps={steps}",
+                f"trainer.val_every_steps={10 * steps}",
+                "trainer.enable_progress_bar=false",
+                f"trainer.checkpoint_every_steps={10 * steps}",
+                "model.lm.text_vocab_size=2000",
+            ],
+        )
     GlobalHydra.instance().clear()
     return cfg
 
@@ -93,8 +104,9 @@ def plain_run(cfg, run_dir: Path, warmup: int) -> tuple[float, float]:
     model = prepared.module.model.train()
     datamodule = prepared.datamodule
     datamodule.setup("fit")
-    optim = build_optimizer_and_schedule(decay_groups(model, float(cfg.optim.weight_decay)), cfg.optim,
-                                         int(cfg.trainer.max_steps))  # fmt: skip
+    optim = build_optimizer_and_schedule(
+        decay_groups(model, float(cfg.optim.weight_decay)), cfg.optim, int(cfg.trainer.max_steps)
+    )
     optimizer, scheduler = optim["optimizer"], optim["lr_scheduler"]["scheduler"]
     clip = cfg.trainer.gradient_clip_val
     ends: list[tuple[float, float]] = []
@@ -133,14 +145,20 @@ def main() -> None:
         for r in range(args.repeats):
             stage.append(stage_run(cfg, work / f"stage{r}", args.warmup))
             plain.append(plain_run(cfg, work / f"plain{r}", args.warmup))
-            print(f"run {r}: stage {stage[-1][0]:.4f} s/step ({stage[-1][1]:.4f} CPU s), "
-                  f"plain {plain[-1][0]:.4f} s/step ({plain[-1][1]:.4f} CPU s)")
+            print(
+                f"run {r}: stage {stage[-1][0]:.4f} s/step ({stage[-1][1]:.4f} CPU s), "
+                f"plain {plain[-1][0]:.4f} s/step ({plain[-1][1]:.4f} CPU s)"
+            )
     wall_s, wall_q = min(x[0] for x in stage), min(x[0] for x in plain)
     cpu_s, cpu_q = min(x[1] for x in stage), min(x[1] for x in plain)
-    print(f"preset={args.preset} batch={args.batch} precision={cfg.trainer.precision} threads={args.threads} "
-          f"load_average={load:.2f}->{os.getloadavg()[0]:.2f}")
-    print(f"bench_train_step: overhead={cpu_s / cpu_q - 1:.4f} wall_overhead={wall_s / wall_q - 1:.4f} "
-          f"stage_step_s={wall_s:.4f} plain_step_s={wall_q:.4f} stage_cpu_s={cpu_s:.4f} plain_cpu_s={cpu_q:.4f}")
+    print(
+        f"preset={args.preset} batch={args.batch} precision={cfg.trainer.precision} threads={args.threads} "
+        f"load_average={load:.2f}->{os.getloadavg()[0]:.2f}"
+    )
+    print(
+        f"bench_train_step: overhead={cpu_s / cpu_q - 1:.4f} wall_overhead={wall_s / wall_q - 1:.4f} "
+        f"stage_step_s={wall_s:.4f} plain_step_s={wall_q:.4f} stage_cpu_s={cpu_s:.4f} plain_cpu_s={cpu_q:.4f}"
+    )
 
 
 if __name__ == "__main__":

@@ -82,9 +82,13 @@ def main() -> None:
         files = _shard_files(shard_set)
         megabytes = sum(f.stat().st_size for f in files) / 1e6
         hash_all(files)  # warm the page cache
-        runs = {"sha256": lambda: hash_all(files), "verify": lambda: verify_shard_set(root),
-                "decode": lambda: decode_all(shard_set), "checked": lambda: loader_epoch(shard_set, True),
-                "unchecked": lambda: loader_epoch(shard_set, False)}
+        runs = {
+            "sha256": lambda: hash_all(files),
+            "verify": lambda: verify_shard_set(root),
+            "decode": lambda: decode_all(shard_set),
+            "checked": lambda: loader_epoch(shard_set, True),
+            "unchecked": lambda: loader_epoch(shard_set, False),
+        }
         best = dict.fromkeys(runs, float("inf"))
         samples = 0
         for _ in range(args.repeats):
@@ -94,13 +98,17 @@ def main() -> None:
                 best[name] = min(best[name], time.perf_counter() - started)
                 if name == "decode":
                     samples = result
-        print(f"{len(files)} shards, {samples} samples, {megabytes:.1f} MB; best of {args.repeats}: "
-              f"sha256 {best['sha256']:.3f} s, verify {best['verify']:.3f} s, decode {best['decode']:.3f} s, "
-              f"loader epoch {best['checked']:.3f} s checked / {best['unchecked']:.3f} s unchecked")
-        print(f"bench_verify: shard_mb={megabytes:.1f} sha256_s={best['sha256']:.3f} verify_s={best['verify']:.3f} "
-              f"decode_s={best['decode']:.3f} sha256_mb_per_s={megabytes / best['sha256']:.0f} "
-              f"sha256_vs_decode={best['sha256'] / best['decode']:.2f} epoch_checked_s={best['checked']:.3f} "
-              f"epoch_unchecked_s={best['unchecked']:.3f}")
+        print(
+            f"{len(files)} shards, {samples} samples, {megabytes:.1f} MB; best of {args.repeats}: "
+            f"sha256 {best['sha256']:.3f} s, verify {best['verify']:.3f} s, decode {best['decode']:.3f} s, "
+            f"loader epoch {best['checked']:.3f} s checked / {best['unchecked']:.3f} s unchecked"
+        )
+        print(
+            f"bench_verify: shard_mb={megabytes:.1f} sha256_s={best['sha256']:.3f} verify_s={best['verify']:.3f} "
+            f"decode_s={best['decode']:.3f} sha256_mb_per_s={megabytes / best['sha256']:.0f} "
+            f"sha256_vs_decode={best['sha256'] / best['decode']:.2f} epoch_checked_s={best['checked']:.3f} "
+            f"epoch_unchecked_s={best['unchecked']:.3f}"
+        )
 
 
 if __name__ == "__main__":

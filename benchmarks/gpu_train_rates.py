@@ -23,12 +23,12 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_generate import synthetic_vocab  # noqa: E402
-from bench_tokenizer import train_throughput  # noqa: E402
+from bench_generate import synthetic_vocab
+from bench_tokenizer import train_throughput
 
-from mgpt.lm.config import LMConfig  # noqa: E402
-from mgpt.lm.model import build_model  # noqa: E402
-from mgpt.vq import MotionVQVAE, vq_config_from_preset  # noqa: E402
+from mgpt.lm.config import LMConfig
+from mgpt.lm.model import build_model
+from mgpt.vq import MotionVQVAE, vq_config_from_preset
 
 
 def _sync(device: torch.device) -> None:
@@ -36,8 +36,9 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def lm_rate(preset: str, batch: int, source: int, target: int, steps: int, warmup: int,
-            device: torch.device, bf16: bool) -> tuple[float, float]:  # fmt: skip
+def lm_rate(
+    preset: str, batch: int, source: int, target: int, steps: int, warmup: int, device: torch.device, bf16: bool
+) -> tuple[float, float]:
     """(samples/s, peak GiB; 0 on CPU) of pre-training steps under bf16 autocast."""
     vocab = synthetic_vocab(32000, 512)
     torch.manual_seed(0)
@@ -82,9 +83,13 @@ def main(argv: list[str] | None = None) -> None:
     bf16 = not args.smoke  # bf16 autocast is slow on CPUs without bf16 units; smoke runs in fp32
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
         vq_rate = train_throughput(vq, args.vq_batch, 64, args.steps, args.warmup, device)
-    print(f"tokenizer {vq_preset}: {vq_rate:.1f} windows/s (batch {args.vq_batch}, {'bf16 autocast' if bf16 else 'fp32'})")
+    print(
+        f"tokenizer {vq_preset}: {vq_rate:.1f} windows/s (batch {args.vq_batch}, {'bf16 autocast' if bf16 else 'fp32'})"
+    )
     rate, peak = lm_rate(lm_preset, args.lm_batch, source, target, args.steps, args.warmup, device, bf16)
-    print(f"LM {lm_preset}: {rate:.2f} samples/s (batch {args.lm_batch}, {source}/{target} tokens), peak {peak:.2f} GiB")
+    print(
+        f"LM {lm_preset}: {rate:.2f} samples/s (batch {args.lm_batch}, {source}/{target} tokens), peak {peak:.2f} GiB"
+    )
     print(f"gpu_train_rates: vq_windows_per_s={vq_rate:.1f} lm_samples_per_s={rate:.2f} lm_peak_mem_gib={peak:.2f}")
 
 

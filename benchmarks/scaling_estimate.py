@@ -86,8 +86,9 @@ def measure(build, batch: int, repeats: int) -> tuple[float, float, int, float]:
     return total / batch, (total - forward_flops) / total, grad_bytes, cpu
 
 
-def estimate(flops_per_sample: float, backward_share: float, grad_bytes: int, precision: str,
-             global_batch: int, gpus: int) -> tuple[float, float]:
+def estimate(
+    flops_per_sample: float, backward_share: float, grad_bytes: int, precision: str, global_batch: int, gpus: int
+) -> tuple[float, float]:
     """(seconds per step, samples/s per GPU) at `gpus` GPUs, 8 per node."""
     compute = flops_per_sample * global_batch / gpus / V100_SUSTAINED[precision]
     bus = NVLINK_BUS_BW if gpus <= 8 else IB_BUS_BW
@@ -109,8 +110,10 @@ def main() -> None:
     if not args.quick:
         stages.append(("pretrain/instruct (large)", "fp32", 256, lambda b: _lm_stage("t5-large", b), 1))
     repeats = 1 if args.quick else 2
-    print(f"assumed V100 sustained: {', '.join(f'{k} {v / 1e12:.1f} TFLOP/s' for k, v in V100_SUSTAINED.items())}; "
-          f"all-reduce bus bandwidth NVLink {NVLINK_BUS_BW / 1e9:.0f} GB/s, IB {IB_BUS_BW / 1e9:.0f} GB/s")
+    print(
+        f"assumed V100 sustained: {', '.join(f'{k} {v / 1e12:.1f} TFLOP/s' for k, v in V100_SUSTAINED.items())}; "
+        f"all-reduce bus bandwidth NVLink {NVLINK_BUS_BW / 1e9:.0f} GB/s, IB {IB_BUS_BW / 1e9:.0f} GB/s"
+    )
     rows = []
     for name, precision, global_batch, build, batch in stages:
         flops, bwd_share, grad_bytes, cpu = measure(build, batch, repeats)
@@ -123,17 +126,32 @@ def main() -> None:
             step, _ = estimate(flops, bwd_share, grad_bytes, precision, global_batch * gpus // 8, gpus)
             line.append(f"{base_step / step:.2f}")
         rows.append(line)
-    header = ["stage", "GFLOP/sample", "grad MiB", "CPU samples/s", "8 GPUs", "16", "32", "64",
-              "weak 16", "weak 32", "weak 64"]
+    header = [
+        "stage",
+        "GFLOP/sample",
+        "grad MiB",
+        "CPU samples/s",
+        "8 GPUs",
+        "16",
+        "32",
+        "64",
+        "weak 16",
+        "weak 32",
+        "weak 64",
+    ]
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     for line in rows:
         print("| " + " | ".join(line) + " |")
-    print("(8..64: estimated samples/s per GPU / efficiency vs 8 GPUs with the global batch fixed at 256;"
-          " weak: efficiency when the per-GPU batch of the 8-GPU run is kept and the global batch grows)")
+    print(
+        "(8..64: estimated samples/s per GPU / efficiency vs 8 GPUs with the global batch fixed at 256;"
+        " weak: efficiency when the per-GPU batch of the 8-GPU run is kept and the global batch grows)"
+    )
     vq, lm = rows[0], rows[2]
-    print(f"scaling_estimate: vq_strong64={vq[7].split(' / ')[1]} vq_weak64={vq[10]} "
-          f"lm_base_strong64={lm[7].split(' / ')[1]} lm_base_weak64={lm[10]}")
+    print(
+        f"scaling_estimate: vq_strong64={vq[7].split(' / ')[1]} vq_weak64={vq[10]} "
+        f"lm_base_strong64={lm[7].split(' / ')[1]} lm_base_weak64={lm[10]}"
+    )
 
 
 if __name__ == "__main__":

@@ -33,12 +33,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--texts", help="HumanML3D texts/ folder (<id>.txt caption files)")
     parser.add_argument("--splits", help="folder with train/val/test/all/train_val.txt (default: next to --index)")
     parser.add_argument("--humanact12", help="folder of HumanAct12 joint arrays (<name>.npy, 20 fps, Y up)")
-    parser.add_argument("--workers", type=int, default=BuildConfig.workers, help="parallel processes (one input file each)")
+    parser.add_argument(
+        "--workers", type=int, default=BuildConfig.workers, help="parallel processes (one input file each)"
+    )
     parser.add_argument("--no-mirror", action="store_true", help="do not write the mirrored M<id> copies")
-    parser.add_argument("--min-frames", type=int, default=BuildConfig.min_frames, help="report motions shorter than this")
-    parser.add_argument("--max-frames", type=int, default=BuildConfig.max_frames, help="report motions longer than this")
-    parser.add_argument("--window-seconds", type=float,
-                        help=f"own subsets: cut sequences into windows of this length (default {DEFAULT_WINDOW_SECONDS} s)")
+    parser.add_argument(
+        "--min-frames", type=int, default=BuildConfig.min_frames, help="report motions shorter than this"
+    )
+    parser.add_argument(
+        "--max-frames", type=int, default=BuildConfig.max_frames, help="report motions longer than this"
+    )
+    parser.add_argument(
+        "--window-seconds",
+        type=float,
+        help=f"own subsets: cut sequences into windows of this length (default {DEFAULT_WINDOW_SECONDS} s)",
+    )
     parser.add_argument("--no-window", action="store_true", help="own subsets: keep every sequence whole")
     parser.add_argument("--stride-seconds", type=float, help="own subsets: hop between windows (default: window)")
     parser.add_argument("--captions", help="own subsets: CSV (path,text[,start,end]) or JSON captions")

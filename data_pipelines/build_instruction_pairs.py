@@ -21,15 +21,21 @@ from mgpt.stages.token_data import TOKEN_KIND, TokenDataError, codebook_size_of,
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--tokens", required=True, help="token-shard folder (manifest.json + split folders)")
     p.add_argument("--out", required=True, help="output folder of the pair shards (must not hold a shard set)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--draws-per-motion", type=int, default=4, help="pairs per motion and split")
     p.add_argument("--tasks", nargs="+", default=None, help="restrict to these tasks (default: every task)")
     p.add_argument("--splits", nargs="+", default=None, help="default: every split of the token shards")
-    p.add_argument("--codebook-size", type=int, default=None,
-                   help="codes per motion token set; default: what the token manifest records")
+    p.add_argument(
+        "--codebook-size",
+        type=int,
+        default=None,
+        help="codes per motion token set; default: what the token manifest records",
+    )
     p.add_argument("--shards-per-split", type=int, default=None, help="override the shard-count rule")
     return p
 
@@ -42,8 +48,12 @@ def main(argv: list[str] | None = None) -> int:
         if codebook_size is None:
             raise TokenDataError(f"{args.tokens}/manifest.json records no codebook size; pass --codebook-size")
         splits = args.splits or sorted(manifest.get("splits", {}))
-        pairs = {split: build_pairs(load_token_split(args.tokens, split), codebook_size, args.seed,
-                                    args.draws_per_motion, args.tasks) for split in splits}
+        pairs = {
+            split: build_pairs(
+                load_token_split(args.tokens, split), codebook_size, args.seed, args.draws_per_motion, args.tasks
+            )
+            for split in splits
+        }
         token_manifest = (Path(args.tokens) / "manifest.json").read_bytes()
         provenance = {
             "source": {"tokens": str(args.tokens), "manifest_sha256": hashlib.sha256(token_manifest).hexdigest()},
@@ -52,8 +62,9 @@ def main(argv: list[str] | None = None) -> int:
             "codebook_size": codebook_size,
             "command": ["build_instruction_pairs.py", *(argv if argv is not None else sys.argv[1:])],
         }
-        result = write_pair_shards(pairs, args.out, seed=args.seed, shards_per_split=args.shards_per_split,
-                                   provenance=provenance)
+        result = write_pair_shards(
+            pairs, args.out, seed=args.seed, shards_per_split=args.shards_per_split, provenance=provenance
+        )
     except (TokenDataError, ValueError) as err:
         print(f"build_instruction_pairs: {err}", file=sys.stderr)
         return 2

@@ -31,7 +31,14 @@ from typing import Any
 from mgpt.data.shards import ShardBuildError, ShardBuildOptions, ShardRule, build_motion_shards
 from mgpt.data.sources.merged import MergedSources, SourceSpec
 from mgpt.data.sources.windows import DEFAULT_WINDOW_SECONDS
-from mgpt.data.splits import DEFAULT_GROUP_PATTERN, DEFAULT_SPLIT_NAMES, SplitRule, SplitRuleError, assign_splits, parse_ratios
+from mgpt.data.splits import (
+    DEFAULT_GROUP_PATTERN,
+    DEFAULT_SPLIT_NAMES,
+    SplitRule,
+    SplitRuleError,
+    assign_splits,
+    parse_ratios,
+)
 from mgpt.motion.skeleton import get_skeleton, skeleton_names
 
 _KIT_KINDS = {"kit", "kitml_json"}
@@ -102,8 +109,10 @@ def apply_windowing(specs: list[SourceSpec], args: argparse.Namespace, min_frame
     for spec in specs:
         if spec.kind not in WINDOWED_KINDS:
             if args.window_seconds is not None:
-                raise ShardBuildError(f"--window-seconds is for uncut sources ({', '.join(WINDOWED_KINDS)}); "
-                                      f"{spec.kind!r} folders keep their own cuts")
+                raise ShardBuildError(
+                    f"--window-seconds is for uncut sources ({', '.join(WINDOWED_KINDS)}); "
+                    f"{spec.kind!r} folders keep their own cuts"
+                )
             continue
         if args.no_window:
             spec.options.setdefault("window_seconds", None)
@@ -123,44 +132,95 @@ def split_rule(args: argparse.Namespace) -> SplitRule:
         lists[split] = path
     ratios = parse_ratios(args.split_ratios) if args.split_ratios else ()
     names = tuple(n.strip() for n in args.split_names.split(","))
-    return SplitRule(ratios=ratios, names=names, group_pattern=args.split_group, lists=lists,
-                     default_split=args.default_split)
+    return SplitRule(
+        ratios=ratios, names=names, group_pattern=args.split_group, lists=lists, default_split=args.default_split
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--kind", default=None, help="kind of sources given as plain PATH: humanml3d, kit, kitml_json, joints, bvh")
-    p.add_argument("--source", action=_SourceAction, dest="sources", default=[], metavar="[KIND:]PATH",
-                   help="a raw source (repeatable: several sources make one shard set)")
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--kind", default=None, help="kind of sources given as plain PATH: humanml3d, kit, kitml_json, joints, bvh"
+    )
+    p.add_argument(
+        "--source",
+        action=_SourceAction,
+        dest="sources",
+        default=[],
+        metavar="[KIND:]PATH",
+        help="a raw source (repeatable: several sources make one shard set)",
+    )
     p.add_argument("--out", required=True, help="output folder of the shard set")
-    p.add_argument("--option", action=_OptionAction, default=[], metavar="KEY=VALUE",
-                   help="reader option of the --source before it (before any: of every source); name=... names "
-                        "the source; VALUE is parsed as JSON when it is JSON")
-    p.add_argument("--window-seconds", type=float, default=None,
-                   help=f"uncut sources: window length (default {DEFAULT_WINDOW_SECONDS:g} s)")
-    p.add_argument("--stride-seconds", type=float, default=None, help="uncut sources: hop between windows (default: the window)")
-    p.add_argument("--no-window", action="store_true", help="uncut sources: keep takes whole (long ones become too_long)")
-    p.add_argument("--split-ratios", default=None, metavar="0.8,0.1,0.1",
-                   help="split unsplit sources by a stable hash of each id's group key")
+    p.add_argument(
+        "--option",
+        action=_OptionAction,
+        default=[],
+        metavar="KEY=VALUE",
+        help="reader option of the --source before it (before any: of every source); name=... names "
+        "the source; VALUE is parsed as JSON when it is JSON",
+    )
+    p.add_argument(
+        "--window-seconds",
+        type=float,
+        default=None,
+        help=f"uncut sources: window length (default {DEFAULT_WINDOW_SECONDS:g} s)",
+    )
+    p.add_argument(
+        "--stride-seconds", type=float, default=None, help="uncut sources: hop between windows (default: the window)"
+    )
+    p.add_argument(
+        "--no-window", action="store_true", help="uncut sources: keep takes whole (long ones become too_long)"
+    )
+    p.add_argument(
+        "--split-ratios",
+        default=None,
+        metavar="0.8,0.1,0.1",
+        help="split unsplit sources by a stable hash of each id's group key",
+    )
     p.add_argument("--split-names", default=",".join(DEFAULT_SPLIT_NAMES), help="names of the --split-ratios splits")
-    p.add_argument("--split-group", default=DEFAULT_GROUP_PATTERN, metavar="REGEX",
-                   help="group key of an id: the first match (or its first capture group); default: the id "
-                        "without its @window / #span suffix")
-    p.add_argument("--split-file", action="append", default=[], metavar="SPLIT=PATH",
-                   help="id list of a split (repeatable; ids or group keys, one a line)")
-    p.add_argument("--seed", type=int, default=ShardBuildOptions.seed, help="seed of the shuffle of samples across shards")
+    p.add_argument(
+        "--split-group",
+        default=DEFAULT_GROUP_PATTERN,
+        metavar="REGEX",
+        help="group key of an id: the first match (or its first capture group); default: the id "
+        "without its @window / #span suffix",
+    )
+    p.add_argument(
+        "--split-file",
+        action="append",
+        default=[],
+        metavar="SPLIT=PATH",
+        help="id list of a split (repeatable; ids or group keys, one a line)",
+    )
+    p.add_argument(
+        "--seed", type=int, default=ShardBuildOptions.seed, help="seed of the shuffle of samples across shards"
+    )
     p.add_argument("--mirror", action="store_true", help="add mirrored M<id> copies the source lacks")
     limits = {name: (get_skeleton(name).min_frames, get_skeleton(name).max_kept_frames) for name in skeleton_names()}
-    p.add_argument("--min-frames", type=int, default=None,
-                   help="shortest motion kept; default: " + ", ".join(f"{lo} ({name})" for name, (lo, _) in limits.items()))
-    p.add_argument("--max-frames", type=int, default=None,
-                   help="longest motion kept; default: " + ", ".join(f"{hi} ({name})" for name, (_, hi) in limits.items()))
+    p.add_argument(
+        "--min-frames",
+        type=int,
+        default=None,
+        help="shortest motion kept; default: " + ", ".join(f"{lo} ({name})" for name, (lo, _) in limits.items()),
+    )
+    p.add_argument(
+        "--max-frames",
+        type=int,
+        default=None,
+        help="longest motion kept; default: " + ", ".join(f"{hi} ({name})" for name, (_, hi) in limits.items()),
+    )
     p.add_argument("--require-captions", action="store_true", help="quarantine motions without captions")
     p.add_argument("--max-bad-fraction", type=float, default=ShardBuildOptions.max_bad_fraction)
     p.add_argument("--shards-per-split", type=int, default=None, help="override the shard-count rule")
     p.add_argument("--world-size", type=int, default=ShardRule.world_size, help="ranks the shard-count rule plans for")
-    p.add_argument("--workers-per-rank", type=int, default=ShardRule.workers_per_rank, help="loader workers the rule plans for")
-    p.add_argument("--default-split", default=ShardBuildOptions.default_split, help="split of records whose source gives none")
+    p.add_argument(
+        "--workers-per-rank", type=int, default=ShardRule.workers_per_rank, help="loader workers the rule plans for"
+    )
+    p.add_argument(
+        "--default-split", default=ShardBuildOptions.default_split, help="split of records whose source gives none"
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing shard set in --out")
     return p
 
@@ -198,13 +258,27 @@ def main(argv: list[str] | None = None) -> int:
         apply_windowing(specs, args, options.min_frames)
         rule = split_rule(args)
         merged = MergedSources.open(specs)
-        infos = [{"name": name, "kind": src.kind, "path": str(Path(src.options.path).resolve()),
-                  "options": json.loads(json.dumps(dataclasses.asdict(src.options), default=str))}
-                 for name, src in merged.sources]
-        source_info = {**infos[0], "split_rule": rule.describe()} if len(infos) == 1 else \
-            {"sources": infos, "split_rule": rule.describe()}
-        manifest = build_motion_shards(assign_splits(merged, rule), args.out, options, source=source_info,
-                                       command=["build_motion_shards.py", *argv])
+        infos = [
+            {
+                "name": name,
+                "kind": src.kind,
+                "path": str(Path(src.options.path).resolve()),
+                "options": json.loads(json.dumps(dataclasses.asdict(src.options), default=str)),
+            }
+            for name, src in merged.sources
+        ]
+        source_info = (
+            {**infos[0], "split_rule": rule.describe()}
+            if len(infos) == 1
+            else {"sources": infos, "split_rule": rule.describe()}
+        )
+        manifest = build_motion_shards(
+            assign_splits(merged, rule),
+            args.out,
+            options,
+            source=source_info,
+            command=["build_motion_shards.py", *argv],
+        )
     except (ShardBuildError, SourceConfigError, SplitRuleError) as exc:
         print(f"build_motion_shards: error: {exc}", file=sys.stderr)
         return 2
@@ -213,11 +287,16 @@ def main(argv: list[str] | None = None) -> int:
     per_split = ", ".join(f"{s}={v['samples']} in {len(v['shards'])} shards" for s, v in manifest["splits"].items())
     windows = manifest["windows"]
     cut = f"; {windows['parents']} long takes cut into {windows['samples']} windows" if windows["samples"] else ""
-    print(f"build_motion_shards: read {total['read']}, wrote {total['written']} (+{total['mirrors_added']} mirrors), "
-          f"quarantined {bad}{cut}; {per_split} -> {args.out}")
+    print(
+        f"build_motion_shards: read {total['read']}, wrote {total['written']} (+{total['mirrors_added']} mirrors), "
+        f"quarantined {bad}{cut}; {per_split} -> {args.out}"
+    )
     for split in empty_ratio_splits(rule, manifest):
-        print(f"build_motion_shards: warning: split {split!r} got no sample: too few groups (--split-group) for "
-              f"--split-ratios {args.split_ratios}; a stage that reads {split!r} will find nothing", file=sys.stderr)
+        print(
+            f"build_motion_shards: warning: split {split!r} got no sample: too few groups (--split-group) for "
+            f"--split-ratios {args.split_ratios}; a stage that reads {split!r} will find nothing",
+            file=sys.stderr,
+        )
     return 0
 
 

@@ -14,17 +14,29 @@ import os
 import sys
 import time
 
-from mgpt.data.procedural import FAMILY_NAMES, ProceduralBuildError, ProceduralConfig, ProceduralConfigError, build_folder
+from mgpt.data.procedural import (
+    FAMILY_NAMES,
+    ProceduralBuildError,
+    ProceduralConfig,
+    ProceduralConfigError,
+    build_folder,
+)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     defaults = ProceduralConfig()
-    parser = argparse.ArgumentParser(prog="python -m data_pipelines.build_procedural", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m data_pipelines.build_procedural", description=__doc__.split("\n\n")[0]
+    )
     parser.add_argument("--out", required=True, help="output folder (HumanML3D layout)")
     parser.add_argument("--num-motions", type=int, default=defaults.num_motions)
     parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--composite-fraction", type=float, default=defaults.composite_fraction,
-                        help="share of motions made of two actions in sequence")
+    parser.add_argument(
+        "--composite-fraction",
+        type=float,
+        default=defaults.composite_fraction,
+        help="share of motions made of two actions in sequence",
+    )
     parser.add_argument("--families", nargs="+", choices=FAMILY_NAMES, help="only these action families")
     parser.add_argument("--workers", type=int, default=0, help="processes (0 = one per CPU core, at most 8)")
     parser.add_argument("--overwrite", action="store_true", help="replace a previous build in --out")
@@ -41,8 +53,13 @@ def _usable_cores() -> int:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     workers = args.workers or min(8, _usable_cores())
-    cfg = ProceduralConfig(num_motions=args.num_motions, seed=args.seed, composite_fraction=args.composite_fraction,
-                           families=args.families, workers=workers)  # fmt: skip
+    cfg = ProceduralConfig(
+        num_motions=args.num_motions,
+        seed=args.seed,
+        composite_fraction=args.composite_fraction,
+        families=args.families,
+        workers=workers,
+    )
     start = time.perf_counter()
     try:
         manifest = build_folder(cfg, args.out, overwrite=args.overwrite)
@@ -50,8 +67,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"build_procedural: {err}", file=sys.stderr)
         return 2
     counts = manifest["counts"]
-    print(f"wrote {counts['motions']} motions, {counts['captions']} captions, {counts['frames']} frames to {args.out} "
-          f"in {time.perf_counter() - start:.1f} s; splits {counts['splits']}")  # fmt: skip
+    print(
+        f"wrote {counts['motions']} motions, {counts['captions']} captions, {counts['frames']} frames to {args.out} "
+        f"in {time.perf_counter() - start:.1f} s; splits {counts['splits']}"
+    )
     return 0
 
 

@@ -36,14 +36,21 @@ from mgpt.checkpoint.folders import CheckpointError
 from mgpt.data.build_output import StagedOutput
 from mgpt.data.integrity import check_count, read_verified
 from mgpt.data.loader import ShardEntry, ShardSet, ShardSetError
-from mgpt.data.schema import SCHEMA_VERSION, MotionSample, TokenMeta, TokenSample, decode_motion_sample, encode_token_sample
+from mgpt.data.schema import (
+    SCHEMA_VERSION,
+    MotionSample,
+    TokenMeta,
+    TokenSample,
+    decode_motion_sample,
+    encode_token_sample,
+)
 from mgpt.data.shards import file_entry
 from mgpt.data.tario import iter_samples, write_tar
 from mgpt.data.token_shards import TOKEN_SHARDS_KIND
 from mgpt.devices import DeviceError, rank_world, resolve_device
 from mgpt.hashing import folder_sha256, sha256_file
-from mgpt.vq.checkpoint import LoadedTokenizer, TokenizerLoadError, load_tokenizer
 from mgpt.progress import progress
+from mgpt.vq.checkpoint import LoadedTokenizer, TokenizerLoadError, load_tokenizer
 
 MANIFEST = "manifest.json"
 
@@ -58,12 +65,14 @@ def _check_compatible(source: ShardSet, tokenizer: LoadedTokenizer) -> None:
         raise TokenShardBuildError(f"the motion shards have {dim}-d features, the tokenizer was trained on {want}-d")
     skeleton = source.manifest.get("skeleton")
     if skeleton and skeleton != tokenizer.skeleton:
-        raise TokenShardBuildError(f"the motion shards are {skeleton!r} motions, the tokenizer was trained on "
-                                   f"{tokenizer.skeleton!r}")
+        raise TokenShardBuildError(
+            f"the motion shards are {skeleton!r} motions, the tokenizer was trained on {tokenizer.skeleton!r}"
+        )
 
 
-def tokenise_samples(samples: list[MotionSample], tokenizer: LoadedTokenizer, batch_size: int,
-                     device: torch.device) -> list[TokenSample]:
+def tokenise_samples(
+    samples: list[MotionSample], tokenizer: LoadedTokenizer, batch_size: int, device: torch.device
+) -> list[TokenSample]:
     """Encode in batches of similar length (less padding; codes do not depend on the batch)."""
     f = tokenizer.frames_per_code
     short = [s.id for s in samples if s.features.shape[0] < f]
@@ -78,23 +87,36 @@ def tokenise_samples(samples: list[MotionSample], tokenizer: LoadedTokenizer, ba
     out = []
     for i, s in enumerate(samples):
         m = s.meta
-        meta = TokenMeta(id=m.id, source=m.source, fps=m.fps, skeleton=m.skeleton, num_frames=m.num_frames,
-                         split=m.split, mirror_of=m.mirror_of, downsample=f)
+        meta = TokenMeta(
+            id=m.id,
+            source=m.source,
+            fps=m.fps,
+            skeleton=m.skeleton,
+            num_frames=m.num_frames,
+            split=m.split,
+            mirror_of=m.mirror_of,
+            downsample=f,
+        )
         out.append(TokenSample(meta=meta, codes=codes[i], captions=list(s.captions)))
     return out
 
 
-def _tokenise_shard(entry: ShardEntry, out: Path, rel: str, tokenizer: LoadedTokenizer, batch_size: int,
-                    device: torch.device) -> dict[str, Any]:
+def _tokenise_shard(
+    entry: ShardEntry, out: Path, rel: str, tokenizer: LoadedTokenizer, batch_size: int, device: torch.device
+) -> dict[str, Any]:
     data = read_verified(entry.url, entry.sha256, TokenShardBuildError)
     samples = [decode_motion_sample(members) for members in iter_samples(memoryview(data))]
     check_count(entry.url, len(samples), entry.samples, TokenShardBuildError)
     tokens = tokenise_samples(samples, tokenizer, batch_size, device)
     write_tar(out / rel, (encode_token_sample(t) for t in tokens))
-    return {"path": rel, "samples": len(tokens), **file_entry(out, rel),
-            "source_sha256": entry.sha256 or sha256_file(entry.url),
-            "mirrors": sum(t.meta.mirror_of is not None for t in tokens),
-            "codes": int(sum(len(t.codes) for t in tokens))}
+    return {
+        "path": rel,
+        "samples": len(tokens),
+        **file_entry(out, rel),
+        "source_sha256": entry.sha256 or sha256_file(entry.url),
+        "mirrors": sum(t.meta.mirror_of is not None for t in tokens),
+        "codes": int(sum(len(t.codes) for t in tokens)),
+    }
 
 
 def _barrier() -> None:
@@ -118,9 +140,16 @@ def _open_output(out: Path, overwrite: bool, rank: int, world: int) -> tuple[Sta
     return output, Path(where[0])
 
 
-def build_token_shards(motion_shards: str | Path, tokenizer: str | Path, out: str | Path, *, batch_size: int = 64,
-                       device: str | torch.device = "cpu", overwrite: bool = False,
-                       command: list[str] | None = None) -> dict[str, Any] | None:
+def build_token_shards(
+    motion_shards: str | Path,
+    tokenizer: str | Path,
+    out: str | Path,
+    *,
+    batch_size: int = 64,
+    device: str | torch.device = "cpu",
+    overwrite: bool = False,
+    command: list[str] | None = None,
+) -> dict[str, Any] | None:
     """Collective under torch.distributed. Returns the manifest on rank 0 (None on other ranks)."""
     if batch_size < 1:
         raise TokenShardBuildError("--batch-size must be at least 1")
@@ -137,8 +166,12 @@ def build_token_shards(motion_shards: str | Path, tokenizer: str | Path, out: st
         jobs = [(split, i, entry) for split in source.splits for i, entry in enumerate(source.shards(split))]
         done: dict[str, dict[str, Any]] = {}
         mine = jobs[rank::world]
-        for split, i, entry in progress(mine, desc=f"build_token_shards (rank {rank})" if world > 1 else "build_token_shards",
-                                        unit="shards", leave=False):
+        for split, i, entry in progress(
+            mine,
+            desc=f"build_token_shards (rank {rank})" if world > 1 else "build_token_shards",
+            unit="shards",
+            leave=False,
+        ):
             (staging / split).mkdir(exist_ok=True)
             rel = f"{split}/shard-{i:06d}.tar"
             done[rel] = _tokenise_shard(entry, staging, rel, loaded, batch_size, device)
@@ -158,8 +191,9 @@ def build_token_shards(motion_shards: str | Path, tokenizer: str | Path, out: st
             output.__exit__(None, None, None)
 
 
-def _manifest(source: ShardSet, loaded: LoadedTokenizer, jobs: list, done: dict[str, dict[str, Any]],
-              command: list[str] | None) -> dict[str, Any]:
+def _manifest(
+    source: ShardSet, loaded: LoadedTokenizer, jobs: list, done: dict[str, dict[str, Any]], command: list[str] | None
+) -> dict[str, Any]:
     splits: dict[str, Any] = {}
     for split, i, _ in jobs:
         entry = done[f"{split}/shard-{i:06d}.tar"]
@@ -173,11 +207,20 @@ def _manifest(source: ShardSet, loaded: LoadedTokenizer, jobs: list, done: dict[
         "kind": TOKEN_SHARDS_KIND,
         "schema_version": SCHEMA_VERSION,
         "command": command or [],
-        "tokenizer": {"checkpoint": str(loaded.checkpoint.resolve()), "sha256": folder_sha256(loaded.checkpoint),
-                      "codebook_size": cfg.codebook_size, "frames_per_code": loaded.frames_per_code,
-                      "preset": cfg.preset, "code_dim": cfg.code_dim, "skeleton": loaded.skeleton},
-        "source": {"path": str(source.root.resolve()), "manifest_sha256": sha256_file(source.root / MANIFEST),
-                   "kind": source.manifest.get("kind")},
+        "tokenizer": {
+            "checkpoint": str(loaded.checkpoint.resolve()),
+            "sha256": folder_sha256(loaded.checkpoint),
+            "codebook_size": cfg.codebook_size,
+            "frames_per_code": loaded.frames_per_code,
+            "preset": cfg.preset,
+            "code_dim": cfg.code_dim,
+            "skeleton": loaded.skeleton,
+        },
+        "source": {
+            "path": str(source.root.resolve()),
+            "manifest_sha256": sha256_file(source.root / MANIFEST),
+            "kind": source.manifest.get("kind"),
+        },
         "skeleton": loaded.skeleton,
         "fps": source.manifest.get("fps"),
         "splits": splits,
@@ -207,9 +250,15 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         device = _init_distributed() if args.device == "auto" else resolve_device(args.device)
-        manifest = build_token_shards(args.motion_shards, args.tokenizer, args.out, batch_size=args.batch_size,
-                                      device=device, overwrite=args.overwrite,
-                                      command=["build_token_shards.py", *argv])
+        manifest = build_token_shards(
+            args.motion_shards,
+            args.tokenizer,
+            args.out,
+            batch_size=args.batch_size,
+            device=device,
+            overwrite=args.overwrite,
+            command=["build_token_shards.py", *argv],
+        )
     except (TokenShardBuildError, TokenizerLoadError, CheckpointError, DeviceError) as exc:
         print(f"build_token_shards: error: {exc}", file=sys.stderr)
         return 2
@@ -217,8 +266,10 @@ def main(argv: list[str] | None = None) -> int:
         if dist.is_available() and dist.is_initialized():
             dist.destroy_process_group()
     if manifest is not None:
-        per_split = ", ".join(f"{s}={v['samples']} ({v['mirrors']} mirrors) in {len(v['shards'])} shards"
-                              for s, v in manifest["splits"].items())
+        per_split = ", ".join(
+            f"{s}={v['samples']} ({v['mirrors']} mirrors) in {len(v['shards'])} shards"
+            for s, v in manifest["splits"].items()
+        )
         print(f"build_token_shards: {per_split} -> {args.out}")
     return 0
 

@@ -53,8 +53,14 @@ def code_usage(run: Path, features: list[np.ndarray], batch_size: int = 16) -> d
             counts += np.bincount(codes, minlength=size)
     probs = counts / max(1, counts.sum())
     entropy = -float(sum(p * math.log(p) for p in probs if p > 0))
-    return {"checkpoint": str(tokenizer.checkpoint), "motions": len(usable), "codes": int(counts.sum()),
-            "codebook_size": size, "used_codes": int((counts > 0).sum()), "perplexity": math.exp(entropy)}
+    return {
+        "checkpoint": str(tokenizer.checkpoint),
+        "motions": len(usable),
+        "codes": int(counts.sum()),
+        "codebook_size": size,
+        "used_codes": int((counts > 0).sum()),
+        "perplexity": math.exp(entropy),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,8 +80,10 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             usage = {"split": args.split, "shards": str(args.shards.resolve()), **code_usage(run, features)}
             (run / USAGE_FILE).write_text(json.dumps(usage, indent=1) + "\n")
-            print(f"sweep_code_usage: {run.name}: {usage['used_codes']}/{usage['codebook_size']} codes used over "
-                  f"{usage['codes']} codes of {args.split}")
+            print(
+                f"sweep_code_usage: {run.name}: {usage['used_codes']}/{usage['codebook_size']} codes used over "
+                f"{usage['codes']} codes of {args.split}"
+            )
     except (SweepReportError, TokenizerLoadError) as exc:
         print(f"sweep_code_usage: error: {exc}", file=sys.stderr)
         return 2

@@ -37,8 +37,18 @@ METRIC_COLUMNS = (
     ("perplexity", "val/perplexity", 1),
     ("used_codes", "val/used_codes", 0),
 )
-COLUMNS = ("run", "swept", "K", "quantizer", *(c for c, _, _ in METRIC_COLUMNS), "fid", "split_used_codes",
-           "steps", "wall_time_s", "status")
+COLUMNS = (
+    "run",
+    "swept",
+    "K",
+    "quantizer",
+    *(c for c, _, _ in METRIC_COLUMNS),
+    "fid",
+    "split_used_codes",
+    "steps",
+    "wall_time_s",
+    "status",
+)
 USAGE_FILE = "code_usage.json"
 EVAL_FILE = Path("eval") / "metrics.json"
 
@@ -63,9 +73,18 @@ class RunRow:
     fid: float | None = None  # from eval/metrics.json
 
     def values(self) -> dict[str, Any]:
-        return {"run": self.run, "swept": self.swept, "K": self.codebook_size, "quantizer": self.quantizer,
-                **self.metrics, "fid": self.fid, "split_used_codes": self.split_used_codes, "steps": self.steps,
-                "wall_time_s": self.wall_time_s, "status": self.status}
+        return {
+            "run": self.run,
+            "swept": self.swept,
+            "K": self.codebook_size,
+            "quantizer": self.quantizer,
+            **self.metrics,
+            "fid": self.fid,
+            "split_used_codes": self.split_used_codes,
+            "steps": self.steps,
+            "wall_time_s": self.wall_time_s,
+            "status": self.status,
+        }
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
@@ -90,8 +109,16 @@ def read_run(folder: Path, root: Path) -> RunRow:
     overrides = [str(o) for o in overrides or []]
     metrics_path = folder / "metrics.json"
     if not metrics_path.is_file():
-        return RunRow(name, size, quantizer, dict.fromkeys((c for c, _, _ in METRIC_COLUMNS)), None, None,
-                      "no metrics.json", overrides)
+        return RunRow(
+            name,
+            size,
+            quantizer,
+            dict.fromkeys((c for c, _, _ in METRIC_COLUMNS)),
+            None,
+            None,
+            "no metrics.json",
+            overrides,
+        )
     try:
         summary = json.loads(metrics_path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
@@ -172,10 +199,30 @@ def render_markdown(rows: list[RunRow], root: Path) -> str:
     digits = {**{column: d for column, _, d in METRIC_COLUMNS}, "fid": 3}
     splits = sorted({r.usage_split for r in rows if r.usage_split})
     whole = f"used codes ({'/'.join(splits)} split)" if splits else "used codes (whole split)"
-    head = ["run", "swept", "K", "quantizer", "MPJPE (mm)", "PA-MPJPE (mm)", "ACCL (mm)", "perplexity", "used codes",
-            "FID", whole, "steps", "wall time (s)", "status"]
-    lines = [f"# Tokenizer sweep: {root}", "", f"{len(rows)} runs; validation on whole motions (lower is better "
-             "for the errors).", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    head = [
+        "run",
+        "swept",
+        "K",
+        "quantizer",
+        "MPJPE (mm)",
+        "PA-MPJPE (mm)",
+        "ACCL (mm)",
+        "perplexity",
+        "used codes",
+        "FID",
+        whole,
+        "steps",
+        "wall time (s)",
+        "status",
+    ]
+    lines = [
+        f"# Tokenizer sweep: {root}",
+        "",
+        f"{len(rows)} runs; validation on whole motions (lower is better for the errors).",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
     for row in rows:
         values = row.values()
         cells = [_cell(values[c], digits.get(c)) for c in COLUMNS]
@@ -183,8 +230,11 @@ def render_markdown(rows: list[RunRow], root: Path) -> str:
     finished = [r for r in rows if r.metrics["mpjpe_mm"] is not None]
     if finished:
         best = min(finished, key=lambda r: r.metrics["mpjpe_mm"])
-        lines += ["", f"Lowest MPJPE: K = {best.codebook_size}, {best.quantizer} ({best.metrics['mpjpe_mm']:.1f} mm, "
-                  f"run `{best.run}`)."]
+        lines += [
+            "",
+            f"Lowest MPJPE: K = {best.codebook_size}, {best.quantizer} ({best.metrics['mpjpe_mm']:.1f} mm, "
+            f"run `{best.run}`).",
+        ]
     return "\n".join(lines) + "\n"
 
 

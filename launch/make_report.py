@@ -57,17 +57,28 @@ def main(argv: list[str] | None = None) -> int:
             continue
         render_video([out.joints], media / f"{name}.gif", captions=[prompt])
         np.save(media / f"{name}.npy", out.features)
-        lines += [f"**{prompt}** ({seconds:g} s asked, {out.num_frames / 20:.1f} s generated)", "",
-                  f"![{prompt}](media/{name}.gif)", ""]
+        lines += [
+            f"**{prompt}** ({seconds:g} s asked, {out.num_frames / 20:.1f} s generated)",
+            "",
+            f"![{prompt}](media/{name}.gif)",
+            "",
+        ]
 
-    lines += ["## Motion to text (test split)", "", "| motion | reference caption | generated caption |", "|---|---|---|"]
+    lines += [
+        "## Motion to text (test split)",
+        "",
+        "| motion | reference caption | generated caption |",
+        "|---|---|---|",
+    ]
     ids = (args.data / "test.txt").read_text().split()[: args.captions]
     strips = []
     for motion_id in ids:
         features = np.load(args.data / "new_joint_vecs" / f"{motion_id}.npy", allow_pickle=False)
         generated = model.caption(features).text
         reference = _first_caption(args.data / "texts" / f"{motion_id}.txt")
-        strips.append((motion_id, np.load(args.data / "new_joints" / f"{motion_id}.npy", allow_pickle=False), generated))
+        strips.append(
+            (motion_id, np.load(args.data / "new_joints" / f"{motion_id}.npy", allow_pickle=False), generated)
+        )
         lines.append(f"| {motion_id} | {reference} | {generated} |")
     if strips:
         render_filmstrip([j for _, j, _ in strips], media / "captioned.png", captions=[c for _, _, c in strips])

@@ -29,8 +29,11 @@ def held_out(shards: Path, split: str):
 
     index = ShardIndexDataset(ShardSet(shards), split, ExampleSpec(), normalize=False)
     samples = (decode_motion_sample(index.raw(i)) for i in range(len(index)))
-    return [MotionEntry(s.meta.id, np.array(s.features), s.captions, s.meta.fps)
-            for s in samples if s.captions and s.meta.mirror_of is None]
+    return [
+        MotionEntry(s.meta.id, np.array(s.features), s.captions, s.meta.fps)
+        for s in samples
+        if s.captions and s.meta.mirror_of is None
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,12 +59,19 @@ def main(argv: list[str] | None = None) -> int:
     model = MotionGPT.from_pretrained(args.bundle)
     entries = [e for e in held_out(args.shards, args.split) if e.features.shape[0] >= 8]
     if not entries:
-        print(f"real_mocap_report: error: split {args.split!r} of {args.shards} has no captioned motion", file=sys.stderr)
+        print(
+            f"real_mocap_report: error: split {args.split!r} of {args.shards} has no captioned motion", file=sys.stderr
+        )
         return 2
     media = args.out / "media"
     media.mkdir(parents=True, exist_ok=True)
-    lines = ["# mgpt on real mocap", "", f"Held-out split `{args.split}` of `{args.shards}`: {len(entries)} clips "
-             "(mirrored copies not counted), no take of their content x style pair seen in training.", ""]
+    lines = [
+        "# mgpt on real mocap",
+        "",
+        f"Held-out split `{args.split}` of `{args.shards}`: {len(entries)} clips "
+        "(mirrored copies not counted), no take of their content x style pair seen in training.",
+        "",
+    ]
     if args.tables and args.tables.is_file():
         lines += ["## Evaluation", "", args.tables.read_text(encoding="utf-8").strip(), ""]
 
@@ -71,8 +81,11 @@ def main(argv: list[str] | None = None) -> int:
     samples = [EvalSample(e.id, e.features[: model.spec.max_frames], e.captions[0].text, [], []) for e in shown]
     for i, (entry, (recon, _)) in enumerate(zip(shown, tokenizer(samples))):
         real = np.asarray(features_to_joints(entry.features[: recon.shape[0]]))
-        render_video([real, np.asarray(features_to_joints(recon))], media / f"recon_{i}.gif",
-                     captions=["held-out clip", "reconstruction"])
+        render_video(
+            [real, np.asarray(features_to_joints(recon))],
+            media / f"recon_{i}.gif",
+            captions=["held-out clip", "reconstruction"],
+        )
         lines += [f"**{entry.id}**: {entry.captions[0].text}", "", f"![{entry.id}](media/recon_{i}.gif)", ""]
 
     lines += ["## Text to motion (captions of held-out clips)", ""]
@@ -84,11 +97,19 @@ def main(argv: list[str] | None = None) -> int:
             lines += [f"- **{prompt}**: no motion came back ({'; '.join(out.issues)})", ""]
             continue
         render_video([out.joints], media / f"t2m_{i}.gif", captions=[prompt])
-        lines += [f"**{prompt}** ({seconds:g} s asked, {out.num_frames / 20:.1f} s generated)", "",
-                  f"![{prompt}](media/t2m_{i}.gif)", ""]
+        lines += [
+            f"**{prompt}** ({seconds:g} s asked, {out.num_frames / 20:.1f} s generated)",
+            "",
+            f"![{prompt}](media/t2m_{i}.gif)",
+            "",
+        ]
 
-    lines += ["## Motion to text (every held-out clip)", "", "| clip | action | reference caption | generated caption | names the action |",
-              "|---|---|---|---|---|"]
+    lines += [
+        "## Motion to text (every held-out clip)",
+        "",
+        "| clip | action | reference caption | generated caption | names the action |",
+        "|---|---|---|---|---|",
+    ]
     scored = named = 0
     for entry in entries[: args.captions or None]:
         labels = labels_from_id(entry.id)
@@ -100,11 +121,19 @@ def main(argv: list[str] | None = None) -> int:
             named += hit == "yes"
         lines.append(f"| {entry.id} | {action or '-'} | {entry.captions[0].text} | {generated} | {hit} |")
     accuracy = named / scored if scored else None
-    summary = "no clip has a Bandai content label" if accuracy is None else \
-        f"{named} of {scored} captions name the action: {accuracy:.1%}"
+    summary = (
+        "no clip has a Bandai content label"
+        if accuracy is None
+        else f"{named} of {scored} captions name the action: {accuracy:.1%}"
+    )
     lines += ["", f"Action-word accuracy on the held-out clips: {summary}.", ""]
-    quality = {"split": args.split, "clips": len(entries), "action_scored": scored, "action_named": named,
-               "action_accuracy": accuracy}
+    quality = {
+        "split": args.split,
+        "clips": len(entries),
+        "action_scored": scored,
+        "action_named": named,
+        "action_accuracy": accuracy,
+    }
     (args.out / "quality.json").write_text(json.dumps(quality, indent=1) + "\n")
     report = args.out / "README.md"
     report.write_text("\n".join(lines) + "\n", encoding="utf-8")

@@ -1,6 +1,6 @@
 """Render the sbatch script for an N-node x 8-GPU training run and submit it (or print it).
 
-    python launch/submit.py --nodes 4 --time 24:00:00 --dry-run -- stage=vqvae model/vq=base
+python launch/submit.py --nodes 4 --time 24:00:00 --dry-run -- stage=vqvae model/vq=base
 """
 
 from __future__ import annotations
@@ -18,9 +18,19 @@ HERE = Path(__file__).resolve().parent
 TEMPLATE = HERE / "sbatch.template"
 
 
-def render(nodes: int, gpus_per_node: int, overrides: list[str], job_name: str, time_limit: str,
-           cpus_per_task: int, run_dir: str, workdir: str, partition: str | None = None,
-           account: str | None = None, train_command: str = "mgpt-train") -> str:
+def render(
+    nodes: int,
+    gpus_per_node: int,
+    overrides: list[str],
+    job_name: str,
+    time_limit: str,
+    cpus_per_task: int,
+    run_dir: str,
+    workdir: str,
+    partition: str | None = None,
+    account: str | None = None,
+    train_command: str = "mgpt-train",
+) -> str:
     if nodes < 1 or gpus_per_node < 1:
         raise ValueError("nodes and gpus-per-node must be at least 1")
     extra = [f"#SBATCH --partition={partition}" if partition else "", f"#SBATCH --account={account}" if account else ""]
@@ -55,8 +65,18 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     run_dir = args.run_dir or f"runs/{args.job_name}-{time.strftime('%Y%m%d-%H%M%S')}"
     try:
-        script = render(args.nodes, args.gpus_per_node, args.overrides, args.job_name, args.time,
-                        args.cpus_per_task, run_dir, str(Path.cwd()), args.partition, args.account)
+        script = render(
+            args.nodes,
+            args.gpus_per_node,
+            args.overrides,
+            args.job_name,
+            args.time,
+            args.cpus_per_task,
+            run_dir,
+            str(Path.cwd()),
+            args.partition,
+            args.account,
+        )
     except ValueError as err:
         print(f"submit: {err}", file=sys.stderr)
         return 2

@@ -20,8 +20,17 @@ from mgpt.checkpoint.folders import COMPLETE_MARKER, CheckpointError
 
 
 def run(args: argparse.Namespace) -> int:
-    verbs = {"generate": generate, "caption": caption, "predict": predict, "inbetween": inbetween, "ask": ask,
-             "render": render, "export": export, "info": info, "verify": verify}  # fmt: skip
+    verbs = {
+        "generate": generate,
+        "caption": caption,
+        "predict": predict,
+        "inbetween": inbetween,
+        "ask": ask,
+        "render": render,
+        "export": export,
+        "info": info,
+        "verify": verify,
+    }
     return verbs[args.verb](args)
 
 
@@ -43,8 +52,10 @@ def _bundle(args: argparse.Namespace):
     folder = Path(args.model)
     if not (folder / BUNDLE_FILE).is_file():
         where = "does not exist" if not folder.exists() else f"has no {BUNDLE_FILE}"
-        raise BundleError(f"model bundle {folder} {where}: pass --model BUNDLE_DIR or set MGPT_MODEL "
-                          "(make a bundle with `mgpt export CHECKPOINT_DIR -o BUNDLE_DIR`)")  # fmt: skip
+        raise BundleError(
+            f"model bundle {folder} {where}: pass --model BUNDLE_DIR or set MGPT_MODEL "
+            "(make a bundle with `mgpt export CHECKPOINT_DIR -o BUNDLE_DIR`)"
+        )
     return folder, BundleSpec.load(folder)
 
 
@@ -76,8 +87,10 @@ def _outputs(paths: list[str] | None) -> list[Path]:
 def _motion(path: str, args: argparse.Namespace, spec=None) -> MotionInput:
     motion = load_motion(path, args.skeleton)
     if spec is not None and motion.skeleton != spec.skeleton:
-        raise MotionInputError(f"{path} is a {motion.skeleton} motion ({motion.kind} {motion.array.shape}); "
-                               f"this model reads {spec.skeleton} motions")  # fmt: skip
+        raise MotionInputError(
+            f"{path} is a {motion.skeleton} motion ({motion.kind} {motion.array.shape}); "
+            f"this model reads {spec.skeleton} motions"
+        )
     return motion
 
 
@@ -173,8 +186,10 @@ def ask(args: argparse.Namespace) -> int:
         if outputs:
             _save(result, outputs)
         else:
-            print(f"the answer is a motion of {result.num_frames} frames ({result.seconds:.2f} s); "
-                  "pass -o FILE to save it")  # fmt: skip
+            print(
+                f"the answer is a motion of {result.num_frames} frames ({result.seconds:.2f} s); "
+                "pass -o FILE to save it"
+            )
     else:
         print(result.text)
         if outputs:
@@ -188,8 +203,10 @@ def render(args: argparse.Namespace) -> int:
 
     kind = check_output(args.output)
     if kind not in ("gif", "mp4", "png"):
-        raise RequestError(f"render writes .gif, .mp4 or .png files, not {Path(args.output).name!r} "
-                           "(use `mgpt export` for motion files)")  # fmt: skip
+        raise RequestError(
+            f"render writes .gif, .mp4 or .png files, not {Path(args.output).name!r} "
+            "(use `mgpt export` for motion files)"
+        )
     motions = [_motion(path, args) for path in args.motions]
     skeletons = sorted({m.skeleton for m in motions})
     if len(skeletons) > 1:
@@ -220,8 +237,14 @@ def export(args: argparse.Namespace) -> int:
         _quiet()
         from mgpt.bundle.consolidate import export_checkpoints
 
-        out = export_checkpoints(source, args.output, vq_checkpoint=args.vq, stats=args.stats, overwrite=args.force,
-                                 verify_sha256=not args.skip_sha256)
+        out = export_checkpoints(
+            source,
+            args.output,
+            vq_checkpoint=args.vq,
+            stats=args.stats,
+            overwrite=args.force,
+            verify_sha256=not args.skip_sha256,
+        )
         print(f"wrote model bundle {out}")
         return 0
     if not source.exists():
@@ -232,8 +255,10 @@ def export(args: argparse.Namespace) -> int:
         raise RequestError("--vq, --stats, --force and --skip-sha256 apply to checkpoint export, not to motion files")
     kind = check_output(args.output)
     if kind not in ("bvh", "joints", "features"):
-        raise RequestError(f"a motion exports to .bvh, .joints.npy or .npy, not {Path(args.output).name!r} "
-                           "(use `mgpt render` for pictures)")  # fmt: skip
+        raise RequestError(
+            f"a motion exports to .bvh, .joints.npy or .npy, not {Path(args.output).name!r} "
+            "(use `mgpt render` for pictures)"
+        )
 
     motion = _motion(str(source), args)
     arrays = {"features" if motion.kind == "features" else "joints": motion.array}
@@ -285,8 +310,10 @@ def verify(args: argparse.Namespace) -> int:
                 print(f"{path}: {problem}", file=sys.stderr)
             failed |= bool(report["problems"])
             state = f"{len(report['problems'])} problem(s)" if report["problems"] else "ok"
-            print(f"{path}: {report['kind']}, {report['shards']} shards, {report['samples']} samples, "
-                  f"{report['bytes'] / 1e6:.1f} MB hashed in {report['seconds']:.2f} s: {state}")
+            print(
+                f"{path}: {report['kind']}, {report['shards']} shards, {report['samples']} samples, "
+                f"{report['bytes'] / 1e6:.1f} MB hashed in {report['seconds']:.2f} s: {state}"
+            )
         else:
             raise RequestError(f"{path} is neither a shard folder (manifest.json) nor a checkpoint ({COMPLETE_MARKER})")
     return 2 if failed else 0
@@ -299,7 +326,9 @@ def _decoding_summary(spec) -> str:
     groups: dict[str, list[str]] = {}
     for task in spec.tasks:
         d = spec.lm.decoding.for_task(task, answer_kind(task))
-        detail = {"sample": f" (top-k {d.top_k}, top-p {d.top_p:g}, temperature {d.temperature:g})",
-                  "beam": f" ({d.num_beams} beams)"}.get(str(d.mode), "")  # fmt: skip
+        detail = {
+            "sample": f" (top-k {d.top_k}, top-p {d.top_p:g}, temperature {d.temperature:g})",
+            "beam": f" ({d.num_beams} beams)",
+        }.get(str(d.mode), "")
         groups.setdefault(f"{d.mode}{detail}", []).append(task)
     return "; ".join(f"{how}: {', '.join(tasks)}" for how, tasks in groups.items()) or "unknown"

@@ -14,7 +14,7 @@ class DeviceError(ValueError):
 
 
 def resolve_device(name: str | torch.device) -> torch.device:
-    """"auto" -> the first CUDA GPU when there is one, else the CPU; "cpu", "cuda", "cuda:N", "mps"."""
+    """ "auto" -> the first CUDA GPU when there is one, else the CPU; "cpu", "cuda", "cuda:N", "mps"."""
     if str(name) == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:

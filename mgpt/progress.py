@@ -38,9 +38,17 @@ def clock(seconds: float) -> str:
 class PlainProgress:
     """tqdm's small interface (iterate, update, set_postfix, close) printing plain periodic lines."""
 
-    def __init__(self, iterable: Iterable[Any] | None = None, total: int | None = None, desc: str = "",
-                 unit: str = "it", initial: int = 0, stream: IO[str] | None = None,
-                 every: float | None = None, leave: bool = True) -> None:  # fmt: skip
+    def __init__(
+        self,
+        iterable: Iterable[Any] | None = None,
+        total: int | None = None,
+        desc: str = "",
+        unit: str = "it",
+        initial: int = 0,
+        stream: IO[str] | None = None,
+        every: float | None = None,
+        leave: bool = True,
+    ) -> None:
         self.iterable = iterable
         if total is None and iterable is not None and hasattr(iterable, "__len__"):
             total = len(iterable)  # type: ignore[arg-type]
@@ -58,7 +66,11 @@ class PlainProgress:
         elapsed = time.monotonic() - self.started
         done = self.n - self._start_n
         rate = done / elapsed if elapsed > 0 else 0.0
-        count = f"{self.n:,}" if self.total is None else f"{self.n:,}/{self.total:,} ({100 * self.n / max(1, self.total):.0f}%)"
+        count = (
+            f"{self.n:,}"
+            if self.total is None
+            else f"{self.n:,}/{self.total:,} ({100 * self.n / max(1, self.total):.0f}%)"
+        )
         text = f"{self.desc}: {count} {rate:.1f} {self.unit}/s, elapsed {clock(elapsed)}"
         if self.total is not None and rate > 0 and self.n < self.total:
             text += f", ETA {clock((self.total - self.n) / rate)}"
@@ -118,8 +130,15 @@ class _Silent(PlainProgress):
         pass
 
 
-def progress(iterable: Iterable[Any] | None = None, total: int | None = None, desc: str = "", unit: str = "it",
-             disable: bool = False, leave: bool = True, initial: int = 0) -> Any:  # fmt: skip
+def progress(
+    iterable: Iterable[Any] | None = None,
+    total: int | None = None,
+    desc: str = "",
+    unit: str = "it",
+    disable: bool = False,
+    leave: bool = True,
+    initial: int = 0,
+) -> Any:
     """A tqdm bar on a terminal (stderr), plain periodic lines when stderr is not one; `disable` silences it."""
     if disable:
         return _Silent(iterable, total=total, desc=desc, unit=unit, initial=initial)

@@ -38,7 +38,13 @@ from mgpt.lm.templates import task_names
 from mgpt.lm.vocab import MotionVocab, VocabError
 from mgpt.motion.normalizer import STATS_FILE_NAMES, Normalizer
 from mgpt.motion.skeleton import get_skeleton, skeleton_for_feature_dim
-from mgpt.vq.checkpoint import TOKENIZER_FILE, TokenizerLoadError, description_normalizer, read_description, tokenizer_model
+from mgpt.vq.checkpoint import (
+    TOKENIZER_FILE,
+    TokenizerLoadError,
+    description_normalizer,
+    read_description,
+    tokenizer_model,
+)
 from mgpt.vq.model import MotionVQVAE
 
 LM_STAGES = ("pretrain", "instruct")
@@ -57,8 +63,10 @@ def resolve_checkpoint(path: str | Path, what: str, verify_sha256: bool = True) 
         raise BundleError(f"{what} {path} is an interrupted checkpoint (no {COMPLETE_MARKER} marker)")
     found = find_checkpoint(path)
     if found is None:
-        raise BundleError(f"{what} {path}: no complete checkpoint there (expected a step-XXXXXXXX folder with a "
-                          f"{COMPLETE_MARKER} marker, or a run folder holding checkpoints/)")  # fmt: skip
+        raise BundleError(
+            f"{what} {path}: no complete checkpoint there (expected a step-XXXXXXXX folder with a "
+            f"{COMPLETE_MARKER} marker, or a run folder holding checkpoints/)"
+        )
     try:
         verify_checkpoint(found, sha256=verify_sha256)
     except CheckpointError as err:
@@ -90,8 +98,9 @@ def read_model_tensors(checkpoint: Path) -> dict[str, torch.Tensor]:
     return state
 
 
-def find_prefix(state: dict[str, torch.Tensor], module: torch.nn.Module, what: str,
-                optional: frozenset[str] = frozenset()) -> str:  # fmt: skip
+def find_prefix(
+    state: dict[str, torch.Tensor], module: torch.nn.Module, what: str, optional: frozenset[str] = frozenset()
+) -> str:
     """The key prefix under which `state` holds every (non-optional) tensor of `module`."""
     wanted = [k for k in module.state_dict() if k not in optional]
     anchor = wanted[0]
@@ -101,13 +110,16 @@ def find_prefix(state: dict[str, torch.Tensor], module: torch.nn.Module, what: s
     if len(matches) != 1:
         sample = ", ".join(sorted(state)[:4])
         found = "several" if matches else "no"
-        raise BundleError(f"the checkpoint holds {found} complete set(s) of {what} weights (prefixes {matches}; "
-                          f"keys look like {sample}, ...)")  # fmt: skip
+        raise BundleError(
+            f"the checkpoint holds {found} complete set(s) of {what} weights (prefixes {matches}; "
+            f"keys look like {sample}, ...)"
+        )
     return matches[0]
 
 
-def load_into(module: torch.nn.Module, state: dict[str, torch.Tensor], what: str,
-              optional: frozenset[str] = frozenset()) -> None:  # fmt: skip
+def load_into(
+    module: torch.nn.Module, state: dict[str, torch.Tensor], what: str, optional: frozenset[str] = frozenset()
+) -> None:
     prefix = find_prefix(state, module, what, optional)
     own = {k: state[prefix + k] for k in module.state_dict() if prefix + k in state}
     try:
@@ -160,8 +172,9 @@ def _tokenizer(checkpoint: Path, cfg: dict[str, Any]) -> tuple[MotionVQVAE, dict
         raise BundleError(str(err)) from None
 
 
-def _statistics(stats: str | Path | None, description: dict[str, Any] | None, vq_run: dict[str, Any],
-                vq_checkpoint: Path):  # fmt: skip
+def _statistics(
+    stats: str | Path | None, description: dict[str, Any] | None, vq_run: dict[str, Any], vq_checkpoint: Path
+):
     """--stats if given, else the statistics recorded in tokenizer.json, else Mean.npy / Std.npy
     of the motion shards the tokenizer was trained on. Returns (normalizer, source path)."""
     if stats is None and description and isinstance(description.get("normalizer"), dict):
@@ -172,8 +185,10 @@ def _statistics(stats: str | Path | None, description: dict[str, Any] | None, vq
     if stats is None:
         shards = _section(vq_run, "data", "shards")
         if not shards or "${" in str(shards) or not Path(shards).is_dir():
-            raise BundleError(f"the tokenizer run's motion shards ({shards!r}, from {vq_checkpoint}/config.yaml) are "
-                              "not here to read Mean.npy / Std.npy from: pass --stats FILE_OR_FOLDER")  # fmt: skip
+            raise BundleError(
+                f"the tokenizer run's motion shards ({shards!r}, from {vq_checkpoint}/config.yaml) are "
+                "not here to read Mean.npy / Std.npy from: pass --stats FILE_OR_FOLDER"
+            )
         stats = shards
     try:
         return Normalizer.from_file(Path(stats)), Path(stats)
@@ -201,9 +216,14 @@ def _source(role: str, path: Path, extra: dict[str, Any], only: tuple[str, ...] 
     return {"role": role, "path": str(path.resolve()), "sha256": digest, **extra}
 
 
-def export_checkpoints(lm_checkpoint: str | Path, output: str | Path, vq_checkpoint: str | Path | None = None,
-                       stats: str | Path | None = None, overwrite: bool = False,
-                       verify_sha256: bool = True) -> Path:  # fmt: skip
+def export_checkpoints(
+    lm_checkpoint: str | Path,
+    output: str | Path,
+    vq_checkpoint: str | Path | None = None,
+    stats: str | Path | None = None,
+    overwrite: bool = False,
+    verify_sha256: bool = True,
+) -> Path:
     """Consolidate an LM checkpoint and a tokenizer checkpoint into a bundle at `output`.
 
     `vq_checkpoint` defaults to the LM run's `tokenizer_ckpt`; `stats` (Mean.npy/Std.npy folder,
@@ -215,8 +235,9 @@ def export_checkpoints(lm_checkpoint: str | Path, output: str | Path, vq_checkpo
     lm_run = read_run_config(lm_path)
     stage = str(lm_run.get("stage"))
     if stage == VQ_STAGE:
-        raise BundleError(f"{lm_path} is a tokenizer (vqvae) checkpoint; give the LM checkpoint first and the "
-                          "tokenizer with --vq")  # fmt: skip
+        raise BundleError(
+            f"{lm_path} is a tokenizer (vqvae) checkpoint; give the LM checkpoint first and the tokenizer with --vq"
+        )
     if stage not in LM_STAGES:
         raise BundleError(f"{lm_path} was written by stage {stage!r}; an LM stage ({', '.join(LM_STAGES)}) is needed")
     vq_source = vq_checkpoint or lm_run.get("tokenizer_ckpt")
@@ -230,8 +251,10 @@ def export_checkpoints(lm_checkpoint: str | Path, output: str | Path, vq_checkpo
     vq_cfg = vq.cfg
     lm, vocab, lm_cfg = _language_model(lm_path, lm_run)
     if vocab.codebook_size != vq_cfg.codebook_size:
-        raise BundleError(f"the LM was trained on {vocab.codebook_size} motion codes but the tokenizer {vq_path} has "
-                          f"{vq_cfg.codebook_size}: not the tokenizer of this LM")  # fmt: skip
+        raise BundleError(
+            f"the LM was trained on {vocab.codebook_size} motion codes but the tokenizer {vq_path} has "
+            f"{vq_cfg.codebook_size}: not the tokenizer of this LM"
+        )
     normalizer, stats_path = _statistics(stats, description, vq_run, vq_path)
     try:
         if description:
@@ -246,10 +269,18 @@ def export_checkpoints(lm_checkpoint: str | Path, output: str | Path, vq_checkpo
     max_codes = max_frames // vq_cfg.frames_per_code
     lm_cfg.pretrained = None  # the bundle holds the weights
     lm_cfg.decoding = replace(lm_cfg.decoding, max_motion_codes=min(lm_cfg.decoding.max_motion_codes, max_codes))
-    spec = BundleSpec(skeleton=skeleton.name, fps=skeleton.fps, feature_dim=vq_cfg.feature_dim,
-                      frames_per_code=vq_cfg.frames_per_code, codebook_size=vq_cfg.codebook_size,
-                      max_frames=max_frames, tasks=_served_tasks(stage, lm_run), stage=stage, vq=vq_cfg,
-                      lm=lm_cfg)  # fmt: skip
+    spec = BundleSpec(
+        skeleton=skeleton.name,
+        fps=skeleton.fps,
+        feature_dim=vq_cfg.feature_dim,
+        frames_per_code=vq_cfg.frames_per_code,
+        codebook_size=vq_cfg.codebook_size,
+        max_frames=max_frames,
+        tasks=_served_tasks(stage, lm_run),
+        stage=stage,
+        vq=vq_cfg,
+        lm=lm_cfg,
+    )
     sources = [
         _source("language_model", lm_path, {"stage": stage}),
         _source("motion_tokenizer", vq_path, {"stage": VQ_STAGE}),

@@ -71,8 +71,9 @@ def identify_motion(motion: Any, skeleton: str | None = None, source: str = "arr
             break
     if found is None:
         stated = f" for skeleton {skeleton!r}" if skeleton else ""
-        raise MotionInputError(f"{source}: an array of shape {arr.shape} is not a motion{stated}; "
-                               f"expected {accepted_shapes()}")  # fmt: skip
+        raise MotionInputError(
+            f"{source}: an array of shape {arr.shape} is not a motion{stated}; expected {accepted_shapes()}"
+        )
     if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
         raise MotionInputError(f"{source}: motion values must be real numbers, got dtype {arr.dtype}")
     if arr.shape[0] == 0:
@@ -97,8 +98,10 @@ def load_motion(path: str | Path, skeleton: str | None = None) -> MotionInput:
         arr = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError) as err:
         if "pickle" in str(err):  # numpy's message would suggest loading it unsafely
-            raise MotionInputError(f"cannot read {path}: not a plain numeric .npy array (either not a .npy file at "
-                                   "all or one holding pickled objects, which are never loaded)") from None  # fmt: skip
+            raise MotionInputError(
+                f"cannot read {path}: not a plain numeric .npy array (either not a .npy file at "
+                "all or one holding pickled objects, which are never loaded)"
+            ) from None
         raise MotionInputError(f"cannot read {path} as a numpy array: {err}") from None
     return identify_motion(arr, skeleton, str(path))
 
@@ -112,8 +115,9 @@ def output_kind(path: str | Path) -> str:
     for suffix, kind in OUTPUT_KINDS.items():
         if name.endswith(suffix) and len(name) > len(suffix):
             return kind
-    raise RequestError(f"cannot write {Path(path).name!r}: the output name must end in one of "
-                       f"{', '.join(OUTPUT_KINDS)}")  # fmt: skip
+    raise RequestError(
+        f"cannot write {Path(path).name!r}: the output name must end in one of {', '.join(OUTPUT_KINDS)}"
+    )
 
 
 def check_output(path: str | Path) -> str:
@@ -123,8 +127,9 @@ def check_output(path: str | Path) -> str:
     if not parent.is_dir():
         raise RequestError(f"output folder {parent} does not exist")
     if kind == "mp4" and shutil.which("ffmpeg") is None:
-        raise RequestError("MP4 output needs the ffmpeg program on PATH, which was not found; "
-                           "install ffmpeg or write a .gif")  # fmt: skip
+        raise RequestError(
+            "MP4 output needs the ffmpeg program on PATH, which was not found; install ffmpeg or write a .gif"
+        )
     return kind
 
 
@@ -133,12 +138,18 @@ def numbered(path: str | Path, index: int) -> Path:
     path = Path(path)
     name = path.name
     suffix = next(s for s in OUTPUT_KINDS if name.lower().endswith(s))
-    return path.with_name(f"{name[: -len(suffix)]}_{index}{name[-len(suffix):]}")
+    return path.with_name(f"{name[: -len(suffix)]}_{index}{name[-len(suffix) :]}")
 
 
-def write_motion(path: str | Path, skeleton: str, fps: float | None = None, features: np.ndarray | None = None,
-                 joints: np.ndarray | None = None, caption: str | None = None,
-                 given: np.ndarray | None = None) -> Path:  # fmt: skip
+def write_motion(
+    path: str | Path,
+    skeleton: str,
+    fps: float | None = None,
+    features: np.ndarray | None = None,
+    joints: np.ndarray | None = None,
+    caption: str | None = None,
+    given: np.ndarray | None = None,
+) -> Path:
     """Write one motion in the format the suffix names. Joints are recovered from features when
     only features are given; features are computed from joints (one frame fewer) when a .npy
     is asked for and only joints are given. `given` marks frames given rather than generated."""

@@ -34,11 +34,11 @@ from mgpt.devices import resolve_device
 from mgpt.lm.config import TASK_DECODING_FIELDS, DecodingConfig, DecodingMode, TaskDecoding
 from mgpt.lm.constraints import TaskConstraintProcessor
 from mgpt.lm.generate import GenerationRequest, GenerationResult, MotionGenerator
-from mgpt.motion.skeleton import HUMANML3D
 from mgpt.lm.templates import PLACEHOLDERS, answer_kind, format_seconds, get_template, template_ids
 from mgpt.lm.vocab import MASKED_CODE, MotionVocab, VocabError
 from mgpt.motion import MotionError, features_to_joints, joints_to_features
 from mgpt.motion.normalizer import Normalizer
+from mgpt.motion.skeleton import HUMANML3D
 from mgpt.progress import quiet_library_bars
 from mgpt.vq import MotionVQVAE
 
@@ -73,44 +73,74 @@ class MotionOutput(GenerationResult):
 
     def save(self, path: str | Path) -> Path:
         """Write the motion by suffix: .gif, .mp4, .png, .bvh, .joints.npy or .npy (features)."""
-        return write_motion(path, self.skeleton, self.fps, self.features, self.joints,
-                            caption=self.label or self.text or None, given=self.given)  # fmt: skip
+        return write_motion(
+            path,
+            self.skeleton,
+            self.fps,
+            self.features,
+            self.joints,
+            caption=self.label or self.text or None,
+            given=self.given,
+        )
 
 
 class MotionGPT:
     """Text-to-motion, captioning, prediction, in-between and free-form instructions."""
 
-    def __init__(self, vq: MotionVQVAE, lm: T5ForConditionalGeneration, vocab: MotionVocab,
-                 normalizer: Normalizer, spec: BundleSpec):  # fmt: skip
+    def __init__(
+        self,
+        vq: MotionVQVAE,
+        lm: T5ForConditionalGeneration,
+        vocab: MotionVocab,
+        normalizer: Normalizer,
+        spec: BundleSpec,
+    ):
         spec.check()
         if vq.codebook_size != spec.codebook_size or vocab.codebook_size != spec.codebook_size:
-            raise BundleError(f"codebook sizes differ: bundle {spec.codebook_size}, tokenizer {vq.codebook_size}, "
-                              f"vocabulary {vocab.codebook_size}")  # fmt: skip
+            raise BundleError(
+                f"codebook sizes differ: bundle {spec.codebook_size}, tokenizer {vq.codebook_size}, "
+                f"vocabulary {vocab.codebook_size}"
+            )
         if lm.config.vocab_size < len(vocab):
-            raise BundleError(f"the language model has {lm.config.vocab_size} embeddings for a vocabulary of "
-                              f"{len(vocab)}")  # fmt: skip
+            raise BundleError(
+                f"the language model has {lm.config.vocab_size} embeddings for a vocabulary of {len(vocab)}"
+            )
         if normalizer.dim != spec.feature_dim:
-            raise BundleError(f"feature statistics have {normalizer.dim} dims, the bundle's features "
-                              f"{spec.feature_dim}")  # fmt: skip
+            raise BundleError(
+                f"feature statistics have {normalizer.dim} dims, the bundle's features {spec.feature_dim}"
+            )
         self.vq, self.lm, self.vocab, self.normalizer, self.spec = vq.eval(), lm.eval(), vocab, normalizer, spec
-        self.generator = MotionGenerator(lm, vocab, decode_codes=self.decode_codes, skeleton=spec.skeleton,
-                                         frames_per_code=spec.frames_per_code, max_source_len=spec.lm.max_source_len,
-                                         completion=spec.lm.completion)  # fmt: skip
+        self.generator = MotionGenerator(
+            lm,
+            vocab,
+            decode_codes=self.decode_codes,
+            skeleton=spec.skeleton,
+            frames_per_code=spec.frames_per_code,
+            max_source_len=spec.lm.max_source_len,
+            completion=spec.lm.completion,
+        )
 
     # ---- loading and saving ---------------------------------------------------------------------
 
     @classmethod
-    def from_pretrained(cls, repo_id_or_path: str | Path, device: str | torch.device = "auto", verify: bool = True,
-                        revision: str | None = None, cache_dir: str | Path | None = None,
-                        local_files_only: bool = False) -> MotionGPT:  # fmt: skip
+    def from_pretrained(
+        cls,
+        repo_id_or_path: str | Path,
+        device: str | torch.device = "auto",
+        verify: bool = True,
+        revision: str | None = None,
+        cache_dir: str | Path | None = None,
+        local_files_only: bool = False,
+    ) -> MotionGPT:
         """Load a bundle folder (see mgpt/bundle/spec.py) or a Hugging Face Hub repo id ('owner/name',
         at `revision`, through `cache_dir`; the local Hub cache serves it offline). `verify` checks
         every file against the sha256 of manifest.json first. `device`: "auto" (CUDA when
         available), "cpu", "cuda:0"..."""
         device = resolve_device(device)  # a bad --device fails before anything is loaded
         quiet_library_bars()
-        folder = resolve_bundle(repo_id_or_path, revision=revision, cache_dir=cache_dir,
-                                local_files_only=local_files_only)  # fmt: skip
+        folder = resolve_bundle(
+            repo_id_or_path, revision=revision, cache_dir=cache_dir, local_files_only=local_files_only
+        )
         if not folder.is_dir():
             raise BundleError(f"no model bundle at {folder} (make one with `mgpt export CHECKPOINT_DIR -o {folder}`)")
         spec = BundleSpec.load(folder)
@@ -132,8 +162,13 @@ class MotionGPT:
             raise BundleError(f"cannot load the feature statistics {folder / STATS_FILE}: {err}") from None
         return cls(vq, lm, vocab, normalizer, spec).to(device)
 
-    def save_pretrained(self, folder: str | Path, overwrite: bool = False, sources: list[dict[str, Any]] | None = None,
-                        producer: str = "MotionGPT.save_pretrained") -> Path:  # fmt: skip
+    def save_pretrained(
+        self,
+        folder: str | Path,
+        overwrite: bool = False,
+        sources: list[dict[str, Any]] | None = None,
+        producer: str = "MotionGPT.save_pretrained",
+    ) -> Path:
         """Write the bundle atomically (into `<folder>.partial`, then renamed)."""
         quiet_library_bars()
         target = Path(folder)
@@ -156,14 +191,23 @@ class MotionGPT:
         partial.rename(target)
         return target
 
-    def push_to_hub(self, repo_id: str, *, private: bool | None = None, token: str | None = None,
-                    revision: str | None = None, commit_message: str = "Upload mgpt bundle", api: Any = None) -> str:
+    def push_to_hub(
+        self,
+        repo_id: str,
+        *,
+        private: bool | None = None,
+        token: str | None = None,
+        revision: str | None = None,
+        commit_message: str = "Upload mgpt bundle",
+        api: Any = None,
+    ) -> str:
         """Upload this model as a bundle (with its model card) to the Hub repo `repo_id`, one commit;
         returns the commit URL. `api`: a huggingface_hub.HfApi to use instead of a new one."""
         with tempfile.TemporaryDirectory() as tmp:
             folder = self.save_pretrained(Path(tmp) / repo_id.split("/")[-1])
-            return push_folder(folder, repo_id, private=private, token=token, revision=revision,
-                               commit_message=commit_message, api=api)  # fmt: skip
+            return push_folder(
+                folder, repo_id, private=private, token=token, revision=revision, commit_message=commit_message, api=api
+            )
 
     def to(self, device: str | torch.device) -> MotionGPT:
         device = resolve_device(device)
@@ -247,8 +291,13 @@ class MotionGPT:
             raise RequestError(f"the {what} is empty")
         return text.strip()
 
-    def _output(self, result: GenerationResult, task: str | None = None, features: np.ndarray | None = None,
-                given: np.ndarray | None = None) -> MotionOutput:  # fmt: skip
+    def _output(
+        self,
+        result: GenerationResult,
+        task: str | None = None,
+        features: np.ndarray | None = None,
+        given: np.ndarray | None = None,
+    ) -> MotionOutput:
         values = {f.name: getattr(result, f.name) for f in fields(GenerationResult)}
         out = MotionOutput(**values, skeleton=self.spec.skeleton, fps=self.spec.fps, given=given)
         out.task = task or result.task
@@ -261,8 +310,12 @@ class MotionGPT:
         """A template's prompt showing exactly `codes` (the templates module would cut them the
         way the evaluation protocol does: 20% for prediction, its own 25% for in-between)."""
         frames = len(codes) * self.spec.frames_per_code
-        values = {**dict.fromkeys(PLACEHOLDERS, ""), "motion": self.vocab.motion_to_string(codes),
-                  "frames": str(frames), "seconds": format_seconds(frames, self.spec.fps)}  # fmt: skip
+        values = {
+            **dict.fromkeys(PLACEHOLDERS, ""),
+            "motion": self.vocab.motion_to_string(codes),
+            "frames": str(frames),
+            "seconds": format_seconds(frames, self.spec.fps),
+        }
         return get_template(task, template_id).input.format(**values)
 
     def _answer(self, prompt: str, motion: bool, bounds: tuple[int, int], cfg: DecodingConfig) -> GenerationResult:
@@ -277,8 +330,10 @@ class MotionGPT:
         """The id of the `template_id`-th template of `task` making a length request of `kind`."""
         ids = template_ids(task, kind)
         if not isinstance(template_id, int) or not 0 <= template_id < len(ids):
-            raise RequestError(f"template_id must be an integer in 0..{len(ids) - 1} for {task} with "
-                               f"{kind or 'no length'} phrasings, got {template_id!r}")  # fmt: skip
+            raise RequestError(
+                f"template_id must be an integer in 0..{len(ids) - 1} for {task} with "
+                f"{kind or 'no length'} phrasings, got {template_id!r}"
+            )
         return ids[template_id]
 
     def _range_frames(self, min_seconds: Any, max_seconds: Any) -> dict[str, int]:
@@ -301,9 +356,16 @@ class MotionGPT:
 
     # ---- tasks ----------------------------------------------------------------------------------------
 
-    def generate(self, text: str, seconds: float | None = None, n: int = 1, template_id: int = 0,
-                 min_seconds: float | None = None, max_seconds: float | None = None,
-                 **decoding: Any) -> list[MotionOutput]:  # fmt: skip
+    def generate(
+        self,
+        text: str,
+        seconds: float | None = None,
+        n: int = 1,
+        template_id: int = 0,
+        min_seconds: float | None = None,
+        max_seconds: float | None = None,
+        **decoding: Any,
+    ) -> list[MotionOutput]:
         """`n` motions for a description, `seconds` long, or between `min_seconds` and
         `max_seconds` (either may be left out); default: the model's choice. The prompt is the
         `template_id`-th phrasing of that kind of request. Decoding options (mode, temperature,
@@ -327,8 +389,9 @@ class MotionGPT:
         else:
             cfg = replace(cfg, max_motion_codes=min(cfg.max_motion_codes, self.max_codes))
             kind = None
-        request = GenerationRequest(task, caption=caption, fps=self.spec.fps,
-                                    template_id=self._template(task, kind, template_id), **lengths)  # fmt: skip
+        request = GenerationRequest(
+            task, caption=caption, fps=self.spec.fps, template_id=self._template(task, kind, template_id), **lengths
+        )
         results = [self._output(r) for r in self.generator.generate([request] * n, cfg)]
         for result in results:
             result.label = caption
@@ -337,12 +400,23 @@ class MotionGPT:
     def caption(self, motion: Any, skeleton: str | None = None, template_id: int = 0, **decoding: Any) -> MotionOutput:
         """Describe a motion (features or joints); the caption is `.text`."""
         codes = self.encode_motion(motion, skeleton)
-        request = GenerationRequest("m2t", codes=codes, num_frames=len(codes) * self.spec.frames_per_code,
-                                    fps=self.spec.fps, template_id=template_id)  # fmt: skip
+        request = GenerationRequest(
+            "m2t",
+            codes=codes,
+            num_frames=len(codes) * self.spec.frames_per_code,
+            fps=self.spec.fps,
+            template_id=template_id,
+        )
         return self._output(self.generator.generate([request], self._decoding("m2t", "text", decoding))[0])
 
-    def predict(self, motion: Any, seconds: float | None = None, skeleton: str | None = None, template_id: int = 0,
-                **decoding: Any) -> MotionOutput:  # fmt: skip
+    def predict(
+        self,
+        motion: Any,
+        seconds: float | None = None,
+        skeleton: str | None = None,
+        template_id: int = 0,
+        **decoding: Any,
+    ) -> MotionOutput:
         """Continue a motion by `seconds` (default: the model's choice, up to the longest motion).
         The output holds the given motion (re-decoded) followed by the continuation."""
         given = self.encode_motion(motion, skeleton)
@@ -353,8 +427,10 @@ class MotionGPT:
         else:
             room = self.max_codes - len(given)
             if room < 1:
-                raise RequestError(f"the motion already lasts {len(given) * fpc / self.spec.fps:g} s, the longest "
-                                   "this model makes; give the continuation's length in seconds")  # fmt: skip
+                raise RequestError(
+                    f"the motion already lasts {len(given) * fpc / self.spec.fps:g} s, the longest "
+                    "this model makes; give the continuation's length in seconds"
+                )
             bounds = (1, room)
         prompt = self._prompt_with_motion("prediction", given, template_id)
         result = self._answer(prompt, True, bounds, self._decoding("prediction", "motion", decoding))
@@ -363,8 +439,9 @@ class MotionGPT:
         mask = np.arange(features.shape[0]) < len(given) * fpc
         return self._output(result, "prediction", features, mask)
 
-    def inbetween(self, motion: Any, keep: float | None = None, skeleton: str | None = None, template_id: int = 0,
-                  **decoding: Any) -> MotionOutput:  # fmt: skip
+    def inbetween(
+        self, motion: Any, keep: float | None = None, skeleton: str | None = None, template_id: int = 0, **decoding: Any
+    ) -> MotionOutput:
         """Keep the first and last `keep` of a motion (default: the bundle's
         completion.inbetween_kept, 25 %) and generate the part between them."""
         keep = self.spec.lm.completion.inbetween_kept if keep is None else keep
@@ -375,8 +452,10 @@ class MotionGPT:
         kept = max(1, round(keep * n))
         middle = n - 2 * kept
         if middle < 1:
-            raise MotionInputError(f"the motion has {n} codes ({n * fpc} frames): too short to keep {keep:g} of it "
-                                   "at each end and still have a gap to fill")  # fmt: skip
+            raise MotionInputError(
+                f"the motion has {n} codes ({n * fpc} frames): too short to keep {keep:g} of it "
+                "at each end and still have a gap to fill"
+            )
         shown = codes[:kept] + [MASKED_CODE] * middle + codes[n - kept :]
         prompt = self._prompt_with_motion("inbetween", shown, template_id)
         result = self._answer(prompt, True, (middle, middle), self._decoding("inbetween", "motion", decoding))
@@ -386,8 +465,9 @@ class MotionGPT:
         mask = (frame < kept * fpc) | (frame >= features.shape[0] - kept * fpc)
         return self._output(result, "inbetween", features, mask)
 
-    def ask(self, instruction: str, motion: Any = None, answer: str = "auto", skeleton: str | None = None,
-            **decoding: Any) -> MotionOutput:  # fmt: skip
+    def ask(
+        self, instruction: str, motion: Any = None, answer: str = "auto", skeleton: str | None = None, **decoding: Any
+    ) -> MotionOutput:
         """A free-form instruction; `<motion>` in it stands for `motion` (appended when absent).
         answer: "motion", "text", or "auto" (the model's own preference at the first token)."""
         prompt = self._text(instruction, "instruction")
@@ -398,8 +478,9 @@ class MotionGPT:
             raise RequestError(f"the instruction mentions {MOTION_PLACEHOLDER} but no motion was given")
         if motion is not None:
             if count > 1:
-                raise RequestError(f"the instruction holds {count} {MOTION_PLACEHOLDER} placeholders; "
-                                   "one motion fits one")  # fmt: skip
+                raise RequestError(
+                    f"the instruction holds {count} {MOTION_PLACEHOLDER} placeholders; one motion fits one"
+                )
             if count == 0:
                 prompt = f"{prompt} {MOTION_PLACEHOLDER}"
             shown = self.vocab.motion_to_string(self.encode_motion(motion, skeleton))
@@ -413,8 +494,10 @@ class MotionGPT:
         """True when <motion_start> outscores every token a text answer may start with."""
         batch = self.vocab.tokenizer([prompt], return_tensors="pt").to(self.device)
         if batch.input_ids.shape[1] > self.spec.lm.max_source_len:
-            raise RequestError(f"the instruction has {batch.input_ids.shape[1]} tokens, more than the model's "
-                               f"{self.spec.lm.max_source_len}")  # fmt: skip
+            raise RequestError(
+                f"the instruction has {batch.input_ids.shape[1]} tokens, more than the model's "
+                f"{self.spec.lm.max_source_len}"
+            )
         start = torch.full((1, 1), self.lm.config.decoder_start_token_id, device=self.device)
         with torch.no_grad():
             logits = self.lm(**batch, decoder_input_ids=start).logits[0, -1]

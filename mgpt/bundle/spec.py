@@ -24,8 +24,15 @@ from typing import Any
 
 from mgpt.bundle.errors import BundleError, RequestError
 from mgpt.hashing import file_hashes, folder_digest, sha256_file
-from mgpt.lm.config import (FRAMES_PER_CODE, CompletionConfig, DecodingConfig, DecodingMode, LMConfig,
-                             SpanCorruptionConfig, TaskDecoding)
+from mgpt.lm.config import (
+    FRAMES_PER_CODE,
+    CompletionConfig,
+    DecodingConfig,
+    DecodingMode,
+    LMConfig,
+    SpanCorruptionConfig,
+    TaskDecoding,
+)
 from mgpt.motion.skeleton import HUMANML3D, get_skeleton
 from mgpt.vq.config import VQConfig, as_vq_config
 
@@ -76,8 +83,10 @@ class BundleSpec:
         if not math.isfinite(value) or value <= 0:
             raise RequestError(f"{what} must be a positive number of seconds, got {seconds!r}")
         if value > self.max_seconds + 1e-9:
-            raise RequestError(f"{what}={value:g} is longer than the longest motion this model makes: "
-                               f"{self.max_seconds:g} s ({self.max_frames} frames at {self.fps:g} fps)")  # fmt: skip
+            raise RequestError(
+                f"{what}={value:g} is longer than the longest motion this model makes: "
+                f"{self.max_seconds:g} s ({self.max_frames} frames at {self.fps:g} fps)"
+            )
         frames = round(value * self.fps)
         if frames < self.frames_per_code:
             raise RequestError(f"{what}={value:g} is shorter than one motion code ({self.min_seconds:g} s)")
@@ -173,10 +182,12 @@ def _decoding_config(data: Any, where: str) -> DecodingConfig:
 def lm_config_from_dict(data: dict[str, Any], where: str = "lm config") -> LMConfig:
     """An LMConfig from plain nested dicts (bundle.json or a checkpoint's config.yaml)."""
     values = _values(LMConfig, data, where)
-    values["span_corruption"] = SpanCorruptionConfig(**_values(SpanCorruptionConfig, values.get("span_corruption") or {},
-                                                               f"{where} (span_corruption)"))  # fmt: skip
-    values["completion"] = CompletionConfig(**_values(CompletionConfig, values.get("completion") or {},
-                                                      f"{where} (completion)"))  # fmt: skip
+    values["span_corruption"] = SpanCorruptionConfig(
+        **_values(SpanCorruptionConfig, values.get("span_corruption") or {}, f"{where} (span_corruption)")
+    )
+    values["completion"] = CompletionConfig(
+        **_values(CompletionConfig, values.get("completion") or {}, f"{where} (completion)")
+    )
     values["decoding"] = _decoding_config(values.get("decoding"), f"{where} (decoding)")
     return LMConfig(**values)
 

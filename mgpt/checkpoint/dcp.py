@@ -36,6 +36,10 @@ import torch
 import torch.distributed as dist
 import torch.distributed.checkpoint as tdcp
 from torch.distributed.checkpoint import FileSystemReader, FileSystemWriter
+
+# DCP's planner puts non-tensor values back with this helper; private in torch, so the safe
+# planner below uses the one the default planner uses rather than a copy of it.
+from torch.distributed.checkpoint._traverse import set_element
 from torch.distributed.checkpoint.api import CheckpointException
 from torch.distributed.checkpoint.default_planner import DefaultLoadPlanner
 from torch.distributed.checkpoint.metadata import Metadata, StorageMeta, TensorStorageMetadata
@@ -46,10 +50,6 @@ from torch.distributed.checkpoint.state_dict import (
     set_model_state_dict,
     set_optimizer_state_dict,
 )
-
-# DCP's planner puts non-tensor values back with this helper; private in torch, so the safe
-# planner below uses the one the default planner uses rather than a copy of it.
-from torch.distributed.checkpoint._traverse import set_element
 
 from mgpt.checkpoint.digests import file_digests, gather_digests, verify_checkpoint, write_complete
 from mgpt.checkpoint.folders import (
@@ -68,21 +68,23 @@ _META = "torch.distributed.checkpoint.metadata"
 # DDP and FSDP2 saves): the metadata dataclasses, the file-system storage record, torch.Size, the
 # layout lookup and the path the save was given. torch dtypes are stored as `torch.<name>`
 # lookups and are allowed by name as long as the name is a dtype.
-ALLOWED_GLOBALS = frozenset({
-    (_META, "Metadata"),
-    (_META, "TensorStorageMetadata"),
-    (_META, "BytesStorageMetadata"),
-    (_META, "ChunkStorageMetadata"),
-    (_META, "TensorProperties"),
-    (_META, "MetadataIndex"),
-    (_META, "StorageMeta"),
-    (_META, "_MEM_FORMAT_ENCODING"),
-    ("torch.distributed.checkpoint.filesystem", "_StorageInfo"),
-    ("torch", "Size"),
-    ("torch.serialization", "_get_layout"),
-    ("pathlib", "PosixPath"),
-    ("pathlib._local", "PosixPath"),  # Python 3.13 pickles name the class's new home
-})  # fmt: skip
+ALLOWED_GLOBALS = frozenset(
+    {
+        (_META, "Metadata"),
+        (_META, "TensorStorageMetadata"),
+        (_META, "BytesStorageMetadata"),
+        (_META, "ChunkStorageMetadata"),
+        (_META, "TensorProperties"),
+        (_META, "MetadataIndex"),
+        (_META, "StorageMeta"),
+        (_META, "_MEM_FORMAT_ENCODING"),
+        ("torch.distributed.checkpoint.filesystem", "_StorageInfo"),
+        ("torch", "Size"),
+        ("torch.serialization", "_get_layout"),
+        ("pathlib", "PosixPath"),
+        ("pathlib._local", "PosixPath"),  # Python 3.13 pickles name the class's new home
+    }
+)
 
 
 class _MetadataUnpickler(pickle.Unpickler):
@@ -95,8 +97,10 @@ class _MetadataUnpickler(pickle.Unpickler):
             return super().find_class(module, name)
         if module == "torch" and isinstance(getattr(torch, name, None), torch.dtype):
             return getattr(torch, name)
-        raise CheckpointError(f"{self.where} references {module}.{name}, which DCP metadata never holds: refusing to "
-                              "load it (unpickling it could run code)")  # fmt: skip
+        raise CheckpointError(
+            f"{self.where} references {module}.{name}, which DCP metadata never holds: refusing to "
+            "load it (unpickling it could run code)"
+        )
 
 
 def _check_storage_paths(metadata: Metadata, where: Path) -> None:
@@ -151,8 +155,10 @@ class WeightsOnlyLoadPlanner(DefaultLoadPlanner):
         try:
             obj = torch.load(value, weights_only=True)
         except pickle.UnpicklingError as err:
-            raise CheckpointError(f"checkpoint entry {fqn} holds objects that are not plain data; refusing to load "
-                                  f"it ({str(err).splitlines()[0]})") from None  # fmt: skip
+            raise CheckpointError(
+                f"checkpoint entry {fqn} holds objects that are not plain data; refusing to load "
+                f"it ({str(err).splitlines()[0]})"
+            ) from None
         if self.flatten_state_dict:
             set_element(self.original_state_dict, self.mappings[fqn], obj)
         else:
@@ -215,8 +221,13 @@ def _barrier() -> None:
         dist.barrier()
 
 
-def save_sharded(path: Path, model: torch.nn.Module, optimizers: list[torch.optim.Optimizer],
-                 trainer_state: dict[str, Any], extra_files: dict[str, str] | None = None) -> None:
+def save_sharded(
+    path: Path,
+    model: torch.nn.Module,
+    optimizers: list[torch.optim.Optimizer],
+    trainer_state: dict[str, Any],
+    extra_files: dict[str, str] | None = None,
+) -> None:
     """Collective: every rank calls this with the same `path`."""
     partial = path.with_name(path.name + ".partial")
     rank, _ = rank_world()
@@ -249,8 +260,13 @@ def _open(path: Path, verify_sha256: bool) -> None:
     verify_checkpoint(path, sha256=verify_sha256)
 
 
-def load_sharded(path: Path, model: torch.nn.Module, optimizers: list[torch.optim.Optimizer],
-                 strict: bool = True, verify_sha256: bool = True) -> dict[str, Any]:
+def load_sharded(
+    path: Path,
+    model: torch.nn.Module,
+    optimizers: list[torch.optim.Optimizer],
+    strict: bool = True,
+    verify_sha256: bool = True,
+) -> dict[str, Any]:
     """Collective: verify, load model/optimizer tensors in place (any world size); return the trainer state."""
     _open(path, verify_sha256)
     model_state = {"model": get_model_state_dict(model)}

@@ -40,8 +40,10 @@ _VERIFIED: set[tuple[str, str]] = set()
 
 def file_digests(folder: Path, names: Iterable[str], rank: int) -> dict[str, dict[str, Any]]:
     """{name: {bytes, sha256, rank}} of files of `folder` written by `rank`."""
-    return {name: {"bytes": (folder / name).stat().st_size, "sha256": sha256_file(folder / name), "rank": rank}
-            for name in sorted(set(names))}  # fmt: skip
+    return {
+        name: {"bytes": (folder / name).stat().st_size, "sha256": sha256_file(folder / name), "rank": rank}
+        for name in sorted(set(names))
+    }
 
 
 def gather_digests(mine: dict[str, dict[str, Any]]) -> list[dict[str, dict[str, Any]]]:
@@ -85,9 +87,14 @@ def read_digests(folder: Path) -> dict[str, dict[str, Any]] | None:
     if not isinstance(record, dict) or record.get("format") != DIGESTS_FORMAT or not isinstance(files, dict):
         raise CheckpointError(f"{path} is not a checkpoint marker of format {DIGESTS_FORMAT}")
     for name, entry in files.items():
-        if (not isinstance(entry, dict) or not isinstance(entry.get("bytes"), int)
-                or not isinstance(entry.get("sha256"), str) or Path(name).is_absolute() or ".." in Path(name).parts):
-            raise CheckpointError(f"{path}: the entry of {name!r} is malformed")  # fmt: skip
+        if (
+            not isinstance(entry, dict)
+            or not isinstance(entry.get("bytes"), int)
+            or not isinstance(entry.get("sha256"), str)
+            or Path(name).is_absolute()
+            or ".." in Path(name).parts
+        ):
+            raise CheckpointError(f"{path}: the entry of {name!r} is malformed")
     if METADATA_FILE not in files:
         raise CheckpointError(f"{path} records no digest of {METADATA_FILE}: not a checkpoint this code wrote")
     return files
@@ -112,8 +119,9 @@ def verify_checkpoint(folder: Path, sha256: bool = True) -> None:
     folder = Path(folder)
     files = read_digests(folder)
     if files is None:
-        warnings.warn(f"{folder} was written before checkpoints carried digests: its files are not verified",
-                      stacklevel=2)  # fmt: skip
+        warnings.warn(
+            f"{folder} was written before checkpoints carried digests: its files are not verified", stacklevel=2
+        )
         return
     rank, world = rank_world()
     seen = (str(folder.resolve()), (folder / COMPLETE_MARKER).read_text(encoding="utf-8"))

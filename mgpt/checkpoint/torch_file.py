@@ -22,7 +22,9 @@ def load_weights_only(path: str | Path) -> Any:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
-        raise CheckpointError(f"{path} holds objects other than tensors and plain data (or is not a torch file); "
-                              f"it is not loaded, since loading them could run code: {_first_line(err)}") from None
+        raise CheckpointError(
+            f"{path} holds objects other than tensors and plain data (or is not a torch file); "
+            f"it is not loaded, since loading them could run code: {_first_line(err)}"
+        ) from None
     except (OSError, RuntimeError, EOFError, ValueError, KeyError) as err:
         raise CheckpointError(f"{path} is not a readable torch file: {_first_line(err)}") from None

@@ -82,12 +82,16 @@ class BuildLock:
         except BlockingIOError:
             holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or "another process"
             os.close(fd)
-            raise self.error(f"another build is writing {self.out} ({holder} holds {self.path}); wait for it to "
-                             "finish or choose another output folder") from None  # fmt: skip
+            raise self.error(
+                f"another build is writing {self.out} ({holder} holds {self.path}); wait for it to "
+                "finish or choose another output folder"
+            ) from None
         except OSError as err:
             os.close(fd)
-            raise self.error(f"cannot lock {self.path} ({err}): the file system offers no locks, so two builds "
-                             f"of {self.out} could not be kept apart") from None  # fmt: skip
+            raise self.error(
+                f"cannot lock {self.path} ({err}): the file system offers no locks, so two builds "
+                f"of {self.out} could not be kept apart"
+            ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"process {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
         self._fd = fd
@@ -102,8 +106,15 @@ class BuildLock:
 class StagedOutput:
     """A build's output folder: locked, built beside `out` in a staging folder, moved into place."""
 
-    def __init__(self, out: str | Path, overwrite: bool, error: type[Exception], what: str = "shard set",
-                 marker: str = MANIFEST, leftovers: frozenset[str] = frozenset()) -> None:  # fmt: skip
+    def __init__(
+        self,
+        out: str | Path,
+        overwrite: bool,
+        error: type[Exception],
+        what: str = "shard set",
+        marker: str = MANIFEST,
+        leftovers: frozenset[str] = frozenset(),
+    ) -> None:
         self.out = Path(out)
         self.overwrite, self.error, self.what, self.marker = overwrite, error, what, marker
         self.leftovers = leftovers  # files a failed build leaves in `out` (they are not a set)
@@ -130,13 +141,19 @@ class StagedOutput:
             raise self.error(f"{self.out} exists and is not a folder")
         if self.holds_set():
             if not self.overwrite:
-                raise self.error(f"{self.out} is not empty: it already holds a {self.what} ({self.marker}); pass "
-                                 "--overwrite (overwrite=True) to replace it")  # fmt: skip
+                raise self.error(
+                    f"{self.out} is not empty: it already holds a {self.what} ({self.marker}); pass "
+                    "--overwrite (overwrite=True) to replace it"
+                )
             return
-        foreign = sorted(p.name for p in self.out.iterdir() if p.name not in self.leftovers) if self.out.is_dir() else []
+        foreign = (
+            sorted(p.name for p in self.out.iterdir() if p.name not in self.leftovers) if self.out.is_dir() else []
+        )
         if foreign:
-            raise self.error(f"{self.out} is not empty and holds no {self.what} (no {self.marker}; found "
-                             f"{', '.join(foreign[:3])}): choose an empty or new folder")  # fmt: skip
+            raise self.error(
+                f"{self.out} is not empty and holds no {self.what} (no {self.marker}; found "
+                f"{', '.join(foreign[:3])}): choose an empty or new folder"
+            )
 
     def __enter__(self) -> StagedOutput:
         self.lock.__enter__()

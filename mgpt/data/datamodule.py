@@ -54,8 +54,13 @@ class FixedExamples(Dataset):
 
 
 class StageDataModule(L.LightningDataModule):
-    def __init__(self, cfg: DataConfig, train: Dataset | StreamFactory, val: Dataset | None,
-                 collate_fn: Callable[[list[Any]], Any]) -> None:
+    def __init__(
+        self,
+        cfg: DataConfig,
+        train: Dataset | StreamFactory,
+        val: Dataset | None,
+        collate_fn: Callable[[list[Any]], Any],
+    ) -> None:
         super().__init__()
         self.cfg, self.train_set, self.val_set, self.collate_fn = cfg, train, val, collate_fn
         self._restored_position: dict[str, int] | None = None
@@ -69,23 +74,32 @@ class StageDataModule(L.LightningDataModule):
         return int(self.trainer.current_epoch) if self.trainer is not None else 0
 
     def _loader(self, dataset: Dataset, **kwargs: Any) -> DataLoader:
-        return DataLoader(dataset, batch_size=self.micro_batch, num_workers=int(self.cfg.num_workers),
-                          collate_fn=self.collate_fn, pin_memory=bool(self.cfg.pin_memory), **kwargs)
+        return DataLoader(
+            dataset,
+            batch_size=self.micro_batch,
+            num_workers=int(self.cfg.num_workers),
+            collate_fn=self.collate_fn,
+            pin_memory=bool(self.cfg.pin_memory),
+            **kwargs,
+        )
 
     def train_dataloader(self) -> DataLoader:
         rank, world = rank_world(self.trainer)
         if callable(self.train_set):  # a StreamFactory (a dataset is indexed, not called)
-            loader = position = self.train_set(batch_size=self.micro_batch, rank=rank, world_size=world,
-                                               epoch_fn=self._current_epoch)
+            loader = position = self.train_set(
+                batch_size=self.micro_batch, rank=rank, world_size=world, epoch_fn=self._current_epoch
+            )
         else:
             seed = int(self.cfg.seed)
             position = EpochTaggedSampler(ResumableDistributedSampler(len(self.train_set), rank, world, seed))
             loader = self._loader(self.train_set, sampler=position, generator=torch.Generator().manual_seed(seed))
         if self._restored_position is not None:
             if set(self._restored_position) != set(position.state_dict()):
-                raise ValueError(f"the checkpoint's data position {sorted(self._restored_position)} is not one of "
-                                 f"this data ({sorted(position.state_dict())}): resume from the data.shards kind "
-                                 "(folder or URL) the run started with")
+                raise ValueError(
+                    f"the checkpoint's data position {sorted(self._restored_position)} is not one of "
+                    f"this data ({sorted(position.state_dict())}): resume from the data.shards kind "
+                    "(folder or URL) the run started with"
+                )
             position.load_state_dict(self._restored_position)
         self._position = position
         return loader

@@ -93,11 +93,15 @@ def check_present(root: Path, manifest: dict[str, Any], error: type[ValueError] 
     if missing:
         raise error(f"{root}: {len(missing)} file(s) the manifest lists are missing: {_listing(missing)}")
     if resized:
-        raise error(f"{root}: {len(resized)} file(s) differ in size from the manifest (damaged or "
-                    f"truncated): {_listing(resized)}")  # fmt: skip
+        raise error(
+            f"{root}: {len(resized)} file(s) differ in size from the manifest (damaged or "
+            f"truncated): {_listing(resized)}"
+        )
 
 
-def read_shard_manifest(root: Path, kind: str, error: type[ValueError] = ShardSetError, hint: str = "") -> dict[str, Any]:
+def read_shard_manifest(
+    root: Path, kind: str, error: type[ValueError] = ShardSetError, hint: str = ""
+) -> dict[str, Any]:
     """The manifest of a shard folder of `kind`, checked as the module docstring says ("on open")."""
     path = Path(root) / MANIFEST
     if not path.is_file():
@@ -113,8 +117,12 @@ def read_shard_manifest(root: Path, kind: str, error: type[ValueError] = ShardSe
     return manifest
 
 
-def verify_once(path: str | Path, sha256: str | None, data: bytes | memoryview | mmap.mmap | None = None,
-                error: type[ValueError] = ShardSetError) -> None:  # fmt: skip
+def verify_once(
+    path: str | Path,
+    sha256: str | None,
+    data: bytes | memoryview | mmap.mmap | None = None,
+    error: type[ValueError] = ShardSetError,
+) -> None:
     """Compare the file's SHA-256 (of `data` when given: the file's bytes, already in memory)
     with the manifest's, the first time this process sees the file."""
     if not sha256:
@@ -124,8 +132,10 @@ def verify_once(path: str | Path, sha256: str | None, data: bytes | memoryview |
         return
     actual = hashlib.sha256(data).hexdigest() if data is not None else sha256_file(path)
     if actual != sha256:
-        raise error(f"{path} is damaged: its SHA-256 differs from the one in the manifest (restore the file or "
-                    "rebuild the shard set)")  # fmt: skip
+        raise error(
+            f"{path} is damaged: its SHA-256 differs from the one in the manifest (restore the file or "
+            "rebuild the shard set)"
+        )
     _VERIFIED.add(key)
 
 
@@ -156,8 +166,9 @@ def _parse_index(path: Path, data: bytes, samples: int, error: type[ValueError])
     return rows
 
 
-def read_index(path: str | Path, samples: int, sha256: str | None = None,
-               error: type[ValueError] = ShardSetError) -> list[list[Any]]:  # fmt: skip
+def read_index(
+    path: str | Path, samples: int, sha256: str | None = None, error: type[ValueError] = ShardSetError
+) -> list[list[Any]]:
     """A shard's index of member offsets, verified (once per process) and checked against the sample count."""
     path = Path(path)
     data = path.read_bytes()
@@ -228,5 +239,11 @@ def verify_shard_set(root: str | Path) -> dict[str, Any]:
     for name, digest in (manifest.get("stats") or {}).get("sha256", {}).items():
         if not (root / name).is_file() or sha256_file(root / name) != digest:
             problems.append(f"{name}: missing or its SHA-256 differs from the manifest (damaged)")
-    return {"kind": kind, "shards": shards, "bytes": total_bytes, "samples": samples,
-            "seconds": time.perf_counter() - started, "problems": problems}
+    return {
+        "kind": kind,
+        "shards": shards,
+        "bytes": total_bytes,
+        "samples": samples,
+        "seconds": time.perf_counter() - started,
+        "problems": problems,
+    }

@@ -68,8 +68,9 @@ class ShardSet:
         if self.remote:
             self.manifest = read_remote_manifest(self.root, "motion_shards")
         else:
-            self.manifest = read_shard_manifest(self.root, "motion_shards",
-                                                hint=" (build one with data_pipelines/build_motion_shards.py)")
+            self.manifest = read_shard_manifest(
+                self.root, "motion_shards", hint=" (build one with data_pipelines/build_motion_shards.py)"
+            )
 
     @property
     def splits(self) -> list[str]:
@@ -87,9 +88,13 @@ class ShardSet:
         if split not in self.manifest["splits"]:
             raise ShardSetError(f"split {split!r} is not in {self.root} (has {', '.join(self.splits)})")
         return [
-            ShardEntry(str(self.root / s["path"]), int(s["samples"]),
-                       str(self.root / s["index"]) if s.get("index") and not self.remote else None,
-                       s.get("sha256"), s.get("index_sha256"))
+            ShardEntry(
+                str(self.root / s["path"]),
+                int(s["samples"]),
+                str(self.root / s["index"]) if s.get("index") and not self.remote else None,
+                s.get("sha256"),
+                s.get("index_sha256"),
+            )
             for s in self.manifest["splits"][split]["shards"]
         ]
 
@@ -158,9 +163,21 @@ class ShardStream(IterableDataset):
     """Batches of one split, for one rank; iterate it through ShardLoader (or a DataLoader with
     batch_size=None and the same num_workers)."""
 
-    def __init__(self, shard_set: ShardSet, split: str, spec: ExampleSpec, batch_size: int, *, seed: int = 0,
-                 shuffle: bool = True, shuffle_buffer: int = 1000, normalize: bool = True, num_workers: int = 0,
-                 rank: int | None = None, world_size: int | None = None) -> None:
+    def __init__(
+        self,
+        shard_set: ShardSet,
+        split: str,
+        spec: ExampleSpec,
+        batch_size: int,
+        *,
+        seed: int = 0,
+        shuffle: bool = True,
+        shuffle_buffer: int = 1000,
+        normalize: bool = True,
+        num_workers: int = 0,
+        rank: int | None = None,
+        world_size: int | None = None,
+    ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
         self.shards = shard_set.shards(split)
@@ -196,7 +213,9 @@ class ShardStream(IterableDataset):
                 index = read_index(entry.index_url, entry.samples, entry.index_sha256)
             yield from iter_shard(entry.url, index, offset, stride, sha256=entry.sha256, samples=entry.samples)
 
-    def _slot_samples(self, plan: EpochPlan, slot: int, rng: np.random.Generator) -> Iterator[tuple[dict[str, Any], bool]]:
+    def _slot_samples(
+        self, plan: EpochPlan, slot: int, rng: np.random.Generator
+    ) -> Iterator[tuple[dict[str, Any], bool]]:
         units, own = plan.units[slot], plan.own[slot]
         missing = plan.per_slot - own
         if own == 0:  # more slots than samples: this slot re-reads a shard it does not own
@@ -238,8 +257,10 @@ class ShardStream(IterableDataset):
         info = get_worker_info()
         worker, workers = (info.id, info.num_workers) if info is not None else (0, 1)
         if workers != max(1, self.num_workers):
-            raise RuntimeError(f"ShardStream was built for {self.num_workers} workers but runs under {workers}; "
-                               "pass the DataLoader's num_workers so every rank yields the same batch count")
+            raise RuntimeError(
+                f"ShardStream was built for {self.num_workers} workers but runs under {workers}; "
+                "pass the DataLoader's num_workers so every rank yields the same batch count"
+            )
         plan = plan_epoch(self.sizes, world * workers, self.seed, self.epoch, self.shuffle)
         slot = rank * workers + worker
         seeds = [self.seed, self.epoch, slot]
@@ -282,8 +303,14 @@ class ShardLoader(DataLoader):
         if workers > 0:
             kwargs.setdefault("multiprocessing_context", _fork_context())
         # collate_fn: batches come collated from the stream; the default would walk every list again.
-        super().__init__(stream, batch_size=None, num_workers=workers, persistent_workers=False,
-                         collate_fn=_already_collated, **kwargs)
+        super().__init__(
+            stream,
+            batch_size=None,
+            num_workers=workers,
+            persistent_workers=False,
+            collate_fn=_already_collated,
+            **kwargs,
+        )
         self.epoch_fn = epoch_fn
         self.next_epoch = 0
         self.position = {"epoch": 0, "batches": 0}
@@ -314,14 +341,23 @@ class ShardLoader(DataLoader):
         return itertools.islice(batches, skip, None) if skip else batches
 
 
-def make_loader(shards: str | Path | ShardSet, split: str, *, batch_size: int, window: int | None = None,
-                max_frames: int | None = None, epoch_fn: Callable[[], int | None] | None = None,
-                pin_memory: bool = False, **stream_options: Any) -> ShardLoader:
+def make_loader(
+    shards: str | Path | ShardSet,
+    split: str,
+    *,
+    batch_size: int,
+    window: int | None = None,
+    max_frames: int | None = None,
+    epoch_fn: Callable[[], int | None] | None = None,
+    pin_memory: bool = False,
+    **stream_options: Any,
+) -> ShardLoader:
     """The streaming loader of one split (windows when `window` is set, whole motions otherwise);
     `stream_options` are ShardStream's (seed, shuffle, num_workers, rank, ...)."""
     shard_set = shards if isinstance(shards, ShardSet) else ShardSet(shards)
-    stream = ShardStream(shard_set, split, ExampleSpec(window=window, max_frames=max_frames), batch_size,
-                         **stream_options)
+    stream = ShardStream(
+        shard_set, split, ExampleSpec(window=window, max_frames=max_frames), batch_size, **stream_options
+    )
     return ShardLoader(stream, epoch_fn=epoch_fn, pin_memory=pin_memory)
 
 

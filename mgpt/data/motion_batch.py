@@ -42,7 +42,9 @@ def below(rng: np.random.Generator, n: int) -> int:
     return min(int(rng.random() * n), n - 1)
 
 
-def make_example(sample: MotionSample, spec: ExampleSpec, rng: np.random.Generator, repeat: bool = False) -> dict[str, Any]:
+def make_example(
+    sample: MotionSample, spec: ExampleSpec, rng: np.random.Generator, repeat: bool = False
+) -> dict[str, Any]:
     """{'id', 'features' (t, D) un-normalised view, 'caption', 'tokens', 'repeat'}.
 
     Features stay a view of the decoded sample; `collate_examples` normalises them straight into
@@ -74,8 +76,9 @@ def float32_stats(normalizer: Normalizer) -> tuple[np.ndarray, np.ndarray]:
     return normalizer.mean.astype(np.float32), np.maximum(normalizer.std, normalizer.eps).astype(np.float32)
 
 
-def collate_examples(examples: list[dict[str, Any]], pad_to: int | None = None,
-                     stats: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
+def collate_examples(
+    examples: list[dict[str, Any]], pad_to: int | None = None, stats: tuple[np.ndarray, np.ndarray] | None = None
+) -> dict[str, Any]:
     """Pad to the longest example (or `pad_to`) and normalise with `stats` (from float32_stats;
     None = leave as is): features (B,T,D) float32 (zeros on padding), lengths (B,) int64, mask
     (B,T) bool (True on real frames), captions, tokens, ids, repeat (B,) bool (True where a rank

@@ -39,7 +39,9 @@ from mgpt.data.tario import index_samples, read_range, read_shard_samples
 
 
 class ShardIndexDataset(Dataset):
-    def __init__(self, shard_set: ShardSet, split: str, spec: ExampleSpec, *, seed: int = 0, normalize: bool = True) -> None:
+    def __init__(
+        self, shard_set: ShardSet, split: str, spec: ExampleSpec, *, seed: int = 0, normalize: bool = True
+    ) -> None:
         self.spec, self.seed, self.epoch = spec, seed, 0
         self.normalizer = shard_set.normalizer() if normalize else None
         self.urls: list[str] = []
@@ -52,8 +54,9 @@ class ShardIndexDataset(Dataset):
                 # Members copied out of the shard's buffer as bytes, so the view pickles (spawned
                 # loader workers) like the folder's.
                 samples = read_shard_samples(entry.url, entry.sha256, entry.samples)
-                self.held.append([{k: bytes(v) if isinstance(v, memoryview) else v for k, v in sample.items()}
-                                  for sample in samples])  # fmt: skip
+                self.held.append(
+                    [{k: bytes(v) if isinstance(v, memoryview) else v for k, v in sample.items()} for sample in samples]
+                )
                 sizes.append(len(samples))
                 continue
             verify_once(entry.url, entry.sha256)

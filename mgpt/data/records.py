@@ -50,8 +50,13 @@ class Caption:
         return {"text": self.text, "tokens": list(self.tokens), "start": float(self.start), "end": float(self.end)}
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Caption":
-        return cls(text=d["text"], tokens=list(d.get("tokens", [])), start=float(d.get("start", 0.0)), end=float(d.get("end", 0.0)))
+    def from_dict(cls, d: dict[str, Any]) -> Caption:
+        return cls(
+            text=d["text"],
+            tokens=list(d.get("tokens", [])),
+            start=float(d.get("start", 0.0)),
+            end=float(d.get("end", 0.0)),
+        )
 
 
 @dataclass

@@ -40,8 +40,10 @@ def member_url(root: str, rel: str) -> str:
     if PLACEHOLDER in root:
         return root.replace(PLACEHOLDER, rel)
     if root.startswith("pipe:"):
-        raise RemoteShardError(f"data.shards={root!r}: a pipe: command needs {PLACEHOLDER} where a file's path goes, "
-                               f"e.g. 'pipe:cat /data/shards/{PLACEHOLDER}'")  # fmt: skip
+        raise RemoteShardError(
+            f"data.shards={root!r}: a pipe: command needs {PLACEHOLDER} where a file's path goes, "
+            f"e.g. 'pipe:cat /data/shards/{PLACEHOLDER}'"
+        )
     return root.rstrip("/") + "/" + rel
 
 
@@ -93,8 +95,10 @@ def read_remote_manifest(root: str, kind: str) -> dict[str, Any]:
     url = member_url(root, MANIFEST)
     manifest = read_json(url)
     if manifest.get("schema_version") != SCHEMA_VERSION:
-        raise RemoteShardError(f"{url} has schema version {manifest.get('schema_version')}, this code reads "
-                               f"{SCHEMA_VERSION}; rebuild the shards")  # fmt: skip
+        raise RemoteShardError(
+            f"{url} has schema version {manifest.get('schema_version')}, this code reads "
+            f"{SCHEMA_VERSION}; rebuild the shards"
+        )
     if manifest.get("kind") != kind:
         raise RemoteShardError(f"{url} describes {manifest.get('kind')!r}, not {kind.replace('_', ' ')}")
     check_entries(UrlRoot(root), manifest, RemoteShardError)  # type: ignore[arg-type]

@@ -22,7 +22,9 @@ from torch.utils.data import Sampler
 
 
 class ResumableDistributedSampler(Sampler[int]):
-    def __init__(self, num_samples: int, rank: int = 0, world_size: int = 1, seed: int = 0, shuffle: bool = True) -> None:
+    def __init__(
+        self, num_samples: int, rank: int = 0, world_size: int = 1, seed: int = 0, shuffle: bool = True
+    ) -> None:
         if num_samples <= 0:
             raise ValueError("ResumableDistributedSampler needs at least one sample")
         if not 0 <= rank < world_size:
@@ -80,8 +82,10 @@ class StridedSampler(Sampler[int]):
         if n < world:
             # Lightning refuses a rank without validation batches (and the other ranks then die in
             # a collective); say what to change instead.
-            raise ValueError(f"the validation split has {n} samples, fewer than the {world} ranks; use a larger "
-                             "validation split (data.val_split) or fewer devices")
+            raise ValueError(
+                f"the validation split has {n} samples, fewer than the {world} ranks; use a larger "
+                "validation split (data.val_split) or fewer devices"
+            )
         self.indices = list(range(rank, n, world))
 
     def __iter__(self) -> Iterator[int]:

@@ -76,7 +76,9 @@ def _features_of(record: MotionRecord) -> np.ndarray | Rejected:
         return reject("bad_shape", f"joints_to_features failed: {exc}")
 
 
-def check_record(record: MotionRecord, limits: CheckLimits, expected_skeleton: str, dropped: Counter) -> CheckedRecord | Rejected:
+def check_record(
+    record: MotionRecord, limits: CheckLimits, expected_skeleton: str, dropped: Counter
+) -> CheckedRecord | Rejected:
     """The record with its features and usable captions, or why it cannot be written.
 
     Captions with empty text, or whose sub-clip [start*fps, end*fps) has fewer than min_frames
@@ -142,7 +144,12 @@ def mirrored(checked: CheckedRecord) -> CheckedRecord:
     if "parent" in rec.meta:  # the mirror of a window is the window of the mirrored take
         meta["parent"] = mirror_id(rec.meta["parent"])
     twin = MotionRecord(
-        id=mirror_id(rec.id), source=rec.source, fps=rec.fps, skeleton=rec.skeleton, captions=caps,
-        split=rec.split, meta=meta,
+        id=mirror_id(rec.id),
+        source=rec.source,
+        fps=rec.fps,
+        skeleton=rec.skeleton,
+        captions=caps,
+        split=rec.split,
+        meta=meta,
     )
     return CheckedRecord(record=twin, features=feats, captions=caps)

@@ -50,9 +50,9 @@ from mgpt.data.records import REJECT_REASONS, MotionRecord, Rejected
 from mgpt.data.schema import SCHEMA_VERSION, MotionMeta, decode_npy, encode_json, encode_npy, shard_key
 from mgpt.data.shard_checks import CheckedRecord, CheckLimits, check_record, feature_dim_of, mirror_id, mirrored
 from mgpt.data.tario import index_samples, write_tar
+from mgpt.hashing import sha256_file
 from mgpt.motion.normalizer import Normalizer, feature_groups
 from mgpt.motion.skeleton import HUMANML3D
-from mgpt.hashing import sha256_file
 from mgpt.progress import progress
 
 MANIFEST = "manifest.json"
@@ -127,15 +127,23 @@ class _Staging:
         caps = encode_json([c.to_dict() for c in checked.captions])
         f = self.files.get(split)
         if f is None:
-            f = self.files[split] = open(self.root / f"{split}.bin", "w+b")
+            f = self.files[split] = open(self.root / f"{split}.bin", "w+b")  # noqa: SIM115 - one open file per split until close()
         offset = f.seek(0, 2)
         f.write(feats)
         f.write(caps)
         frames = rec.meta.get("clip_frames") if "parent" in rec.meta else None
-        meta = MotionMeta(id=rec.id, source=rec.source, fps=float(rec.fps), skeleton=rec.skeleton,
-                          num_frames=int(checked.features.shape[0]), split=split, mirror_of=rec.meta.get("mirror_of"),
-                          parent=rec.meta.get("parent"), clip_frames=None if frames is None else [int(f) for f in frames],
-                          origin=rec.meta.get("origin"))
+        meta = MotionMeta(
+            id=rec.id,
+            source=rec.source,
+            fps=float(rec.fps),
+            skeleton=rec.skeleton,
+            num_frames=int(checked.features.shape[0]),
+            split=split,
+            mirror_of=rec.meta.get("mirror_of"),
+            parent=rec.meta.get("parent"),
+            clip_frames=None if frames is None else [int(f) for f in frames],
+            origin=rec.meta.get("origin"),
+        )
         entry = _Staged(shard_key(rec.id), meta, offset, (len(feats), len(caps)))
         self.entries[split].append(entry)
         return entry
@@ -154,8 +162,12 @@ class _Staging:
         f.seek(entry.offset)
         blob = f.read(sum(entry.sizes))
         n_feat = entry.sizes[0]
-        return {"__key__": entry.key, "features.npy": blob[:n_feat], "captions.json": blob[n_feat:],
-                "meta.json": encode_json(asdict(entry.meta))}
+        return {
+            "__key__": entry.key,
+            "features.npy": blob[:n_feat],
+            "captions.json": blob[n_feat:],
+            "meta.json": encode_json(asdict(entry.meta)),
+        }
 
     def close(self) -> None:
         for f in self.files.values():
@@ -177,8 +189,16 @@ def _caption_problems(record: MotionRecord, split: str, dropped: Counter, seen: 
             continue
         seen.add(where)
         dropped["malformed_caption_line"] += 1
-        entries.append({"id": record.id, "reason": "malformed_caption_line", "source": record.source,
-                        "detail": line, "split": split, "scope": "caption"})
+        entries.append(
+            {
+                "id": record.id,
+                "reason": "malformed_caption_line",
+                "source": record.source,
+                "detail": line,
+                "split": split,
+                "scope": "caption",
+            }
+        )
     return entries
 
 
@@ -280,10 +300,16 @@ def _build(items: Iterable[MotionRecord | Rejected], output: StagedOutput, opts:
         "feature_dim": stats["feature_dim"],
         "fps": _common_fps(staging),
         "stats": stats,
-        "counts": {"splits": dict(sorted(counts.items())), "total": _total(counts.values()),
-                   **({"sources": dict(sorted(by_origin.items()))} if by_origin else {})},
-        "windows": {"parents": len(windows["parents"]), "samples": windows["samples"],
-                    "remainder_frames_dropped": windows["remainder_frames_dropped"]},
+        "counts": {
+            "splits": dict(sorted(counts.items())),
+            "total": _total(counts.values()),
+            **({"sources": dict(sorted(by_origin.items()))} if by_origin else {}),
+        },
+        "windows": {
+            "parents": len(windows["parents"]),
+            "samples": windows["samples"],
+            "remainder_frames_dropped": windows["remainder_frames_dropped"],
+        },
         "captions_dropped": dict(sorted(dropped.items())),
         "quarantine": QUARANTINE,
         "splits": splits,
@@ -305,7 +331,9 @@ def _total(per_split: Iterable[dict[str, Any]]) -> dict[str, Any]:
     return total
 
 
-def _check_bad_fraction(counts: dict[str, dict[str, Any]], limit: float, output: StagedOutput, quarantine: list) -> None:
+def _check_bad_fraction(
+    counts: dict[str, dict[str, Any]], limit: float, output: StagedOutput, quarantine: list
+) -> None:
     total = _total(counts.values())
     if total["read"] == 0:
         raise ShardBuildError("the source yielded no inputs at all")
@@ -317,8 +345,10 @@ def _check_bad_fraction(counts: dict[str, dict[str, Any]], limit: float, output:
             f"max_bad_fraction={limit:.1%} ({reasons}); see {output.report_path(QUARANTINE)}. No shards were written."
         )
     if total["written"] == 0:
-        raise ShardBuildError(f"none of the {total['read']} inputs passed the checks ({reasons}): there is nothing "
-                              f"to write; see {output.report_path(QUARANTINE)}")  # fmt: skip
+        raise ShardBuildError(
+            f"none of the {total['read']} inputs passed the checks ({reasons}): there is nothing "
+            f"to write; see {output.report_path(QUARANTINE)}"
+        )
 
 
 def _resolve_mirror_of(staging: _Staging) -> None:
@@ -351,11 +381,18 @@ def file_entry(root: Path, rel: str) -> dict[str, Any]:
     index_rel = rel[: -len(".tar")] + ".index.json"
     index_bytes = json.dumps(index_samples(root / rel), separators=(",", ":")).encode()
     (root / index_rel).write_bytes(index_bytes)
-    return {"sha256": sha256_file(root / rel), "bytes": (root / rel).stat().st_size, "index": index_rel,
-            "index_sha256": hashlib.sha256(index_bytes).hexdigest(), "index_bytes": len(index_bytes)}
+    return {
+        "sha256": sha256_file(root / rel),
+        "bytes": (root / rel).stat().st_size,
+        "index": index_rel,
+        "index_sha256": hashlib.sha256(index_bytes).hexdigest(),
+        "index_bytes": len(index_bytes),
+    }
 
 
-def _write_stats(out: Path, staging: _Staging, stats_split: str, skeleton: str | None, pool_groups: bool) -> dict[str, Any]:
+def _write_stats(
+    out: Path, staging: _Staging, stats_split: str, skeleton: str | None, pool_groups: bool
+) -> dict[str, Any]:
     """Mean.npy / Std.npy over the stats split (every split when it is empty), via Normalizer.fit."""
     use = stats_split if staging.entries.get(stats_split) else None
     splits = [use] if use else sorted(staging.entries)
@@ -364,9 +401,15 @@ def _write_stats(out: Path, staging: _Staging, stats_split: str, skeleton: str |
     groups = feature_groups(skeleton) if pool_groups and skeleton and feature_dim_of(skeleton) is not None else None
     normalizer = Normalizer.fit(clips, groups=groups)
     normalizer.save(out)
-    return {"mean": MEAN_FILE, "std": STD_FILE, "split": use or "all", "frames": frames,
-            "feature_dim": normalizer.dim, "pooled_std_groups": groups is not None,
-            "sha256": {name: sha256_file(out / name) for name in (MEAN_FILE, STD_FILE)}}
+    return {
+        "mean": MEAN_FILE,
+        "std": STD_FILE,
+        "split": use or "all",
+        "frames": frames,
+        "feature_dim": normalizer.dim,
+        "pooled_std_groups": groups is not None,
+        "sha256": {name: sha256_file(out / name) for name in (MEAN_FILE, STD_FILE)},
+    }
 
 
 def _common_fps(staging: _Staging) -> float | list[float]:

@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import hashlib
 import re
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any
 
 from mgpt.data.records import MotionRecord, Rejected
 
@@ -66,7 +67,9 @@ class SplitRule:
         if self.ratios and self.lists:
             raise SplitRuleError("give split ratios or split lists, not both")
         if self.ratios and len(self.ratios) != len(self.names):
-            raise SplitRuleError(f"{len(self.ratios)} split ratios for {len(self.names)} split names {list(self.names)}")
+            raise SplitRuleError(
+                f"{len(self.ratios)} split ratios for {len(self.names)} split names {list(self.names)}"
+            )
         try:
             self._pattern = re.compile(self.group_pattern)
         except re.error as err:
@@ -99,11 +102,19 @@ class SplitRule:
     def describe(self) -> dict[str, Any]:
         """What the manifest records about the rule."""
         if self.lists:
-            return {"rule": "lists", "lists": dict(self.lists), "group_pattern": self.group_pattern,
-                    "unlisted": self.default_split}
+            return {
+                "rule": "lists",
+                "lists": dict(self.lists),
+                "group_pattern": self.group_pattern,
+                "unlisted": self.default_split,
+            }
         if self.ratios:
-            return {"rule": "hash", "ratios": dict(zip(self.names, self.ratios)), "group_pattern": self.group_pattern,
-                    "hash": "sha256(group key), first 8 bytes / 2**64"}
+            return {
+                "rule": "hash",
+                "ratios": dict(zip(self.names, self.ratios)),
+                "group_pattern": self.group_pattern,
+                "hash": "sha256(group key), first 8 bytes / 2**64",
+            }
         return {"rule": "source", "unsplit": self.default_split}
 
     def _read_lists(self) -> dict[str, str]:

@@ -206,8 +206,9 @@ def iter_samples(stream: IO[bytes] | memoryview) -> Iterator[dict[str, Any]]:
         yield current
 
 
-def read_shard_samples(url: str | Path, sha256: str | None, samples: int,
-                       error: type[ValueError] = ShardSetError) -> list[dict[str, Any]]:  # fmt: skip
+def read_shard_samples(
+    url: str | Path, sha256: str | None, samples: int, error: type[ValueError] = ShardSetError
+) -> list[dict[str, Any]]:
     """Every sample of one shard, read whole (a URL through webdataset's gopen) and checked against
     the manifest's SHA-256 and sample count. The stages that pick samples by index read URL shard
     sets this way (token and pair shards, the evaluator's motion shards; local token shards too).
@@ -252,8 +253,15 @@ class _HashingStream:
         return data
 
 
-def iter_shard(url: str, index: list[list[Any]] | None = None, offset: int = 0, stride: int = 1, *,
-               sha256: str | None = None, samples: int | None = None) -> Iterator[dict[str, Any]]:
+def iter_shard(
+    url: str,
+    index: list[list[Any]] | None = None,
+    offset: int = 0,
+    stride: int = 1,
+    *,
+    sha256: str | None = None,
+    samples: int | None = None,
+) -> Iterator[dict[str, Any]]:
     """Samples offset, offset + stride, ... of one shard.
 
     A local shard is memory-mapped, so member views point straight into the page cache (no copy

@@ -33,8 +33,9 @@ class TokenShardSet:
     Opening checks the manifest and the presence and sizes of the shards; each shard's SHA-256
     and sample count are checked as it is read (mgpt.data.integrity). Problems raise `error`."""
 
-    def __init__(self, root: str | Path, kind: str = TOKEN_SHARDS_KIND,
-                 error: type[ValueError] = TokenShardError) -> None:
+    def __init__(
+        self, root: str | Path, kind: str = TOKEN_SHARDS_KIND, error: type[ValueError] = TokenShardError
+    ) -> None:
         self.error = error
         # A URL (mgpt.data.remote) is kept as a string that joins like a Path; its shards are read whole.
         if is_remote(str(root)):
@@ -42,7 +43,9 @@ class TokenShardSet:
             self.manifest: dict[str, Any] = read_remote_manifest(self.root, kind)
             return
         self.root = Path(root)
-        self.manifest = read_shard_manifest(self.root, kind, error, f" (build them with data_pipelines/{_BUILDERS[kind]})")
+        self.manifest = read_shard_manifest(
+            self.root, kind, error, f" (build them with data_pipelines/{_BUILDERS[kind]})"
+        )
 
     @property
     def splits(self) -> list[str]:

@@ -39,8 +39,8 @@ from mgpt.devices import DeviceError, resolve_device
 from mgpt.eval.generators import BundleGenerator, GeneratorError
 from mgpt.eval.metrics import BERTScore
 from mgpt.eval.protocol import GENERATION_TASKS, LENGTH_MODES, TASKS, ProtocolConfig, run_protocol
-from mgpt.eval.protocols import PROTOCOLS
 from mgpt.eval.protocol_data import ProtocolInputError, load_split
+from mgpt.eval.protocols import PROTOCOLS
 from mgpt.eval.reconstruction import Reconstructor
 from mgpt.eval.tables import caption, generation_summary, render_report, table8
 from mgpt.evaluator.checkpoint import EvaluatorLoadError, load_evaluator, load_official_bundle
@@ -59,8 +59,9 @@ class EvalInputError(ValueError):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mgpt-eval", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="mgpt-eval", description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--shards", required=True, help="motion shard set (folder with manifest.json)")
     p.add_argument("--evaluator", help="evaluator folder, stage=evaluator checkpoint or run folder")
     p.add_argument("--official-evaluator", help="the official T2M evaluator (text_mot_match/model/finest.tar)")
@@ -70,14 +71,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bundle", help="MotionGPT bundle folder (mgpt export): rows for the generation tasks")
     p.add_argument("--tokenizer", help="stage=vqvae checkpoint or run folder: Table 8")
     p.add_argument("--name", default="MotionGPT", help="row label of the model (default: MotionGPT)")
-    p.add_argument("--tasks", default=None, help=f"comma-separated subset of {','.join(TASKS)} "
-                   "(default: the generation tasks, plus reconstruction when a tokenizer is available)")
+    p.add_argument(
+        "--tasks",
+        default=None,
+        help=f"comma-separated subset of {','.join(TASKS)} "
+        "(default: the generation tasks, plus reconstruction when a tokenizer is available)",
+    )
     p.add_argument("--replications", type=int, default=ProtocolConfig.replications)
-    p.add_argument("--protocol", choices=PROTOCOLS, default=ProtocolConfig.protocol,
-                   help="paper: caption-only prompt, sampled, cut to the ground-truth length (default); length: the "
-                   "length in the prompt, greedy decoding (not comparable with the paper)")
-    p.add_argument("--length", choices=LENGTH_MODES, default=None,
-                   help="with --protocol length: text-to-motion gets the ground-truth length (default) or chooses its own")
+    p.add_argument(
+        "--protocol",
+        choices=PROTOCOLS,
+        default=ProtocolConfig.protocol,
+        help="paper: caption-only prompt, sampled, cut to the ground-truth length (default); length: the "
+        "length in the prompt, greedy decoding (not comparable with the paper)",
+    )
+    p.add_argument(
+        "--length",
+        choices=LENGTH_MODES,
+        default=None,
+        help="with --protocol length: text-to-motion gets the ground-truth length (default) or chooses its own",
+    )
     p.add_argument("--split", default="test")
     p.add_argument("--batch-size", type=int, default=32, help="generation and embedding batch")
     p.add_argument("--seed", type=int, default=ProtocolConfig.seed)
@@ -86,12 +99,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bertscore-model", help="local transformers model folder for BERTScore (skipped without)")
     p.add_argument("--group-size", type=int, default=ProtocolConfig.group_size, help="R-Precision group (%(default)s)")
     p.add_argument("--diversity-pairs", type=int, default=ProtocolConfig.diversity_pairs)
-    p.add_argument("--mm-captions", type=int, default=ProtocolConfig.mm_captions, help="MultiModality captions, 0: none")
+    p.add_argument(
+        "--mm-captions", type=int, default=ProtocolConfig.mm_captions, help="MultiModality captions, 0: none"
+    )
     p.add_argument("--mm-generations", type=int, default=ProtocolConfig.mm_generations)
     p.add_argument("--mm-pairs", type=int, default=ProtocolConfig.mm_pairs, help="MultiModality pairs per caption")
-    p.add_argument("--decoding", choices=[m.value for m in DecodingMode], default=None,
-                   help="decoding of every task's answers (default: the protocol's; under --protocol length the "
-                   "bundle's own; MultiModality always samples)")
+    p.add_argument(
+        "--decoding",
+        choices=[m.value for m in DecodingMode],
+        default=None,
+        help="decoding of every task's answers (default: the protocol's; under --protocol length the "
+        "bundle's own; MultiModality always samples)",
+    )
     p.add_argument("--max-frames", type=int, default=ProtocolConfig.max_frames)
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -129,8 +148,9 @@ def _load_evaluator(args: argparse.Namespace):
         official = _existing(args.official_evaluator, "--official-evaluator")
         if not args.glove or not args.eval_meta:
             raise EvalInputError("--official-evaluator also needs --glove (word files) and --eval-meta (its mean/std)")
-        return load_official_bundle(official, _existing(args.glove, "--glove"), _existing(args.eval_meta, "--eval-meta"),
-                                    args.glove_vectors)
+        return load_official_bundle(
+            official, _existing(args.glove, "--glove"), _existing(args.eval_meta, "--eval-meta"), args.glove_vectors
+        )
     if not args.evaluator:
         raise EvalInputError("give --evaluator (trained with `mgpt-train stage=evaluator`) or --official-evaluator")
     return load_evaluator(_existing(args.evaluator, "--evaluator"))
@@ -156,8 +176,10 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         _existing(args.bertscore_model, "--bertscore-model")
     tasks = _tasks(args, bundle_path is not None or tokenizer_path is not None)
     if args.protocol == "paper" and args.length == "predicted":
-        raise EvalInputError("--length predicted belongs to --protocol length; the paper protocol prompts with the "
-                             "caption only and cuts the motion to the ground-truth length")
+        raise EvalInputError(
+            "--length predicted belongs to --protocol length; the paper protocol prompts with the "
+            "caption only and cuts the motion to the ground-truth length"
+        )
     resolve_device(args.device)  # a bad --device fails before anything is loaded
     torch.manual_seed(args.seed)
     shard_set = ShardSet(shards)
@@ -172,8 +194,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     if bundle_path is not None:
         bundle = MotionGPT.from_pretrained(bundle_path, device=args.device)
         decoding = {"mode": args.decoding} if args.decoding else {}
-        generators[args.name] = BundleGenerator(bundle, batch_size=args.batch_size, show_progress=not args.no_progress,
-                                                protocol=args.protocol, **decoding)
+        generators[args.name] = BundleGenerator(
+            bundle, batch_size=args.batch_size, show_progress=not args.no_progress, protocol=args.protocol, **decoding
+        )
         if tokenizer_path is None:
             tokenizers[args.name] = Reconstructor.from_bundle(bundle)
     if tokenizer_path is not None and "reconstruction" in tasks:
@@ -181,17 +204,39 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     bertscore = None
     if args.bertscore_model and needs_tagger:
         bertscore = BERTScore(args.bertscore_model)
-    cfg = ProtocolConfig(replications=args.replications, seed=args.seed, protocol=args.protocol,
-                         length=args.length or ProtocolConfig.length, tasks=tasks,
-                         group_size=args.group_size, diversity_pairs=args.diversity_pairs, mm_captions=args.mm_captions,
-                         mm_generations=args.mm_generations, mm_pairs=args.mm_pairs, max_frames=args.max_frames,
-                         show_progress=not args.no_progress)
-    info = {"split": args.split, "shards": str(shards), "evaluator": evaluator.source if evaluator else None,
-            "bundle": args.bundle,
-            "tokenizer": args.tokenizer, "uncaptioned_motions": uncaptioned,
-            "bertscore_model": args.bertscore_model}
-    report = run_protocol(cfg, embedder, entries, generators=generators, tokenizers=tokenizers,
-                          skeleton=shard_set.skeleton, bertscore=bertscore, info=info)
+    cfg = ProtocolConfig(
+        replications=args.replications,
+        seed=args.seed,
+        protocol=args.protocol,
+        length=args.length or ProtocolConfig.length,
+        tasks=tasks,
+        group_size=args.group_size,
+        diversity_pairs=args.diversity_pairs,
+        mm_captions=args.mm_captions,
+        mm_generations=args.mm_generations,
+        mm_pairs=args.mm_pairs,
+        max_frames=args.max_frames,
+        show_progress=not args.no_progress,
+    )
+    info = {
+        "split": args.split,
+        "shards": str(shards),
+        "evaluator": evaluator.source if evaluator else None,
+        "bundle": args.bundle,
+        "tokenizer": args.tokenizer,
+        "uncaptioned_motions": uncaptioned,
+        "bertscore_model": args.bertscore_model,
+    }
+    report = run_protocol(
+        cfg,
+        embedder,
+        entries,
+        generators=generators,
+        tokenizers=tokenizers,
+        skeleton=shard_set.skeleton,
+        bertscore=bertscore,
+        info=info,
+    )
     report["protocol"]["empty_motion_answers"] = {name: g.empty_motion_answers for name, g in generators.items()}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -213,9 +258,24 @@ def _card_with_results(folder: Path, spec: Any, report: dict[str, Any], row: str
 
 
 # Every error type that means "bad input" (reported in one line, exit code 2).
-INPUT_ERRORS = (EvalInputError, BundleError, ShardSetError, SchemaError, EmbeddingError, EvaluatorLoadError,
-                GeneratorError, OfficialCheckpointError, TaggerError, ProtocolInputError, WordFileError, MotionError,
-                TokenizerLoadError, CheckpointError, DeviceError, FileNotFoundError)
+INPUT_ERRORS = (
+    EvalInputError,
+    BundleError,
+    ShardSetError,
+    SchemaError,
+    EmbeddingError,
+    EvaluatorLoadError,
+    GeneratorError,
+    OfficialCheckpointError,
+    TaggerError,
+    ProtocolInputError,
+    WordFileError,
+    MotionError,
+    TokenizerLoadError,
+    CheckpointError,
+    DeviceError,
+    FileNotFoundError,
+)
 
 
 def main(argv: list[str] | None = None) -> int:

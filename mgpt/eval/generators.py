@@ -33,8 +33,14 @@ import numpy as np
 import torch
 
 from mgpt.eval.protocol_data import EvalSample, ProtocolInputError, completion_window
-from mgpt.eval.protocols import (LENGTH_DECODING, MULTIMODALITY_SAMPLING, PAPER, PAPER_DECODING, PAPER_SAMPLING,
-                                 check_protocol)
+from mgpt.eval.protocols import (
+    LENGTH_DECODING,
+    MULTIMODALITY_SAMPLING,
+    PAPER,
+    PAPER_DECODING,
+    PAPER_SAMPLING,
+    check_protocol,
+)
 from mgpt.lm.generate import GenerationRequest
 from mgpt.lm.templates import INBETWEEN_KEPT, PREDICTION_GIVEN, split_for_task
 from mgpt.lm.vocab import MASKED_CODE
@@ -144,8 +150,9 @@ class BundleGenerator:
     paper's settings.
     """
 
-    def __init__(self, bundle: Any, batch_size: int = 32, show_progress: bool = False, protocol: str = PAPER,
-                 **decoding: Any) -> None:
+    def __init__(
+        self, bundle: Any, batch_size: int = 32, show_progress: bool = False, protocol: str = PAPER, **decoding: Any
+    ) -> None:
         self.bundle, self.batch_size, self.show_progress = bundle, batch_size, show_progress
         replace(bundle.spec.lm.decoding, **decoding)  # an unknown DecodingConfig field fails here, not mid-run
         self._overrides = dict(decoding)
@@ -168,8 +175,11 @@ class BundleGenerator:
 
     def decoding_report(self, tasks: Sequence[str]) -> dict[str, dict[str, Any]]:
         """Per generation task (and "multimodality" with t2m): the decoding settings that matter."""
-        report = {task: _decoding_summary(self.decoding_for(task), task)
-                  for task in tasks if task in ("t2m", "m2t", "prediction", "inbetween")}
+        report = {
+            task: _decoding_summary(self.decoding_for(task), task)
+            for task in tasks
+            if task in ("t2m", "m2t", "prediction", "inbetween")
+        }
         if "t2m" in tasks:
             report["multimodality"] = _decoding_summary(self.multimodal().decoding_for("t2m"), "t2m")
         return report
@@ -198,8 +208,9 @@ class BundleGenerator:
         """`requests` answered with the decoding of protocol task `task` (t2m, m2t, prediction, inbetween)."""
         results: list[Any] = []
         starts = range(0, len(requests), self.batch_size)
-        for start in progress(starts, desc=f"generating ({task})", unit="batches", leave=False,
-                              disable=not self.show_progress):  # fmt: skip
+        for start in progress(
+            starts, desc=f"generating ({task})", unit="batches", leave=False, disable=not self.show_progress
+        ):
             chunk = requests[start : start + self.batch_size]
             decoding = replace(self.decoding_for(task), seed=int(self._seeds.integers(0, 2**31 - 1)))
             results.extend(self.bundle.generator.generate(chunk, decoding, batch_size=self.batch_size))
@@ -220,8 +231,10 @@ class BundleGenerator:
         if lengths is None:
             requests = [GenerationRequest("t2m", caption=c, fps=fps) for c in captions]
         else:
-            requests = [GenerationRequest("t2m_frames", caption=c, num_frames=int(n), fps=fps)
-                        for c, n in zip(captions, lengths)]
+            requests = [
+                GenerationRequest("t2m_frames", caption=c, num_frames=int(n), fps=fps)
+                for c, n in zip(captions, lengths)
+            ]
         return self._features(self._generate(requests, "t2m"), list(lengths or [4] * len(captions)))
 
     def m2t(self, features: list[np.ndarray]) -> list[str]:
@@ -240,7 +253,9 @@ class BundleGenerator:
         # The paper's prediction is not told how long the motion is (the answer is then cut or
         # extended to it by the protocol); num_frames=0 leaves the answer's length free.
         told = task != "prediction" or self.protocol != PAPER
-        requests = [GenerationRequest(task, codes=c, num_frames=len(c) * fpc if told else 0, fps=fps) for c in all_codes]
+        requests = [
+            GenerationRequest(task, codes=c, num_frames=len(c) * fpc if told else 0, fps=fps) for c in all_codes
+        ]
         results = self._generate(requests, task)
         full = []
         for codes, result in zip(all_codes, results):
@@ -250,7 +265,7 @@ class BundleGenerator:
                 full.append(list(source) + generated)
             else:
                 kept = source.index(MASKED_CODE)
-                full.append(codes[:kept] + generated + codes[len(codes) - kept:])
+                full.append(codes[:kept] + generated + codes[len(codes) - kept :])
         return self.bundle.decode_codes([torch.tensor(c, dtype=torch.long) for c in full])
 
     def predict(self, features: list[np.ndarray], keep: float) -> list[np.ndarray]:

@@ -32,12 +32,12 @@ from typing import Any
 
 import numpy as np
 
-from mgpt.evaluator.embedding import Embedder
 from mgpt.eval.generators import Generator, GroundTruthGenerator
 from mgpt.eval.protocol_data import MotionEntry, ProtocolInputError, draw_samples
 from mgpt.eval.protocol_tasks import TaskContext, Values, completion, motion_to_text, text_to_motion
 from mgpt.eval.protocols import PAPER, check_protocol
 from mgpt.eval.reconstruction import Reconstructor, reconstruction
+from mgpt.evaluator.embedding import Embedder
 from mgpt.lm.config import CompletionConfig
 from mgpt.motion.skeleton import HUMANML3D
 from mgpt.progress import progress
@@ -81,25 +81,39 @@ class ProtocolConfig:
             raise ProtocolInputError(f"replications must be >= 1, got {self.replications}")
         if not 0 < self.prediction_keep < 1 or not 0 < self.inbetween_keep < 0.5:
             raise ProtocolInputError("prediction_keep must be in (0, 1) and inbetween_keep in (0, 0.5)")
-        needs = {"R-Precision groups (group_size)": self.group_size,
-                 "Diversity pairs (diversity_pairs)": self.diversity_pairs} if with_evaluator else {}
+        needs = (
+            {
+                "R-Precision groups (group_size)": self.group_size,
+                "Diversity pairs (diversity_pairs)": self.diversity_pairs,
+            }
+            if with_evaluator
+            else {}
+        )
         if "t2m" in self.tasks and self.mm_captions:
             needs["MultiModality captions (mm_captions)"] = self.mm_captions
         short = {k: v for k, v in needs.items() if v > num_samples}
         if short:
             wanted = ", ".join(f"{v} {k}" for k, v in short.items())
-            raise ProtocolInputError(f"the split has {num_samples} captioned motions, fewer than the {wanted}; "
-                                     "lower them or use a larger split")
+            raise ProtocolInputError(
+                f"the split has {num_samples} captioned motions, fewer than the {wanted}; "
+                "lower them or use a larger split"
+            )
         if self.mm_captions and self.mm_generations < max(2, self.mm_pairs):
-            raise ProtocolInputError(f"MultiModality draws {self.mm_pairs} distinct generations: mm_generations must be "
-                                     f">= {max(2, self.mm_pairs)}, got {self.mm_generations}")
+            raise ProtocolInputError(
+                f"MultiModality draws {self.mm_pairs} distinct generations: mm_generations must be "
+                f">= {max(2, self.mm_pairs)}, got {self.mm_generations}"
+            )
 
 
 def interval(values: list[float]) -> dict[str, Any]:
     """Mean and 95% interval half-width 1.96 * std / sqrt(n) (population std) of replication values."""
     arr = np.asarray(values, dtype=np.float64)
-    return {"mean": float(arr.mean()), "ci95": float(1.96 * arr.std() / math.sqrt(arr.size)), "n": int(arr.size),
-            "values": [float(v) for v in arr]}
+    return {
+        "mean": float(arr.mean()),
+        "ci95": float(1.96 * arr.std() / math.sqrt(arr.size)),
+        "n": int(arr.size),
+        "values": [float(v) for v in arr],
+    }
 
 
 def summarize(rows: list[Values]) -> dict[str, dict[str, Any] | None]:
@@ -118,8 +132,15 @@ def replication_seed(seed: int, replication: int) -> int:
     return int(np.random.default_rng([seed, replication, 7]).integers(0, 2**31 - 1))
 
 
-def _score(task: str, ctx: TaskContext, cfg: ProtocolConfig, generator: Generator | None,
-           tokenizer: Reconstructor | None, samples: list, real_row: bool) -> Values:
+def _score(
+    task: str,
+    ctx: TaskContext,
+    cfg: ProtocolConfig,
+    generator: Generator | None,
+    tokenizer: Reconstructor | None,
+    samples: list,
+    real_row: bool,
+) -> Values:
     if task == "t2m":
         return text_to_motion(ctx, generator, samples, real_row)
     if task == "m2t":
@@ -131,11 +152,17 @@ def _score(task: str, ctx: TaskContext, cfg: ProtocolConfig, generator: Generato
     return reconstruction(ctx, tokenizer, samples)
 
 
-def run_protocol(cfg: ProtocolConfig, embedder: Embedder | None, entries: list[MotionEntry], *,
-                 generators: Mapping[str, Generator] | None = None,
-                 tokenizers: Mapping[str, Reconstructor] | None = None,
-                 skeleton: str = "humanml3d", bertscore: Any = None,
-                 info: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def run_protocol(
+    cfg: ProtocolConfig,
+    embedder: Embedder | None,
+    entries: list[MotionEntry],
+    *,
+    generators: Mapping[str, Generator] | None = None,
+    tokenizers: Mapping[str, Reconstructor] | None = None,
+    skeleton: str = "humanml3d",
+    bertscore: Any = None,
+    info: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
     """Every task of `cfg.tasks` for the Real row and each named generator (tokenizers: Table 8).
 
     Returns {"protocol": settings and counts, "results": {task: {row: {metric: interval | None}}}}.
@@ -161,8 +188,19 @@ def run_protocol(cfg: ProtocolConfig, embedder: Embedder | None, entries: list[M
     for r in replications:
         samples = first if r == 0 else draw_samples(entries, cfg.seed, r, cfg.max_frames, unit)
         seed = replication_seed(cfg.seed, r)
-        ctx = TaskContext(embedder, skeleton, seed, cfg.group_size, cfg.diversity_pairs, cfg.mm_captions,
-                          cfg.mm_generations, cfg.mm_pairs, cfg.length, bertscore, cfg.protocol)
+        ctx = TaskContext(
+            embedder,
+            skeleton,
+            seed,
+            cfg.group_size,
+            cfg.diversity_pairs,
+            cfg.mm_captions,
+            cfg.mm_generations,
+            cfg.mm_pairs,
+            cfg.length,
+            bertscore,
+            cfg.protocol,
+        )
         for task in cfg.tasks:
             replications.set_postfix(task=task)
             named: dict[str, Any] = tokenizers if task == "reconstruction" else generators
@@ -176,10 +214,20 @@ def run_protocol(cfg: ProtocolConfig, embedder: Embedder | None, entries: list[M
                 values = _score(task, ctx, cfg, generator, tokenizer, samples, is_real)
                 rows[task].setdefault(name, []).append(values)
     results = {task: {name: summarize(values) for name, values in by_row.items()} for task, by_row in rows.items()}
-    decoding = {name: model.decoding_report(cfg.tasks) for name, model in generators.items()
-                if hasattr(model, "decoding_report")}
-    protocol = {**asdict(cfg), "num_samples": len(first), "num_motions": len(entries), "skeleton": skeleton,
-                "short_generated_motions": embedder.short_motions if embedder is not None else 0,
-                "with_evaluator": embedder is not None, "decoding": decoding, **dict(info or {})}
+    decoding = {
+        name: model.decoding_report(cfg.tasks)
+        for name, model in generators.items()
+        if hasattr(model, "decoding_report")
+    }
+    protocol = {
+        **asdict(cfg),
+        "num_samples": len(first),
+        "num_motions": len(entries),
+        "skeleton": skeleton,
+        "short_generated_motions": embedder.short_motions if embedder is not None else 0,
+        "with_evaluator": embedder is not None,
+        "decoding": decoding,
+        **dict(info or {}),
+    }
     protocol.pop("show_progress")
     return {"protocol": protocol, "results": results}

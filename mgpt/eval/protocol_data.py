@@ -83,8 +83,13 @@ def _clip(entry: MotionEntry, caption: Caption, max_frames: int, unit: int) -> n
     return feats[:usable] if usable >= unit else None
 
 
-def draw_samples(entries: list[MotionEntry], seed: int, replication: int, max_frames: int = HUMANML3D.max_frames,
-                 unit: int = EvaluatorConfig.unit_length) -> list[EvalSample]:
+def draw_samples(
+    entries: list[MotionEntry],
+    seed: int,
+    replication: int,
+    max_frames: int = HUMANML3D.max_frames,
+    unit: int = EvaluatorConfig.unit_length,
+) -> list[EvalSample]:
     """One caption per motion for this replication (a caption whose clip is under one unit is skipped)."""
     rng = np.random.default_rng([seed, replication])
     samples = []

@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from mgpt.evaluator.embedding import Embedder
 from mgpt.eval.generators import Generator, GeneratorError
 from mgpt.eval.metrics import (
     AverageDisplacementError,
@@ -24,8 +23,8 @@ from mgpt.eval.metrics import (
     Diversity,
     FinalDisplacementError,
     FrechetDistance,
-    MultiModality,
     MultimodalDistance,
+    MultiModality,
     RougeL,
     RPrecision,
     bleu_score,
@@ -33,6 +32,7 @@ from mgpt.eval.metrics import (
 )
 from mgpt.eval.protocol_data import EvalSample, completion_window
 from mgpt.eval.protocols import PAPER
+from mgpt.evaluator.embedding import Embedder
 from mgpt.motion import features_to_joints
 
 Values = dict[str, float | None]
@@ -196,9 +196,12 @@ def completion(ctx: TaskContext, generator: Generator, samples: list[EvalSample]
     outputs = _checked(call(features, keep), len(samples), task)
     cut = [np.asarray(o)[: len(f)] for o, f in zip(outputs, features)]
     out = distribution_metrics(ctx, emb.motions(features), emb.motions(cut))
-    metrics = {"ade": AverageDisplacementError(), "fde": FinalDisplacementError(),
-               "ade_per_joint": AverageDisplacementError(per_joint=True),
-               "fde_per_joint": FinalDisplacementError(per_joint=True)}
+    metrics = {
+        "ade": AverageDisplacementError(),
+        "fde": FinalDisplacementError(),
+        "ade_per_joint": AverageDisplacementError(per_joint=True),
+        "fde_per_joint": FinalDisplacementError(per_joint=True),
+    }
     for truth, generated in zip(features, outputs):
         first, stop = completion_window(truth.shape[0], task, keep)
         pred = features_to_joints(_fit_length(generated, truth.shape[0]), skeleton=ctx.skeleton)[first:stop]

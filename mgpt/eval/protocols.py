@@ -28,8 +28,9 @@ from mgpt.lm.config import paper_decoding
 PAPER, LENGTH = "paper", "length"
 PROTOCOLS = (PAPER, LENGTH)
 
-PAPER_SAMPLING: dict[str, Any] = {name: getattr(paper_decoding("motion"), name)
-                                  for name in ("mode", "temperature", "top_k", "top_p")}
+PAPER_SAMPLING: dict[str, Any] = {
+    name: getattr(paper_decoding("motion"), name) for name in ("mode", "temperature", "top_k", "top_p")
+}
 PAPER_DECODING: dict[str, dict[str, Any]] = {
     "t2m": dict(PAPER_SAMPLING),
     "prediction": dict(PAPER_SAMPLING),
@@ -44,23 +45,32 @@ MULTIMODALITY_SAMPLING: dict[str, dict[str, Any]] = {
     LENGTH: {"mode": "sample", "temperature": 1.0, "top_k": 0, "top_p": 1.0},
 }
 
-TASK_NAMES = {"t2m": "text-to-motion", "m2t": "motion-to-text", "prediction": "prediction",
-              "inbetween": "in-between", "multimodality": "MultiModality"}
+TASK_NAMES = {
+    "t2m": "text-to-motion",
+    "m2t": "motion-to-text",
+    "prediction": "prediction",
+    "inbetween": "in-between",
+    "multimodality": "MultiModality",
+}
 
 
 def check_protocol(protocol: str, length: str = "gt") -> None:
     if protocol not in PROTOCOLS:
         raise ProtocolInputError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
     if protocol == PAPER and length != "gt":
-        raise ProtocolInputError(f"text-to-motion length {length!r} belongs to the length protocol; the paper "
-                                  "protocol lets the model choose and cuts to the ground-truth length")
+        raise ProtocolInputError(
+            f"text-to-motion length {length!r} belongs to the length protocol; the paper "
+            "protocol lets the model choose and cuts to the ground-truth length"
+        )
 
 
 def describe_protocol(protocol: str, length: str = "gt") -> str:
     """One sentence for table captions."""
     if protocol == PAPER:
-        return ("Protocol: paper (text-to-motion prompted with the caption only, answers sampled, generated motions "
-                "cut to the ground-truth length)")
+        return (
+            "Protocol: paper (text-to-motion prompted with the caption only, answers sampled, generated motions "
+            "cut to the ground-truth length)"
+        )
     stated = "the true length stated in the prompt and enforced" if length == "gt" else "the model's own length"
     return f"Protocol: length (text-to-motion with {stated}; not comparable with the paper)"
 
@@ -71,8 +81,10 @@ def describe_decoding(decoding: Mapping[str, Any]) -> str:
     mode = decoding.get("mode")
     if mode == "sample":
         top_k = decoding.get("top_k", 0)
-        text = (f"sampling (temperature {decoding.get('temperature', 1.0):g}, "
-                f"top-k {top_k if top_k else 'off'}, top-p {decoding.get('top_p', 1.0):g})")
+        text = (
+            f"sampling (temperature {decoding.get('temperature', 1.0):g}, "
+            f"top-k {top_k if top_k else 'off'}, top-p {decoding.get('top_p', 1.0):g})"
+        )
     elif mode == "beam":
         text = f"beam search ({decoding.get('num_beams')} beams)"
     else:

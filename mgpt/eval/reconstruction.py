@@ -32,12 +32,12 @@ class Reconstructor:
     batch_size: int = 32
 
     @classmethod
-    def from_tokenizer(cls, loaded) -> "Reconstructor":
+    def from_tokenizer(cls, loaded) -> Reconstructor:
         """From `mgpt.vq.checkpoint.load_tokenizer(...)`."""
         return cls(loaded.model, loaded.normalizer, loaded.skeleton)
 
     @classmethod
-    def from_bundle(cls, bundle) -> "Reconstructor":
+    def from_bundle(cls, bundle) -> Reconstructor:
         """From a `MotionGPT` bundle (its tokenizer)."""
         return cls(bundle.vq, bundle.normalizer, bundle.spec.skeleton)
 
@@ -67,8 +67,14 @@ def reconstruction(ctx: TaskContext, tokenizer: Reconstructor | None, samples: l
     emb = ctx.embedder
     real = emb.motions([s.features for s in samples]) if emb is not None else None
     if tokenizer is None:
-        return {"mpjpe": None, "pa_mpjpe": None, "accl": None, **distribution_metrics(ctx, real, real),
-                "perplexity": None, "used_codes": None}
+        return {
+            "mpjpe": None,
+            "pa_mpjpe": None,
+            "accl": None,
+            **distribution_metrics(ctx, real, real),
+            "perplexity": None,
+            "used_codes": None,
+        }
     results = tokenizer(samples)
     scale = joints_scale_to_mm(ctx.skeleton)
     mpjpe, pa, accl = MPJPE(scale=scale), PAMPJPE(scale=scale), AccelerationError(scale=scale)

@@ -19,31 +19,75 @@ from mgpt.eval.protocols import TASK_NAMES, describe_decoding, describe_protocol
 Column = tuple[str, str, str]  # (task, metric, header)
 
 TABLE2_COLUMNS: list[Column] = [
-    ("t2m", "r_precision_top1", "T2M R TOP1↑"), ("t2m", "fid", "T2M FID↓"), ("t2m", "diversity", "T2M Div→"),
-    ("m2t", "r_precision_top3", "M2T R TOP3↑"), ("m2t", "bleu4_{refs}", "M2T Bleu@4↑"),
+    ("t2m", "r_precision_top1", "T2M R TOP1↑"),
+    ("t2m", "fid", "T2M FID↓"),
+    ("t2m", "diversity", "T2M Div→"),
+    ("m2t", "r_precision_top3", "M2T R TOP3↑"),
+    ("m2t", "bleu4_{refs}", "M2T Bleu@4↑"),
     ("m2t", "cider_{refs}", "M2T Cider↑"),
-    ("prediction", "fid", "Pred FID↓"), ("prediction", "diversity", "Pred Div→"), ("prediction", "ade", "Pred ADE↓"),
+    ("prediction", "fid", "Pred FID↓"),
+    ("prediction", "diversity", "Pred Div→"),
+    ("prediction", "ade", "Pred ADE↓"),
     ("prediction", "fde", "Pred FDE↓"),
-    ("inbetween", "fid", "In-between FID↓"), ("inbetween", "diversity", "In-between Div→"),
+    ("inbetween", "fid", "In-between FID↓"),
+    ("inbetween", "diversity", "In-between Div→"),
     ("inbetween", "ade", "In-between ADE↓"),
-]  # fmt: skip
+]
 
 TASK_COLUMNS: dict[str, list[tuple[str, str]]] = {
-    "t2m": [("r_precision_top1", "R TOP1↑"), ("r_precision_top2", "R TOP2↑"), ("r_precision_top3", "R TOP3↑"),
-            ("fid", "FID↓"), ("mm_dist", "MM Dist↓"), ("diversity", "Diversity→"), ("multimodality", "MModality↑")],
-    "m2t": [("r_precision_top1", "R TOP1↑"), ("r_precision_top3", "R TOP3↑"), ("mm_dist", "MM Dist↓"),
-            ("bleu1_{refs}", "Bleu@1↑"), ("bleu4_{refs}", "Bleu@4↑"), ("rouge_l_{refs}", "Rouge↑"),
-            ("cider_{refs}", "Cider↑"), ("bertscore_{refs}", "BertScore↑")],
-    "prediction": [("fid", "FID↓"), ("diversity", "Div→"), ("ade", "ADE↓"), ("fde", "FDE↓"),
-                   ("ade_per_joint", "ADE per joint↓"), ("fde_per_joint", "FDE per joint↓")],
-    "inbetween": [("fid", "FID↓"), ("diversity", "Div→"), ("ade", "ADE↓"), ("fde", "FDE↓"),
-                  ("ade_per_joint", "ADE per joint↓"), ("fde_per_joint", "FDE per joint↓")],
-    "reconstruction": [("mpjpe", "MPJPE↓"), ("pa_mpjpe", "PA-MPJPE↓"), ("accl", "ACCL↓"), ("fid", "FID↓"),
-                       ("diversity", "Div→"), ("perplexity", "Perplexity↑"), ("used_codes", "Used codes↑")],
-}  # fmt: skip
+    "t2m": [
+        ("r_precision_top1", "R TOP1↑"),
+        ("r_precision_top2", "R TOP2↑"),
+        ("r_precision_top3", "R TOP3↑"),
+        ("fid", "FID↓"),
+        ("mm_dist", "MM Dist↓"),
+        ("diversity", "Diversity→"),
+        ("multimodality", "MModality↑"),
+    ],
+    "m2t": [
+        ("r_precision_top1", "R TOP1↑"),
+        ("r_precision_top3", "R TOP3↑"),
+        ("mm_dist", "MM Dist↓"),
+        ("bleu1_{refs}", "Bleu@1↑"),
+        ("bleu4_{refs}", "Bleu@4↑"),
+        ("rouge_l_{refs}", "Rouge↑"),
+        ("cider_{refs}", "Cider↑"),
+        ("bertscore_{refs}", "BertScore↑"),
+    ],
+    "prediction": [
+        ("fid", "FID↓"),
+        ("diversity", "Div→"),
+        ("ade", "ADE↓"),
+        ("fde", "FDE↓"),
+        ("ade_per_joint", "ADE per joint↓"),
+        ("fde_per_joint", "FDE per joint↓"),
+    ],
+    "inbetween": [
+        ("fid", "FID↓"),
+        ("diversity", "Div→"),
+        ("ade", "ADE↓"),
+        ("fde", "FDE↓"),
+        ("ade_per_joint", "ADE per joint↓"),
+        ("fde_per_joint", "FDE per joint↓"),
+    ],
+    "reconstruction": [
+        ("mpjpe", "MPJPE↓"),
+        ("pa_mpjpe", "PA-MPJPE↓"),
+        ("accl", "ACCL↓"),
+        ("fid", "FID↓"),
+        ("diversity", "Div→"),
+        ("perplexity", "Perplexity↑"),
+        ("used_codes", "Used codes↑"),
+    ],
+}
 
-TASK_TITLES = {"t2m": "Text-to-motion", "m2t": "Motion-to-text", "prediction": "Motion prediction",
-               "inbetween": "Motion in-between", "reconstruction": "Table 8: tokenizer reconstruction"}
+TASK_TITLES = {
+    "t2m": "Text-to-motion",
+    "m2t": "Motion-to-text",
+    "prediction": "Motion prediction",
+    "inbetween": "Motion in-between",
+    "reconstruction": "Table 8: tokenizer reconstruction",
+}
 REFERENCE_STYLES = {"raw": "raw captions", "tokens": "lemmatised tokens"}
 
 
@@ -76,15 +120,19 @@ def _value(report: dict[str, Any], task: str, row: str, metric: str) -> dict[str
 def table2(report: dict[str, Any], refs: str = "raw") -> str:
     """The four generation tasks side by side (captioning scored against `refs` references)."""
     tasks = [t for t in ("t2m", "m2t", "prediction", "inbetween") if t in report["results"]]
-    rows = [[name] + [cell(_value(report, task, name, metric.format(refs=refs))) for task, metric, _ in TABLE2_COLUMNS]
-            for name in row_names(report, tasks)]
+    rows = [
+        [name] + [cell(_value(report, task, name, metric.format(refs=refs))) for task, metric, _ in TABLE2_COLUMNS]
+        for name in row_names(report, tasks)
+    ]
     return _markdown(["Methods"] + [header for _, _, header in TABLE2_COLUMNS], rows)
 
 
 def task_table(report: dict[str, Any], task: str, refs: str = "raw") -> str:
     columns = TASK_COLUMNS[task]
-    rows = [[name] + [cell(_value(report, task, name, metric.format(refs=refs))) for metric, _ in columns]
-            for name in row_names(report, [task])]
+    rows = [
+        [name] + [cell(_value(report, task, name, metric.format(refs=refs))) for metric, _ in columns]
+        for name in row_names(report, [task])
+    ]
     return _markdown(["Methods"] + [header for _, header in columns], rows)
 
 
@@ -124,24 +172,48 @@ def generation_summary(report: dict[str, Any]) -> str:
 def render_report(report: dict[str, Any]) -> str:
     """The whole markdown document: Table 2, then one table per task run (and Table 8), each captioned."""
     p = report["protocol"]
-    parts = [f"# Evaluation ({p.get('split', 'test')} split, {p['num_samples']} motions, {p['replications']} "
-             f"replications, seed {p['seed']}, protocol {p.get('protocol', 'length')})", ""]
+    parts = [
+        f"# Evaluation ({p.get('split', 'test')} split, {p['num_samples']} motions, {p['replications']} "
+        f"replications, seed {p['seed']}, protocol {p.get('protocol', 'length')})",
+        "",
+    ]
     results = report["results"]
     generation = generation_tasks(report)
     if generation:
-        parts += ["## Table 2: four motion-related tasks (captioning against raw captions)", "", table2(report), "",
-                  caption(report, generation), ""]
+        parts += [
+            "## Table 2: four motion-related tasks (captioning against raw captions)",
+            "",
+            table2(report),
+            "",
+            caption(report, generation),
+            "",
+        ]
     for task in generation:
         if task == "m2t":
             for refs, label in REFERENCE_STYLES.items():
-                parts += [f"## {TASK_TITLES[task]} (references: {label})", "", task_table(report, task, refs), "",
-                          caption(report, [task]), ""]
+                parts += [
+                    f"## {TASK_TITLES[task]} (references: {label})",
+                    "",
+                    task_table(report, task, refs),
+                    "",
+                    caption(report, [task]),
+                    "",
+                ]
         else:
             parts += [f"## {TASK_TITLES[task]}", "", task_table(report, task), "", caption(report, [task]), ""]
     if "reconstruction" in results:
-        parts += [f"## {TASK_TITLES['reconstruction']}", "", table8(report), "", caption(report, ["reconstruction"]), ""]
-    parts.append("Cells: mean±95% interval (1.96·std/√n over replications). ADE/FDE: per frame, the L2 norm of the "
-                 "whole flattened pose difference (J×3 values; the paper's definition), in skeleton units (m for "
-                 "HumanML3D); \"per joint\": the mean joint distance instead (not comparable with the paper). "
-                 "MPJPE/PA-MPJPE/ACCL in mm, Bleu/Rouge/Cider/BertScore ×100.")
+        parts += [
+            f"## {TASK_TITLES['reconstruction']}",
+            "",
+            table8(report),
+            "",
+            caption(report, ["reconstruction"]),
+            "",
+        ]
+    parts.append(
+        "Cells: mean±95% interval (1.96·std/√n over replications). ADE/FDE: per frame, the L2 norm of the "
+        "whole flattened pose difference (J×3 values; the paper's definition), in skeleton units (m for "
+        'HumanML3D); "per joint": the mean joint distance instead (not comparable with the paper). '
+        "MPJPE/PA-MPJPE/ACCL in mm, Bleu/Rouge/Cider/BertScore ×100."
+    )
     return "\n".join(parts) + "\n"

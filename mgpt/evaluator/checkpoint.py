@@ -61,13 +61,22 @@ class LoadedEvaluator:
 
 
 def evaluator_description(cfg: EvaluatorConfig, vocab: WordVocabulary, normalizer: Normalizer) -> dict[str, Any]:
-    return {"format": EVALUATOR_FORMAT, "config": asdict(cfg), "words": list(vocab.words),
-            "frozen_word_vectors": vocab.vectors is not None,
-            "normalizer": {"mean": normalizer.mean.tolist(), "std": normalizer.std.tolist(), "eps": normalizer.eps}}
+    return {
+        "format": EVALUATOR_FORMAT,
+        "config": asdict(cfg),
+        "words": list(vocab.words),
+        "frozen_word_vectors": vocab.vectors is not None,
+        "normalizer": {"mean": normalizer.mean.tolist(), "std": normalizer.std.tolist(), "eps": normalizer.eps},
+    }
 
 
-def save_evaluator(folder: str | Path, model: EvaluatorModel, vocab: WordVocabulary, normalizer: Normalizer,
-                   tagger: CaptionTagger | None = None) -> Path:
+def save_evaluator(
+    folder: str | Path,
+    model: EvaluatorModel,
+    vocab: WordVocabulary,
+    normalizer: Normalizer,
+    tagger: CaptionTagger | None = None,
+) -> Path:
     """Write an evaluator folder (see the module docstring)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -83,15 +92,19 @@ def save_evaluator(folder: str | Path, model: EvaluatorModel, vocab: WordVocabul
 def _read_description(folder: Path) -> dict[str, Any]:
     path = folder / EVALUATOR_FILE
     if not path.is_file():
-        raise EvaluatorLoadError(f"{folder} is not an evaluator folder: {EVALUATOR_FILE} is missing "
-                                 "(train one with `mgpt-train stage=evaluator`)")
+        raise EvaluatorLoadError(
+            f"{folder} is not an evaluator folder: {EVALUATOR_FILE} is missing "
+            "(train one with `mgpt-train stage=evaluator`)"
+        )
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise EvaluatorLoadError(f"{path} is not valid JSON: {err}") from None
     found = data.get("format") if isinstance(data, dict) else None
     if found != EVALUATOR_FORMAT:
-        raise EvaluatorLoadError(f"{path} is not an evaluator description (format {found!r}, expected {EVALUATOR_FORMAT})")
+        raise EvaluatorLoadError(
+            f"{path} is not an evaluator description (format {found!r}, expected {EVALUATOR_FORMAT})"
+        )
     return data
 
 
@@ -100,8 +113,9 @@ def _config(values: dict[str, Any]) -> EvaluatorConfig:
     return EvaluatorConfig(**{k: v for k, v in values.items() if k in known})
 
 
-def _build(description: dict[str, Any], state: dict[str, torch.Tensor],
-           source: str) -> tuple[EvaluatorModel, WordVocabulary, Normalizer]:
+def _build(
+    description: dict[str, Any], state: dict[str, torch.Tensor], source: str
+) -> tuple[EvaluatorModel, WordVocabulary, Normalizer]:
     cfg = _config(description["config"])
     try:
         vocab = WordVocabulary(list(description["words"]))
@@ -151,7 +165,7 @@ def _load_checkpoint(checkpoint: Path) -> LoadedEvaluator:
     if not tensors:
         raise EvaluatorLoadError(f"{checkpoint} holds no model tensors")
     prefix = "model."
-    state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+    state = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
     model, vocab, normalizer = _build(description, state, str(checkpoint))
     return LoadedEvaluator(model, vocab, normalizer, _tagger(checkpoint), str(checkpoint))
 
@@ -170,12 +184,19 @@ def load_evaluator(path: str | Path) -> LoadedEvaluator:
     latest = latest_checkpoint(path / "checkpoints")
     if latest is not None:
         return _load_checkpoint(latest)
-    raise EvaluatorLoadError(f"{path} holds no evaluator: expected {WEIGHTS_FILE} + {EVALUATOR_FILE}, a complete "
-                             "checkpoint of stage=evaluator, or a run folder with evaluator/ or checkpoints/")
+    raise EvaluatorLoadError(
+        f"{path} holds no evaluator: expected {WEIGHTS_FILE} + {EVALUATOR_FILE}, a complete "
+        "checkpoint of stage=evaluator, or a run folder with evaluator/ or checkpoints/"
+    )
 
 
-def load_official_bundle(checkpoint: str | Path, glove_dir: str | Path, eval_meta: str | Path,
-                         vectors_name: str = "our_vab_data.npy", tagger: str | Path | None = None) -> LoadedEvaluator:
+def load_official_bundle(
+    checkpoint: str | Path,
+    glove_dir: str | Path,
+    eval_meta: str | Path,
+    vectors_name: str = "our_vab_data.npy",
+    tagger: str | Path | None = None,
+) -> LoadedEvaluator:
     """The official T2M evaluator with its own mean/std (`eval_meta/` holds mean.npy, std.npy)."""
     model, vocab = load_official_evaluator(checkpoint, glove_dir, vectors_name)
     try:

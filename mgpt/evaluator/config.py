@@ -51,6 +51,6 @@ class EvaluatorConfig:
     margin: float = 10.0
 
     @classmethod
-    def tiny(cls, **overrides: object) -> "EvaluatorConfig":
+    def tiny(cls, **overrides: object) -> EvaluatorConfig:
         """A few thousand parameters: the size tests build (mgpt/conf/model/evaluator/tiny.yaml)."""
         return cls(**{**preset_values("model/evaluator", "tiny"), **overrides})  # type: ignore[arg-type]

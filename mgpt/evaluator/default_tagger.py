@@ -58,8 +58,10 @@ class Agreement:
     same_pos: int = 0
 
     def line(self) -> str:
-        return (f"default_tagger agreement: captions={self.captions} tokens={self.tokens} "
-                f"token={self.same_token / max(self.tokens, 1):.3f} pos={self.same_pos / max(self.tokens, 1):.3f}")
+        return (
+            f"default_tagger agreement: captions={self.captions} tokens={self.tokens} "
+            f"token={self.same_token / max(self.tokens, 1):.3f} pos={self.same_pos / max(self.tokens, 1):.3f}"
+        )
 
 
 def agreement(tagger: CaptionTagger, texts_dir: str | Path) -> Agreement:
@@ -81,7 +83,9 @@ def agreement(tagger: CaptionTagger, texts_dir: str | Path) -> Agreement:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mgpt.evaluator.default_tagger", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m mgpt.evaluator.default_tagger", description=__doc__.split("\n\n")[0]
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     fit = sub.add_parser("fit", help="fit on the procedural grammar's captions and write the JSON")
     fit.add_argument("--out", default=str(DEFAULT_TAGGER_PATH))

@@ -11,10 +11,9 @@ number.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import hashlib
 from collections import OrderedDict
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -28,8 +27,13 @@ class EmbeddingError(ValueError):
 
 
 class Embedder:
-    def __init__(self, evaluator: LoadedEvaluator, batch_size: int = 64, device: str | torch.device = "cpu",
-                 cache_size: int = 20_000) -> None:
+    def __init__(
+        self,
+        evaluator: LoadedEvaluator,
+        batch_size: int = 64,
+        device: str | torch.device = "cpu",
+        cache_size: int = 20_000,
+    ) -> None:
         self.evaluator = evaluator
         self.cache_size = cache_size
         self._cache: OrderedDict[bytes, torch.Tensor] = OrderedDict()
@@ -43,10 +47,12 @@ class Embedder:
         return self.evaluator.tagger
 
     def tag(self, text: str) -> list[str]:
-        """"lemma/POS" tokens of a raw caption (generated captions have no dataset tokens)."""
+        """ "lemma/POS" tokens of a raw caption (generated captions have no dataset tokens)."""
         if self.tagger is None:
-            raise EmbeddingError("scoring raw captions needs a caption tagger: the evaluator folder has no tagger.json; "
-                                 "pass one (--tagger) or shards whose train captions carry word/POS tokens")
+            raise EmbeddingError(
+                "scoring raw captions needs a caption tagger: the evaluator folder has no tagger.json; "
+                "pass one (--tagger) or shards whose train captions carry word/POS tokens"
+            )
         return self.tagger.tag(text)
 
     @torch.no_grad()
@@ -56,8 +62,13 @@ class Embedder:
         for start in range(0, len(token_lists), self.batch_size):
             chunk = [list(t) for t in token_lists[start : start + self.batch_size]]
             enc = encode_captions(chunk, self.evaluator.vocab, self.model.cfg.max_words)
-            out.append(self.model.encode_text(enc.pos_onehot.to(self.device), enc.lengths.to(self.device),
-                                              word_ids=enc.word_ids.to(self.device)).double().cpu())
+            out.append(
+                self.model.encode_text(
+                    enc.pos_onehot.to(self.device), enc.lengths.to(self.device), word_ids=enc.word_ids.to(self.device)
+                )
+                .double()
+                .cpu()
+            )
         return torch.cat(out) if out else torch.zeros(0, self.model.cfg.embed_dim, dtype=torch.float64)
 
     def texts(self, texts: Sequence[str]) -> torch.Tensor:
@@ -67,8 +78,10 @@ class Embedder:
     def _prepare(self, features: np.ndarray) -> np.ndarray:
         feats = np.asarray(features, dtype=np.float32)
         if feats.ndim != 2 or feats.shape[1] != self.model.cfg.feature_dim:
-            raise EmbeddingError(f"a motion of shape {feats.shape} cannot be scored: the evaluator reads "
-                                 f"(T, {self.model.cfg.feature_dim}) features")
+            raise EmbeddingError(
+                f"a motion of shape {feats.shape} cannot be scored: the evaluator reads "
+                f"(T, {self.model.cfg.feature_dim}) features"
+            )
         if feats.shape[0] == 0:
             raise EmbeddingError("a motion has no frames")
         if feats.shape[0] < self.unit:

@@ -101,12 +101,16 @@ class EvaluatorModel(nn.Module):
     ready word vectors.
     """
 
-    def __init__(self, cfg: EvaluatorConfig, word_vectors: torch.Tensor | None = None, vocab_size: int | None = None) -> None:
+    def __init__(
+        self, cfg: EvaluatorConfig, word_vectors: torch.Tensor | None = None, vocab_size: int | None = None
+    ) -> None:
         super().__init__()
         self.cfg = cfg
         if word_vectors is not None:
             if word_vectors.shape[1] != cfg.word_dim:
-                raise ValueError(f"word vectors are {word_vectors.shape[1]}-d but the config says word_dim={cfg.word_dim}")
+                raise ValueError(
+                    f"word vectors are {word_vectors.shape[1]}-d but the config says word_dim={cfg.word_dim}"
+                )
             self.word_embedding = nn.Embedding.from_pretrained(word_vectors.float(), freeze=True)
         elif vocab_size is not None:
             self.word_embedding = nn.Embedding(vocab_size, cfg.word_dim)
@@ -119,11 +123,15 @@ class EvaluatorModel(nn.Module):
         self.motion_encoder = MotionEncoder(cfg.movement_latent, cfg.motion_hidden, cfg.embed_dim)
 
     @classmethod
-    def from_config(cls, cfg: EvaluatorConfig, vocab: WordVocabulary | None = None) -> tuple["EvaluatorModel", WordVocabulary]:
+    def from_config(
+        cls, cfg: EvaluatorConfig, vocab: WordVocabulary | None = None
+    ) -> tuple[EvaluatorModel, WordVocabulary]:
         """Model and vocabulary from `cfg.word_list` / `cfg.word_vectors` (or a given vocabulary)."""
         if vocab is None:
             if cfg.word_list is None:
-                raise WordFileError("EvaluatorConfig.word_list is not set: name the pickled word list (our_vab_words.pkl)")
+                raise WordFileError(
+                    "EvaluatorConfig.word_list is not set: name the pickled word list (our_vab_words.pkl)"
+                )
             vocab = WordVocabulary.from_files(cfg.word_list, cfg.word_vectors)
         if vocab.vectors is not None:
             return cls(cfg, word_vectors=torch.from_numpy(vocab.vectors)), vocab
@@ -149,7 +157,9 @@ class EvaluatorModel(nn.Module):
         Only whole units of `unit_length` frames count; a motion needs at least one unit.
         """
         if features.shape[-1] != self.cfg.feature_dim:
-            raise ValueError(f"motion features are {features.shape[-1]}-d, the evaluator expects {self.cfg.feature_dim}")
+            raise ValueError(
+                f"motion features are {features.shape[-1]}-d, the evaluator expects {self.cfg.feature_dim}"
+            )
         unit = self.cfg.unit_length
         steps = torch.div(lengths, unit, rounding_mode="floor")
         if int(steps.min()) < 1:
@@ -164,18 +174,26 @@ class EvaluatorModel(nn.Module):
 
     def trainable_parameters(self) -> list[nn.Parameter]:
         """What an optimiser should update (frozen word vectors / movement encoder excluded)."""
-        return [p for name, p in self.named_parameters() if p.requires_grad
-                and not (self.cfg.freeze_movement_encoder and name.startswith("movement_encoder."))]
+        return [
+            p
+            for name, p in self.named_parameters()
+            if p.requires_grad and not (self.cfg.freeze_movement_encoder and name.startswith("movement_encoder."))
+        ]
 
     def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """(text embeddings, motion embeddings) of a batch; see `training_loss` for the keys."""
         text = self.encode_text(
-            batch["pos_onehot"], batch["text_lengths"], word_ids=batch.get("word_ids"), word_vectors=batch.get("word_vectors")
+            batch["pos_onehot"],
+            batch["text_lengths"],
+            word_ids=batch.get("word_ids"),
+            word_vectors=batch.get("word_vectors"),
         )
         motion = self.encode_motion(batch["motion"], batch["motion_lengths"])
         return text, motion
 
-    def training_loss(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+    def training_loss(
+        self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None
+    ) -> dict[str, torch.Tensor]:
         """Contrastive loss of matched pairs.
 
         batch: "word_ids" (B, L) long (or "word_vectors" (B, L, word_dim)), "pos_onehot"

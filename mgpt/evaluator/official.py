@@ -64,15 +64,17 @@ class OfficialCheckpointError(RuntimeError):
 def _rename(network: str, name: str) -> str:
     for old, new in OFFICIAL_NAME_MAP[network].items():
         if name == old or (old.endswith(".") and name.startswith(old)):
-            return f"{network}.{new}{name[len(old):]}"
+            return f"{network}.{new}{name[len(old) :]}"
     raise OfficialCheckpointError(f"unexpected parameter {network}.{name} in the official checkpoint")
 
 
 def official_to_state_dict(checkpoint: dict) -> dict[str, torch.Tensor]:
     """The three official state dicts -> one `EvaluatorModel` state dict (without word vectors)."""
     if not isinstance(checkpoint, dict) or not all(isinstance(checkpoint.get(n, {}), dict) for n in OFFICIAL_NETWORKS):
-        raise OfficialCheckpointError(f"the official checkpoint holds a {type(checkpoint).__name__}, not the dict of "
-                                      f"the networks {', '.join(OFFICIAL_NETWORKS)}")  # fmt: skip
+        raise OfficialCheckpointError(
+            f"the official checkpoint holds a {type(checkpoint).__name__}, not the dict of "
+            f"the networks {', '.join(OFFICIAL_NETWORKS)}"
+        )
     absent = [n for n in OFFICIAL_NETWORKS if n not in checkpoint]
     if absent:
         raise OfficialCheckpointError(f"checkpoint lacks the networks {', '.join(absent)} (keys: {sorted(checkpoint)})")
@@ -87,7 +89,11 @@ def load_official_weights(model: EvaluatorModel, checkpoint: dict) -> None:
     unexpected = sorted(set(state) - set(own))
     if missing or unexpected:
         raise OfficialCheckpointError(f"official checkpoint does not match: missing {missing}, unexpected {unexpected}")
-    wrong = [f"{k}: checkpoint {tuple(state[k].shape)} vs model {tuple(v.shape)}" for k, v in own.items() if state[k].shape != v.shape]
+    wrong = [
+        f"{k}: checkpoint {tuple(state[k].shape)} vs model {tuple(v.shape)}"
+        for k, v in own.items()
+        if state[k].shape != v.shape
+    ]
     if wrong:
         raise OfficialCheckpointError("official parameter shapes differ (check word_dim/sizes): " + "; ".join(wrong))
     model.load_state_dict(state, strict=False)
@@ -106,7 +112,9 @@ def load_official_evaluator(
     unpickler: nothing in the files can run code. The model is returned in eval mode.
     """
     checkpoint_path, glove_dir = Path(checkpoint_path), Path(glove_dir)
-    missing = [str(p) for p in (checkpoint_path, glove_dir / "our_vab_words.pkl", glove_dir / vectors_name) if not p.is_file()]
+    missing = [
+        str(p) for p in (checkpoint_path, glove_dir / "our_vab_words.pkl", glove_dir / vectors_name) if not p.is_file()
+    ]
     if missing:
         raise OfficialCheckpointError(
             "official evaluator files are missing: " + ", ".join(missing) + " (the checkpoint is "

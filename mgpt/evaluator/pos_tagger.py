@@ -89,7 +89,9 @@ class CaptionTagger:
     _tagger: PerceptronTagger | None = None
 
     @classmethod
-    def fit(cls, captions: Iterable[tuple[str, list[str]]], iterations: int = 5, seed: int = 0) -> tuple["CaptionTagger", FitReport]:
+    def fit(
+        cls, captions: Iterable[tuple[str, list[str]]], iterations: int = 5, seed: int = 0
+    ) -> tuple[CaptionTagger, FitReport]:
         """Train on (caption text, ["lemma/POS", ...]) pairs, e.g. every line of HumanML3D texts/."""
         report = FitReport()
         sentences: list[list[tuple[str, str]]] = []
@@ -122,7 +124,7 @@ class CaptionTagger:
         return cls(dict(lemmas), known, tagger), report
 
     @classmethod
-    def from_caption_files(cls, texts_dir: str | Path, **fit_args: object) -> tuple["CaptionTagger", FitReport]:
+    def from_caption_files(cls, texts_dir: str | Path, **fit_args: object) -> tuple[CaptionTagger, FitReport]:
         """Fit on every line "caption#tokens#start#end" of the `*.txt` files of a HumanML3D texts/ folder."""
         files = sorted(Path(texts_dir).glob("*.txt"))
         if not files:
@@ -148,7 +150,7 @@ class CaptionTagger:
         return next((c for c in _lemma_candidates(word, pos) if c in self.known_lemmas), word)
 
     def tag(self, text: str) -> list[str]:
-        """"lemma/POS" tokens of a caption, in the dataset's convention."""
+        """ "lemma/POS" tokens of a caption, in the dataset's convention."""
         if self._tagger is None:
             raise TaggerError("the caption tagger is not fitted: use CaptionTagger.fit, from_caption_files or load")
         words = surface_words(text)
@@ -170,10 +172,12 @@ class CaptionTagger:
         Path(path).write_text(json.dumps(payload), encoding="utf-8")
 
     @classmethod
-    def load(cls, path: str | Path) -> "CaptionTagger":
+    def load(cls, path: str | Path) -> CaptionTagger:
         path = Path(path)
         if not path.is_file():
-            raise TaggerError(f"caption tagger file {path} does not exist (fit one with CaptionTagger.from_caption_files)")
+            raise TaggerError(
+                f"caption tagger file {path} does not exist (fit one with CaptionTagger.from_caption_files)"
+            )
         try:
             payload = json.loads(path.read_text(encoding="utf-8"))
             if payload.get("format") != _FORMAT:

@@ -22,30 +22,101 @@ import numpy as np
 import torch
 
 POS_CATEGORIES = (
-    "VERB", "NOUN", "DET", "ADP", "NUM", "AUX", "PRON", "ADJ", "ADV",
-    "Loc_VIP", "Body_VIP", "Obj_VIP", "Act_VIP", "Desc_VIP", "OTHER",
-)  # fmt: skip
+    "VERB",
+    "NOUN",
+    "DET",
+    "ADP",
+    "NUM",
+    "AUX",
+    "PRON",
+    "ADJ",
+    "ADV",
+    "Loc_VIP",
+    "Body_VIP",
+    "Obj_VIP",
+    "Act_VIP",
+    "Desc_VIP",
+    "OTHER",
+)
 POS_INDEX = {name: i for i, name in enumerate(POS_CATEGORIES)}
 
 # Words that override their tagged POS with a class of their own (the evaluator's convention).
 VIP_WORDS: dict[str, frozenset[str]] = {
     "Loc_VIP": frozenset(
-        "left right clockwise counterclockwise anticlockwise forward back backward up down "
-        "straight curve".split()
+        [
+            "left",
+            "right",
+            "clockwise",
+            "counterclockwise",
+            "anticlockwise",
+            "forward",
+            "back",
+            "backward",
+            "up",
+            "down",
+            "straight",
+            "curve",
+        ]
     ),
     "Body_VIP": frozenset(
-        "arm chin foot feet face hand mouth leg waist eye knee shoulder thigh".split()
+        ["arm", "chin", "foot", "feet", "face", "hand", "mouth", "leg", "waist", "eye", "knee", "shoulder", "thigh"]
     ),
     "Obj_VIP": frozenset(
-        "stair dumbbell chair window floor car ball handrail baseball basketball".split()
+        ["stair", "dumbbell", "chair", "window", "floor", "car", "ball", "handrail", "baseball", "basketball"]
     ),
     "Act_VIP": frozenset(
-        "walk run swing pick bring kick put squat throw hop dance jump turn stumble stop sit "
-        "lift lower raise wash stand kneel stroll rub bend balance flap jog shuffle lean rotate "
-        "spin spread climb".split()
+        [
+            "walk",
+            "run",
+            "swing",
+            "pick",
+            "bring",
+            "kick",
+            "put",
+            "squat",
+            "throw",
+            "hop",
+            "dance",
+            "jump",
+            "turn",
+            "stumble",
+            "stop",
+            "sit",
+            "lift",
+            "lower",
+            "raise",
+            "wash",
+            "stand",
+            "kneel",
+            "stroll",
+            "rub",
+            "bend",
+            "balance",
+            "flap",
+            "jog",
+            "shuffle",
+            "lean",
+            "rotate",
+            "spin",
+            "spread",
+            "climb",
+        ]
     ),
     "Desc_VIP": frozenset(
-        "slowly carefully fast careful slow quickly happy angry sad happily angrily sadly".split()
+        [
+            "slowly",
+            "carefully",
+            "fast",
+            "careful",
+            "slow",
+            "quickly",
+            "happy",
+            "angry",
+            "sad",
+            "happily",
+            "angrily",
+            "sadly",
+        ]
     ),
 }
 _VIP_OF_WORD = {word: cls for cls, words in VIP_WORDS.items() for word in words}
@@ -121,7 +192,7 @@ class WordVocabulary:
             raise WordFileError(f"{self.vectors.shape[0]} vectors for {len(self.words)} words")
 
     @classmethod
-    def from_files(cls, words_pkl: str | Path, vectors_npy: str | Path | None = None) -> "WordVocabulary":
+    def from_files(cls, words_pkl: str | Path, vectors_npy: str | Path | None = None) -> WordVocabulary:
         words = load_word_list(words_pkl)
         vectors = None
         if vectors_npy is not None:
@@ -131,7 +202,7 @@ class WordVocabulary:
         return cls(words, vectors)
 
     @classmethod
-    def from_folder(cls, folder: str | Path, vectors_name: str = "our_vab_data_glove6B_50d.npy") -> "WordVocabulary":
+    def from_folder(cls, folder: str | Path, vectors_name: str = "our_vab_data_glove6B_50d.npy") -> WordVocabulary:
         """The evaluator's folder layout: `our_vab_words.pkl` + `<vectors_name>`."""
         folder = Path(folder)
         missing = [n for n in ("our_vab_words.pkl", vectors_name) if not (folder / n).is_file()]

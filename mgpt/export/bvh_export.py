@@ -125,8 +125,9 @@ def _prepare(joints: np.ndarray, skeleton: str | Skeleton) -> tuple[Skeleton, np
     return skel, arr * METRES_PER_UNIT[skel.units]
 
 
-def fit_bvh_skeleton(joints: np.ndarray, skeleton: str | Skeleton = "humanml3d",
-                     config: BvhExportConfig | None = None) -> BvhSkeleton:  # fmt: skip
+def fit_bvh_skeleton(
+    joints: np.ndarray, skeleton: str | Skeleton = "humanml3d", config: BvhExportConfig | None = None
+) -> BvhSkeleton:
     """The rigid hierarchy (offsets in metres) a BVH of this clip uses; see the module docstring."""
     config = config or BvhExportConfig()
     skel, pos = _prepare(joints, skeleton)
@@ -188,12 +189,12 @@ def _fk(bvh: BvhSkeleton, local: np.ndarray, root: np.ndarray, num_joints: int) 
 
 
 def _scaled(bvh: BvhSkeleton, factor: float) -> BvhSkeleton:
-    return BvhSkeleton(list(bvh.names), list(bvh.parents), bvh.offsets * factor, list(bvh.channels),
-                       list(bvh.end_site))  # fmt: skip
+    return BvhSkeleton(list(bvh.names), list(bvh.parents), bvh.offsets * factor, list(bvh.channels), list(bvh.end_site))
 
 
-def export_bvh(path: str | Path, joints: np.ndarray, skeleton: str | Skeleton = "humanml3d",
-               config: BvhExportConfig | None = None) -> BvhExport:  # fmt: skip
+def export_bvh(
+    path: str | Path, joints: np.ndarray, skeleton: str | Skeleton = "humanml3d", config: BvhExportConfig | None = None
+) -> BvhExport:
     """Write joints (T, J, 3) in the skeleton's units as a BVH file; see the module docstring.
 
     Raises MotionShapeError / MotionValueError on bad joints, ExportError on bad options.

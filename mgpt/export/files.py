@@ -64,10 +64,17 @@ class ExportedMotion:
     info: dict = field(default_factory=dict)
 
 
-def export_motion(out_dir: str | Path, name: str, *, features: np.ndarray | None = None,
-                  joints: np.ndarray | None = None, skeleton: str | Skeleton = "humanml3d",
-                  caption: str | None = None, formats: tuple[str, ...] = FORMATS,
-                  bvh_config: BvhExportConfig | None = None) -> ExportedMotion:  # fmt: skip
+def export_motion(
+    out_dir: str | Path,
+    name: str,
+    *,
+    features: np.ndarray | None = None,
+    joints: np.ndarray | None = None,
+    skeleton: str | Skeleton = "humanml3d",
+    caption: str | None = None,
+    formats: tuple[str, ...] = FORMATS,
+    bvh_config: BvhExportConfig | None = None,
+) -> ExportedMotion:
     """Write `<name>.npy` (features), `<name>.joints.npy`, `<name>.bvh` and `<name>.json`.
 
     Give features, joints or both; joints are recovered from features when only those are given
@@ -88,8 +95,14 @@ def export_motion(out_dir: str | Path, name: str, *, features: np.ndarray | None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
-    info: dict = {"name": name, "skeleton": skel.name, "fps": skel.fps, "joint_units": skel.units,
-                  "num_frames": int(np.asarray(joints).shape[0]), "caption": caption}  # fmt: skip
+    info: dict = {
+        "name": name,
+        "skeleton": skel.name,
+        "fps": skel.fps,
+        "joint_units": skel.units,
+        "num_frames": int(np.asarray(joints).shape[0]),
+        "caption": caption,
+    }
     if "features" in formats:
         files["features"] = save_features(out / f"{name}.npy", features, skel)
         info["feature_dim"] = skel.feature_dim
@@ -98,8 +111,7 @@ def export_motion(out_dir: str | Path, name: str, *, features: np.ndarray | None
     if "bvh" in formats:
         result = export_bvh(out / f"{name}.bvh", joints, skel, bvh_config)
         files["bvh"] = result.path
-        info["bvh"] = {"units": result.units, "frame_time": result.frame_time,
-                       "max_error_m": result.max_error_m}  # fmt: skip
+        info["bvh"] = {"units": result.units, "frame_time": result.frame_time, "max_error_m": result.max_error_m}
     info["files"] = {k: p.name for k, p in files.items()}
     sidecar = out / f"{name}.json"
     sidecar.write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")

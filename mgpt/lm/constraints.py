@@ -115,8 +115,9 @@ class TaskConstraintProcessor(LogitsProcessor):
         )
         return self.state_of(counts, motion, min_c, max_c, generated.shape[1])
 
-    def state_of(self, counts: RowCounts, motion: torch.Tensor, min_c: torch.Tensor, max_c: torch.Tensor,
-                 steps: int) -> torch.Tensor:  # fmt: skip
+    def state_of(
+        self, counts: RowCounts, motion: torch.Tensor, min_c: torch.Tensor, max_c: torch.Tensor, steps: int
+    ) -> torch.Tensor:
         """(N,) long grammar states from what each row has generated in `steps` tokens; the one
         definition of the grammar, shared by this processor and the lean decoder's running counts."""
         motion_state = torch.where(

@@ -46,7 +46,12 @@ def _checked(example: Seq2SeqExample, cfg: LMConfig) -> Seq2SeqExample:
 
 
 def instruction_example(
-    task: str, template_id: int, sample: TemplateSample, vocab: MotionVocab, cfg: LMConfig, split: str = "train",
+    task: str,
+    template_id: int,
+    sample: TemplateSample,
+    vocab: MotionVocab,
+    cfg: LMConfig,
+    split: str = "train",
     rng: np.random.Generator | None = None,
 ) -> Seq2SeqExample:
     """One filled template; `rng` draws the training variations (in-between span, range bounds)."""

@@ -105,8 +105,15 @@ class MotionGenerator:
     def prompt_for(self, request: GenerationRequest) -> str:
         if request.prompt is not None:
             return request.prompt
-        sample = TemplateSample(request.caption, request.codes, request.num_frames, request.fps,
-                                request.min_frames, request.max_frames, self.frames_per_code)  # fmt: skip
+        sample = TemplateSample(
+            request.caption,
+            request.codes,
+            request.num_frames,
+            request.fps,
+            request.min_frames,
+            request.max_frames,
+            self.frames_per_code,
+        )
         return fill_input(request.task, request.template_id, sample, self.vocab, request.split, self.completion)
 
     def code_bounds(self, request: GenerationRequest, cfg: DecodingConfig) -> tuple[int, int]:
@@ -190,8 +197,9 @@ class MotionGenerator:
         self._decode_motion(done)
         return done
 
-    def _generate_batch(self, requests: list[GenerationRequest], cfg: DecodingConfig,
-                        decoding: TaskDecoding) -> list[GenerationResult]:  # fmt: skip
+    def _generate_batch(
+        self, requests: list[GenerationRequest], cfg: DecodingConfig, decoding: TaskDecoding
+    ) -> list[GenerationResult]:
         prompts = [self.prompt_for(r) for r in requests]
         is_motion = [answer_kind(r.task) == "motion" for r in requests]
         bounds = [self.code_bounds(r, cfg) if m else (0, 1) for r, m in zip(requests, is_motion)]
@@ -218,8 +226,12 @@ class MotionGenerator:
                 sampling = Sampling(decoding.temperature, decoding.top_k, decoding.top_p)
             out = LeanDecoder(self.model).decode(input_ids, attention_mask, processor, budget, sampling)
         else:
-            out = self.model.generate(input_ids=input_ids, attention_mask=attention_mask, generation_config=config,
-                                      logits_processor=LogitsProcessorList([processor]))  # fmt: skip
+            out = self.model.generate(
+                input_ids=input_ids,
+                attention_mask=attention_mask,
+                generation_config=config,
+                logits_processor=LogitsProcessorList([processor]),
+            )
         results = []
         for request, prompt, ids, motion in zip(requests, prompts, out.cpu().tolist(), is_motion):
             parsed = self.vocab.parse(ids)
@@ -257,4 +269,3 @@ class MotionGenerator:
         if self.skeleton is not None:
             for result in with_motion:
                 result.joints = np.asarray(features_to_joints(result.features, skeleton=self.skeleton))
-

@@ -143,8 +143,9 @@ class LeanDecoder:
                 break
         return out[:, : 1 + steps]
 
-    def _output_rows(self, constraint: TaskConstraintProcessor,
-                     motion: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor]:  # fmt: skip
+    def _output_rows(
+        self, constraint: TaskConstraintProcessor, motion: torch.Tensor
+    ) -> tuple[torch.Tensor | None, torch.Tensor]:
         """The output-layer rows to compute (None: all) and the allowed-token table over them."""
         reachable = [constraint.DONE]
         if bool(motion.any()):
@@ -156,9 +157,16 @@ class LeanDecoder:
             return None, constraint.table
         return needed, constraint.table[:, needed]
 
-    def _step(self, tokens: torch.Tensor, t: int, self_k: torch.Tensor, self_v: torch.Tensor,
-              cross_kv: list[tuple[torch.Tensor, torch.Tensor]], cross_mask: torch.Tensor,
-              position_bias: torch.Tensor) -> torch.Tensor:  # fmt: skip
+    def _step(
+        self,
+        tokens: torch.Tensor,
+        t: int,
+        self_k: torch.Tensor,
+        self_v: torch.Tensor,
+        cross_kv: list[tuple[torch.Tensor, torch.Tensor]],
+        cross_mask: torch.Tensor,
+        position_bias: torch.Tensor,
+    ) -> torch.Tensor:
         """The decoder at position t for one token per row: (B, d_model) final hidden states,
         scaled as T5ForConditionalGeneration scales them before its output layer."""
         model, cfg = self.model, self.model.config

@@ -113,7 +113,9 @@ def _folder_architecture(folder: Path) -> dict[str, Any]:
     found = {name: raw.get(name, defaults.get(name)) for name in ARCHITECTURE_FIELDS}
     # A v1.1 model written by transformers 5 says tie_word_embeddings=true (it forces that) and
     # keeps the untied layout as scale_decoder_outputs=false.
-    found["tie_word_embeddings"] = bool(found["tie_word_embeddings"]) and raw.get("scale_decoder_outputs", True) is not False
+    found["tie_word_embeddings"] = (
+        bool(found["tie_word_embeddings"]) and raw.get("scale_decoder_outputs", True) is not False
+    )
     return found
 
 
@@ -121,22 +123,30 @@ def check_architecture(folder: Path, preset: str) -> None:
     """Refuse a pretrained folder whose architecture is not the preset's (one line naming the fields)."""
     found = _folder_architecture(folder)
     expected = get_preset(preset)
-    wrong = [f"{name}={found[name]} (preset: {getattr(expected, name)})" for name in ARCHITECTURE_FIELDS
-             if found[name] != getattr(expected, name)]  # fmt: skip
+    wrong = [
+        f"{name}={found[name]} (preset: {getattr(expected, name)})"
+        for name in ARCHITECTURE_FIELDS
+        if found[name] != getattr(expected, name)
+    ]
     if wrong:
-        raise LMBuildError(f"model.lm.pretrained={folder} is not a {preset} model: {', '.join(wrong)}; choose the "
-                           "model/lm preset of that checkpoint")  # fmt: skip
+        raise LMBuildError(
+            f"model.lm.pretrained={folder} is not a {preset} model: {', '.join(wrong)}; choose the "
+            "model/lm preset of that checkpoint"
+        )
 
 
-def load_pretrained(pretrained: str | Path, vocab: MotionVocab, preset: str, dropout_rate: float | None = None,
-                    seed: int = 0) -> T5ForConditionalGeneration:  # fmt: skip
+def load_pretrained(
+    pretrained: str | Path, vocab: MotionVocab, preset: str, dropout_rate: float | None = None, seed: int = 0
+) -> T5ForConditionalGeneration:
     """A pretrained T5 / Flan-T5 of `preset`'s architecture whose embedding and output rows are
     grown to `vocab` (new rows as the module docstring says); `dropout_rate` replaces the
     checkpoint's own (model.lm.dropout_rate applies to both starts)."""
     folder = Path(pretrained)
     if not (folder / "config.json").is_file():
-        raise LMBuildError(f"model.lm.pretrained={pretrained}: no config.json there (a local folder written by "
-                           "save_pretrained is needed, e.g. a download of google/flan-t5-base)")  # fmt: skip
+        raise LMBuildError(
+            f"model.lm.pretrained={pretrained}: no config.json there (a local folder written by "
+            "save_pretrained is needed, e.g. a download of google/flan-t5-base)"
+        )
     check_architecture(folder, preset)
     try:
         model = T5ForConditionalGeneration.from_pretrained(str(folder))
@@ -146,8 +156,10 @@ def load_pretrained(pretrained: str | Path, vocab: MotionVocab, preset: str, dro
         untie_output_layer(model)
     text_ids = vocab.motion_offset  # every id below the first motion code is the pretrained tokenizer's own
     if model.config.vocab_size < text_ids:
-        raise LMBuildError(f"{pretrained}: the model has {model.config.vocab_size} embedding rows for a tokenizer "
-                           f"of {text_ids} ids; the tokenizer is not this model's")  # fmt: skip
+        raise LMBuildError(
+            f"{pretrained}: the model has {model.config.vocab_size} embedding rows for a tokenizer "
+            f"of {text_ids} ids; the tokenizer is not this model's"
+        )
     model.resize_token_embeddings(len(vocab), mean_resizing=False)
     init_new_rows(model, text_ids, seed)
     if dropout_rate is not None:

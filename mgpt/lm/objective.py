@@ -26,8 +26,9 @@ def seq2seq_loss(model: torch.nn.Module, batch: dict) -> Seq2SeqLoss:
     """Teacher-forced loss of a T5 model on a collated batch (input_ids, attention_mask, labels)."""
     labels = batch["labels"]
     logits = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"], labels=labels).logits
-    token_loss = F.cross_entropy(logits.float().flatten(0, 1), labels.flatten(), ignore_index=IGNORE_INDEX,
-                                 reduction="none").view(labels.shape)
+    token_loss = F.cross_entropy(
+        logits.float().flatten(0, 1), labels.flatten(), ignore_index=IGNORE_INDEX, reduction="none"
+    ).view(labels.shape)
     valid = labels != IGNORE_INDEX
     row_tokens = valid.sum(dim=1)
     row_sum = token_loss.sum(dim=1)

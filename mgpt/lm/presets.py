@@ -57,14 +57,23 @@ PRESETS: dict[str, T5Preset] = {
     "flan-t5-large": T5Preset(1024, 2816, 64, 24, 24, 16, **_V1_1),
 }
 
+
 class LMBuildError(ValueError):
     """Unknown preset, unsupported precision, or a pretrained folder that cannot be used."""
 
 
 # The architecture fields of a transformers T5Config that a preset fixes (a pretrained folder
 # must agree on all of them to load into the preset).
-ARCHITECTURE_FIELDS = ("d_model", "d_ff", "d_kv", "num_layers", "num_decoder_layers", "num_heads",
-                       "feed_forward_proj", "tie_word_embeddings")  # fmt: skip
+ARCHITECTURE_FIELDS = (
+    "d_model",
+    "d_ff",
+    "d_kv",
+    "num_layers",
+    "num_decoder_layers",
+    "num_heads",
+    "feed_forward_proj",
+    "tie_word_embeddings",
+)
 
 
 def preset_config(preset: str, vocab_size: int, cfg: LMConfig | None = None) -> T5Config:
@@ -123,13 +132,17 @@ def parameter_table(motion_rows: int) -> list[tuple[str, str, int, int]]:
 def main() -> None:
     # K = 512 codes + <motion_start>, <motion_end>, <motion_mask>.
     motion_rows = 512 + 3
-    print("| preset | family | d_model | d_ff | layers (enc+dec) | heads | parameters (32,128 rows) "
-          f"| parameters with the motion vocabulary ({T5_TEXT_VOCAB + motion_rows:,} rows) |")
+    print(
+        "| preset | family | d_model | d_ff | layers (enc+dec) | heads | parameters (32,128 rows) "
+        f"| parameters with the motion vocabulary ({T5_TEXT_VOCAB + motion_rows:,} rows) |"
+    )
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for name, family, backbone, extended in parameter_table(motion_rows):
         p = PRESETS[name]
-        print(f"| `{name}` | {family} | {p.d_model} | {p.d_ff} | {p.num_layers}+{p.num_decoder_layers} "
-              f"| {p.num_heads} | {backbone / 1e6:.1f}M | {extended / 1e6:.1f}M |")
+        print(
+            f"| `{name}` | {family} | {p.d_model} | {p.d_ff} | {p.num_layers}+{p.num_decoder_layers} "
+            f"| {p.num_heads} | {backbone / 1e6:.1f}M | {extended / 1e6:.1f}M |"
+        )
 
 
 if __name__ == "__main__":

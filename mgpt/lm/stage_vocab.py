@@ -33,7 +33,9 @@ def template_corpus() -> list[str]:
     return texts
 
 
-def build_stage_vocab(lm: LMConfig, codebook_size: int, captions: Iterable[str], vocab_dir: str | None = None) -> MotionVocab:
+def build_stage_vocab(
+    lm: LMConfig, codebook_size: int, captions: Iterable[str], vocab_dir: str | None = None
+) -> MotionVocab:
     """The run's vocabulary: `vocab_dir` (a saved MotionVocab) if given, else the tokenizer of
     `lm.pretrained`, else SentencePiece trained on `captions` + the template texts. A checkpoint
     folder given as `vocab_dir` is verified against its COMPLETE marker first."""
@@ -42,7 +44,9 @@ def build_stage_vocab(lm: LMConfig, codebook_size: int, captions: Iterable[str],
             verify_checkpoint(Path(vocab_dir))
         vocab = MotionVocab.from_pretrained(vocab_dir)
         if vocab.codebook_size != codebook_size:
-            raise VocabError(f"{vocab_dir}: vocabulary for {vocab.codebook_size} codes, the token shards use {codebook_size}")
+            raise VocabError(
+                f"{vocab_dir}: vocabulary for {vocab.codebook_size} codes, the token shards use {codebook_size}"
+            )
         return vocab
     folder = pretrained_folder(lm)
     if folder is not None:
@@ -70,8 +74,12 @@ def vocab_fingerprint(vocab: MotionVocab) -> dict[str, object]:
     for name, text in vocab_files(vocab).items():
         digest.update(name.encode())
         digest.update(text.encode())
-    return {"size": len(vocab), "codebook_size": vocab.codebook_size, "motion_offset": vocab.motion_offset,
-            "sha256": digest.hexdigest()}
+    return {
+        "size": len(vocab),
+        "codebook_size": vocab.codebook_size,
+        "motion_offset": vocab.motion_offset,
+        "sha256": digest.hexdigest(),
+    }
 
 
 def has_vocab(folder: str | Path) -> bool:

@@ -16,7 +16,6 @@ from pathlib import Path
 import sentencepiece as spm
 from transformers import T5Tokenizer
 
-
 # Characters every trained vocabulary covers, whether or not the corpus shows them.
 REQUIRED_CHARS = "0123456789.,:;!?'\"-()"
 

@@ -118,18 +118,18 @@ class MotionVocab:
     @classmethod
     def from_text_tokenizer(
         cls, tokenizer: PreTrainedTokenizerBase, codebook_size: int, num_sentinels: int = 100
-    ) -> "MotionVocab":
+    ) -> MotionVocab:
         return cls(tokenizer, codebook_size, num_sentinels)
 
     @classmethod
-    def from_pretrained_t5(cls, pretrained: str | Path, codebook_size: int, num_sentinels: int = 100) -> "MotionVocab":
+    def from_pretrained_t5(cls, pretrained: str | Path, codebook_size: int, num_sentinels: int = 100) -> MotionVocab:
         """Extend the tokenizer of a local T5 / Flan-T5 folder (resize the model with `model.py`)."""
         return cls(load_text_tokenizer(pretrained), codebook_size, num_sentinels)
 
     @classmethod
     def train(
         cls, texts: Iterable[str], codebook_size: int, text_vocab_size: int = 2000, num_sentinels: int = 100
-    ) -> "MotionVocab":
+    ) -> MotionVocab:
         """Train a SentencePiece text vocabulary on `texts` (captions + templates), then extend it."""
         tok = train_sentencepiece_tokenizer(texts, text_vocab_size, num_sentinels)
         return cls(tok, codebook_size, num_sentinels)
@@ -151,7 +151,7 @@ class MotionVocab:
         (folder / VOCAB_FILE).write_text(json.dumps(meta, indent=2) + "\n")
 
     @classmethod
-    def from_pretrained(cls, folder: str | Path) -> "MotionVocab":
+    def from_pretrained(cls, folder: str | Path) -> MotionVocab:
         folder = Path(folder)
         meta_path = folder / VOCAB_FILE
         if not meta_path.is_file():
@@ -191,9 +191,7 @@ class MotionVocab:
         arr = _as_int_array(codes, "codes")
         bad = (arr < 0) | (arr >= self.codebook_size)
         if bad.any():
-            raise VocabError(
-                f"motion code(s) {sorted(set(arr[bad].tolist()))[:8]} outside 0..{self.codebook_size - 1}"
-            )
+            raise VocabError(f"motion code(s) {sorted(set(arr[bad].tolist()))[:8]} outside 0..{self.codebook_size - 1}")
         return (arr + self.motion_offset).tolist()
 
     def ids_to_codes(self, ids: Sequence[int] | np.ndarray | torch.Tensor) -> list[int]:

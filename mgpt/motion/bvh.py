@@ -164,9 +164,7 @@ def parse_bvh(text: str, name: str = "<string>") -> BvhClip:
         raise BvhError(f"{name}: non-numeric value in the motion data ({err})") from None
     C = skeleton.num_channels
     if values.size < num_frames * C:
-        raise BvhError(
-            f"{name}: truncated motion data: {values.size} values for {num_frames} frames x {C} channels"
-        )
+        raise BvhError(f"{name}: truncated motion data: {values.size} values for {num_frames} frames x {C} channels")
     if values.size != num_frames * C:
         raise BvhError(f"{name}: {values.size} motion values do not match {num_frames} frames x {C} channels")
     return BvhClip(skeleton=skeleton, frame_time=frame_time, motion=values.reshape(num_frames, C))
@@ -318,13 +316,14 @@ def write_bvh(
     elif rotations.shape[2:] != (3, 3):
         raise ValueError(f"rotations must be (T, J, 3, 3) or (T, J, 4), got {rotations.shape}")
     joints = [j for j in range(skeleton.num_joints) if not skeleton.end_site[j]]
-    if J == len(joints) and J != skeleton.num_joints:
+    if len(joints) == J and skeleton.num_joints != J:
         full = np.broadcast_to(np.eye(3), (T, skeleton.num_joints, 3, 3)).copy()
         full[:, joints] = rotations
         rotations = full
-    elif J != skeleton.num_joints:
-        raise ValueError(f"rotations cover {J} joints, the skeleton has {skeleton.num_joints} ({len(joints)} "
-                         "without end sites)")
+    elif skeleton.num_joints != J:
+        raise ValueError(
+            f"rotations cover {J} joints, the skeleton has {skeleton.num_joints} ({len(joints)} without end sites)"
+        )
     root_positions = np.asarray(root_positions, dtype=np.float64).reshape(T, 3)
     columns = []
     for j in _depth_first(skeleton):  # a file's motion columns follow its hierarchy's order

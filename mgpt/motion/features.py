@@ -40,8 +40,7 @@ def foot_contacts(positions: np.ndarray, skel: Skeleton, threshold: float | None
     return ((step**2).sum(-1) < thr).astype(np.float64)
 
 
-def joints_to_features(joints: Any, skeleton: SkeletonLike = "humanml3d",
-                       foot_threshold: float | None = None) -> Any:  # fmt: skip
+def joints_to_features(joints: Any, skeleton: SkeletonLike = "humanml3d", foot_threshold: float | None = None) -> Any:
     """(T, J, 3) joint positions (Y up, skeleton units) -> (T-1, D) features.
 
     Steps: retarget to the target bone lengths, floor, XZ origin and +Z facing at frame 0
@@ -81,8 +80,7 @@ def joints_to_features(joints: Any, skeleton: SkeletonLike = "humanml3d",
 def _check_features(shape: tuple[int, ...], skel: Skeleton) -> None:
     if len(shape) < 2 or shape[-1] != skel.feature_dim:
         raise MotionShapeError(
-            f"expected features of shape (..., T, {skel.feature_dim}) for skeleton {skel.name!r}, "
-            f"got {tuple(shape)}"
+            f"expected features of shape (..., T, {skel.feature_dim}) for skeleton {skel.name!r}, got {tuple(shape)}"
         )
     if shape[-2] < 1:
         raise MotionShapeError("features have no frames")
@@ -134,9 +132,7 @@ def features_to_joints_torch(features: Any, skeleton: SkeletonLike = "humanml3d"
 
     skel = get_skeleton(skeleton)
     if not isinstance(features, torch.Tensor):
-        raise MotionValueError(
-            f"features_to_joints_torch needs a torch.Tensor, got {type(features).__name__}"
-        )
+        raise MotionValueError(f"features_to_joints_torch needs a torch.Tensor, got {type(features).__name__}")
     _check_features(tuple(features.shape), skel)
     quat, root = root_rotation_and_position(features)
     local = ric_positions(features, skel)

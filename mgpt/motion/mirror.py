@@ -119,9 +119,7 @@ def mirror_caption(text: str | list[str]) -> str | list[str]:
     if isinstance(text, list):
         return mirror_tokens(text)
     if not isinstance(text, str):
-        raise TypeError(
-            f"mirror_caption takes a str or a list of 'word/POS' tokens, got {type(text).__name__}"
-        )
+        raise TypeError(f"mirror_caption takes a str or a list of 'word/POS' tokens, got {type(text).__name__}")
     return _SIDE.sub(_swap_keep_case, text)
 
 

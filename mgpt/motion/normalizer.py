@@ -48,9 +48,7 @@ class Normalizer:
         mean = np.asarray(self.mean, dtype=np.float64)
         std = np.asarray(self.std, dtype=np.float64)
         if mean.ndim != 1 or mean.shape != std.shape:
-            raise MotionShapeError(
-                f"mean and std must be 1-D of equal size, got {mean.shape} and {std.shape}"
-            )
+            raise MotionShapeError(f"mean and std must be 1-D of equal size, got {mean.shape} and {std.shape}")
         if not (np.isfinite(mean).all() and np.isfinite(std).all()):
             raise MotionValueError("mean/std contain NaN or Inf")
         if (std < 0).any():
@@ -72,8 +70,10 @@ class Normalizer:
             import torch  # only for tensor input: mgpt.motion imports without torch
 
             dtype = like.dtype if like.is_floating_point() else torch.float32
-            return (torch.as_tensor(self.mean, dtype=dtype, device=like.device),
-                    torch.as_tensor(scale, dtype=dtype, device=like.device))  # fmt: skip
+            return (
+                torch.as_tensor(self.mean, dtype=dtype, device=like.device),
+                torch.as_tensor(scale, dtype=dtype, device=like.device),
+            )
         dtype = like.dtype if np.issubdtype(like.dtype, np.floating) else np.float32
         return self.mean.astype(dtype), scale.astype(dtype)
 
@@ -119,8 +119,11 @@ class Normalizer:
             data = json.loads(path.read_text())
             if not isinstance(data, dict) or not {"mean", "std"} <= set(data):
                 raise MotionValueError(f"{path} must be a JSON object with 'mean' and 'std' lists")
-            return cls(np.array(data["mean"], dtype=np.float64), np.array(data["std"], dtype=np.float64),
-                       float(data.get("eps", eps)))  # fmt: skip
+            return cls(
+                np.array(data["mean"], dtype=np.float64),
+                np.array(data["std"], dtype=np.float64),
+                float(data.get("eps", eps)),
+            )
         raise MotionValueError(f"unsupported statistics file {path} (use .npz, .json or a folder)")
 
     def save(self, path: str | Path) -> Path:
@@ -132,9 +135,7 @@ class Normalizer:
             np.savez(path, mean=self.mean, std=self.std, eps=np.float64(self.eps))
         elif path.suffix == ".json":
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(
-                json.dumps({"mean": self.mean.tolist(), "std": self.std.tolist(), "eps": self.eps})
-            )
+            path.write_text(json.dumps({"mean": self.mean.tolist(), "std": self.std.tolist(), "eps": self.eps}))
         else:
             path.mkdir(parents=True, exist_ok=True)
             np.save(path / "Mean.npy", self.mean.astype(np.float32))
@@ -142,9 +143,7 @@ class Normalizer:
         return path
 
     @classmethod
-    def fit(
-        cls, clips: Iterable[Any], groups: Sequence[slice] | None = None, eps: float = 1e-8
-    ) -> Normalizer:
+    def fit(cls, clips: Iterable[Any], groups: Sequence[slice] | None = None, eps: float = 1e-8) -> Normalizer:
         """Mean and (population) std over all frames of (T, D) clips, in one streaming pass.
 
         `groups`: slices whose std is replaced by the mean of the std inside the slice

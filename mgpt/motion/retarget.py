@@ -120,8 +120,9 @@ def inverse_kinematics(joints: np.ndarray, skel: Skeleton, smooth_forward: bool 
     return local
 
 
-def forward_kinematics(quats: np.ndarray, root_positions: np.ndarray, offsets: np.ndarray,
-                       skel: Skeleton) -> np.ndarray:  # fmt: skip
+def forward_kinematics(
+    quats: np.ndarray, root_positions: np.ndarray, offsets: np.ndarray, skel: Skeleton
+) -> np.ndarray:
     """(T, J, 4) local rotations + (T, 3) root path + (J, 3) offsets -> (T, J, 3) positions."""
     quats = np.asarray(quats, dtype=np.float64)
     if quats.ndim != 3 or quats.shape[1:] != (skel.num_joints, 4):
@@ -136,9 +137,7 @@ def forward_kinematics(quats: np.ndarray, root_positions: np.ndarray, offsets: n
         accumulated = quats[:, 0]
         for parent, child in zip(chain[:-1], chain[1:]):
             accumulated = qmul(accumulated, quats[:, child])
-            joints[:, child] = (
-                qrot(accumulated, np.broadcast_to(offsets[child], (len(quats), 3))) + joints[:, parent]
-            )
+            joints[:, child] = qrot(accumulated, np.broadcast_to(offsets[child], (len(quats), 3))) + joints[:, parent]
     return joints
 
 

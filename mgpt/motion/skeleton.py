@@ -49,8 +49,7 @@ class Skeleton:
         lengths = np.asarray(self.bone_lengths, dtype=np.float64)
         if raw.shape != (n, 3) or lengths.shape != (n,):
             raise MotionShapeError(
-                f"skeleton {self.name!r}: raw_offsets {raw.shape} / bone_lengths {lengths.shape} "
-                f"do not fit {n} joints"
+                f"skeleton {self.name!r}: raw_offsets {raw.shape} / bone_lengths {lengths.shape} do not fit {n} joints"
             )
         parents = [-2] * n
         parents[0] = -1
@@ -111,9 +110,7 @@ class Skeleton:
         """(..., J, 3) joint positions -> (..., J) bone lengths (0 for the root)."""
         joints = np.asarray(joints, dtype=np.float64)
         if joints.shape[-2:] != (self.num_joints, 3):
-            raise MotionShapeError(
-                f"expected (..., {self.num_joints}, 3) joints for {self.name!r}, got {joints.shape}"
-            )
+            raise MotionShapeError(f"expected (..., {self.num_joints}, 3) joints for {self.name!r}, got {joints.shape}")
         parents = np.array(self.parents)
         parents[0] = 0
         return np.linalg.norm(joints - joints[..., parents, :], axis=-1)
@@ -132,50 +129,159 @@ class Skeleton:
 
 
 _SMPL22_NAMES = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
-    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar",
-    "right_collar", "head", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
-    "left_wrist", "right_wrist",
-)  # fmt: skip
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+)
 
 _SMPL22_RAW = (
-    (0, 0, 0), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, -1, 0), (0, 1, 0), (0, -1, 0),
-    (0, -1, 0), (0, 1, 0), (0, 0, 1), (0, 0, 1), (0, 1, 0), (1, 0, 0), (-1, 0, 0), (0, 0, 1),
-    (0, -1, 0), (0, -1, 0), (0, -1, 0), (0, -1, 0), (0, -1, 0), (0, -1, 0),
-)  # fmt: skip
+    (0, 0, 0),
+    (1, 0, 0),
+    (-1, 0, 0),
+    (0, 1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, 1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, 1, 0),
+    (0, 0, 1),
+    (0, 0, 1),
+    (0, 1, 0),
+    (1, 0, 0),
+    (-1, 0, 0),
+    (0, 0, 1),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+)
 
 # Bone lengths (metres) of the HumanML3D target skeleton, measured on frame 0 of
 # HumanML3D new_joints/000000.npy (constant over its frames to 1.4e-7; clip 012314 agrees to
 # 1.2e-6). Embedded so the package works without the dataset. Index = child joint.
 _SMPL22_LENGTHS = (
-    0.0, 0.1030739932, 0.1098833822, 0.1315682067, 0.3936231977, 0.3901882303, 0.1431902182,
-    0.4324329924, 0.4256434109, 0.0573647736, 0.1433818261, 0.1494190842, 0.2193600498,
-    0.1374868276, 0.1433827856, 0.1030392389, 0.1316140231, 0.1229843641, 0.2568399286,
-    0.2630918673, 0.2660117681, 0.2698763691,
-)  # fmt: skip
+    0.0,
+    0.1030739932,
+    0.1098833822,
+    0.1315682067,
+    0.3936231977,
+    0.3901882303,
+    0.1431902182,
+    0.4324329924,
+    0.4256434109,
+    0.0573647736,
+    0.1433818261,
+    0.1494190842,
+    0.2193600498,
+    0.1374868276,
+    0.1433827856,
+    0.1030392389,
+    0.1316140231,
+    0.1229843641,
+    0.2568399286,
+    0.2630918673,
+    0.2660117681,
+    0.2698763691,
+)
 
 # KIT-ML (MMM) joints. Left/right labels follow docs/motion-format.md: facing joints (right hip, left hip,
 # right shoulder, left shoulder) = 11, 16, 5, 8 and feet right 14,15 / left 19,20.
 _KIT21_NAMES = (
-    "root", "pelvis", "torso", "lower_neck", "head", "right_shoulder", "right_elbow",
-    "right_wrist", "left_shoulder", "left_elbow", "left_wrist", "right_hip", "right_knee",
-    "right_ankle", "right_metatarsal", "right_toe", "left_hip", "left_knee", "left_ankle",
-    "left_metatarsal", "left_toe",
-)  # fmt: skip
+    "root",
+    "pelvis",
+    "torso",
+    "lower_neck",
+    "head",
+    "right_shoulder",
+    "right_elbow",
+    "right_wrist",
+    "left_shoulder",
+    "left_elbow",
+    "left_wrist",
+    "right_hip",
+    "right_knee",
+    "right_ankle",
+    "right_metatarsal",
+    "right_toe",
+    "left_hip",
+    "left_knee",
+    "left_ankle",
+    "left_metatarsal",
+    "left_toe",
+)
 
 _KIT21_RAW = (
-    (0, 0, 0), (0, 1, 0), (0, 1, 0), (0, 1, 0), (0, 1, 0), (1, 0, 0), (0, -1, 0), (0, -1, 0),
-    (-1, 0, 0), (0, -1, 0), (0, -1, 0), (1, 0, 0), (0, -1, 0), (0, -1, 0), (0, 0, 1), (0, 0, 1),
-    (-1, 0, 0), (0, -1, 0), (0, -1, 0), (0, 0, 1), (0, 0, 1),
-)  # fmt: skip
+    (0, 0, 0),
+    (0, 1, 0),
+    (0, 1, 0),
+    (0, 1, 0),
+    (0, 1, 0),
+    (1, 0, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (-1, 0, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (1, 0, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, 0, 1),
+    (0, 0, 1),
+    (-1, 0, 0),
+    (0, -1, 0),
+    (0, -1, 0),
+    (0, 0, 1),
+    (0, 0, 1),
+)
 
 # APPROXIMATE KIT bone lengths in millimetres (an adult of ~1.75 m; no KIT joint file is
 # available here to measure them). Real KIT processing takes them from a reference clip: use
 # `get_skeleton("kit").with_target_from(reference_joints)` to match the dataset exactly.
 _KIT21_LENGTHS = (
-    0.0, 100.0, 250.0, 250.0, 150.0, 180.0, 290.0, 250.0, 180.0, 290.0, 250.0, 100.0, 420.0,
-    420.0, 130.0, 60.0, 100.0, 420.0, 420.0, 130.0, 60.0,
-)  # fmt: skip
+    0.0,
+    100.0,
+    250.0,
+    250.0,
+    150.0,
+    180.0,
+    290.0,
+    250.0,
+    180.0,
+    290.0,
+    250.0,
+    100.0,
+    420.0,
+    420.0,
+    130.0,
+    60.0,
+    100.0,
+    420.0,
+    420.0,
+    130.0,
+    60.0,
+)
 
 # The contact threshold is a squared per-frame displacement, so it depends on units and fps.
 # HumanML3D: 0.002 m^2 at 20 fps (~0.89 m/s). KIT: the same speed in mm at 12.5 fps:
@@ -188,8 +294,13 @@ def _humanml3d() -> Skeleton:
     return Skeleton(
         name="humanml3d",
         joint_names=_SMPL22_NAMES,
-        kinematic_chains=((0, 2, 5, 8, 11), (0, 1, 4, 7, 10), (0, 3, 6, 9, 12, 15),
-                          (9, 14, 17, 19, 21), (9, 13, 16, 18, 20)),
+        kinematic_chains=(
+            (0, 2, 5, 8, 11),
+            (0, 1, 4, 7, 10),
+            (0, 3, 6, 9, 12, 15),
+            (9, 14, 17, 19, 21),
+            (9, 13, 16, 18, 20),
+        ),
         raw_offsets=np.array(_SMPL22_RAW, dtype=np.float64),
         bone_lengths=np.array(_SMPL22_LENGTHS, dtype=np.float64),
         fps=20.0,
@@ -202,15 +313,20 @@ def _humanml3d() -> Skeleton:
         foot_contact_threshold=_HUMANML3D_CONTACT,
         units="m",
         min_frames=40,
-    )  # fmt: skip
+    )
 
 
 def _kit() -> Skeleton:
     return Skeleton(
         name="kit",
         joint_names=_KIT21_NAMES,
-        kinematic_chains=((0, 11, 12, 13, 14, 15), (0, 16, 17, 18, 19, 20), (0, 1, 2, 3, 4),
-                          (3, 5, 6, 7), (3, 8, 9, 10)),
+        kinematic_chains=(
+            (0, 11, 12, 13, 14, 15),
+            (0, 16, 17, 18, 19, 20),
+            (0, 1, 2, 3, 4),
+            (3, 5, 6, 7),
+            (3, 8, 9, 10),
+        ),
         raw_offsets=np.array(_KIT21_RAW, dtype=np.float64),
         bone_lengths=np.array(_KIT21_LENGTHS, dtype=np.float64),
         fps=12.5,
@@ -223,12 +339,18 @@ def _kit() -> Skeleton:
         foot_contact_threshold=_KIT_CONTACT,
         units="mm",
         min_frames=24,
-    )  # fmt: skip
+    )
 
 
 _BUILDERS = {"humanml3d": _humanml3d, "kit": _kit}
-_ALIASES = {"t2m": "humanml3d", "hml3d": "humanml3d", "smpl22": "humanml3d", "kitml": "kit",
-            "kit-ml": "kit", "kit_ml": "kit"}  # fmt: skip
+_ALIASES = {
+    "t2m": "humanml3d",
+    "hml3d": "humanml3d",
+    "smpl22": "humanml3d",
+    "kitml": "kit",
+    "kit-ml": "kit",
+    "kit_ml": "kit",
+}
 _CACHE: dict[str, Skeleton] = {}
 METRES_PER_UNIT = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 

@@ -20,11 +20,18 @@ def key_frames(num_frames: int, count: int) -> np.ndarray:
     return np.rint(np.linspace(0, num_frames - 1, count)).astype(int)
 
 
-def render_filmstrip(motions: np.ndarray | Sequence[np.ndarray], path: str | Path, num_frames: int = 8,
-                     captions: Sequence[str | None] | None = None,
-                     given_masks: Sequence[GivenSpec] | None = None, skeleton: str | Skeleton = "humanml3d",
-                     style: RenderStyle | None = None, cell_width_in: float = 1.5, cell_height_in: float = 1.9,
-                     caption_band_in: float = 0.35) -> Path:  # fmt: skip
+def render_filmstrip(
+    motions: np.ndarray | Sequence[np.ndarray],
+    path: str | Path,
+    num_frames: int = 8,
+    captions: Sequence[str | None] | None = None,
+    given_masks: Sequence[GivenSpec] | None = None,
+    skeleton: str | Skeleton = "humanml3d",
+    style: RenderStyle | None = None,
+    cell_width_in: float = 1.5,
+    cell_height_in: float = 1.9,
+    caption_band_in: float = 0.35,
+) -> Path:
     """Write a PNG of `num_frames` key frames per motion (one row each, caption above the row).
 
     The image is num_frames * cell_width_in wide and rows * (cell_height_in + caption_band_in)
@@ -49,8 +56,14 @@ def render_filmstrip(motions: np.ndarray | Sequence[np.ndarray], path: str | Pat
     bounds = scene_bounds(prepared)
     for row, motion in enumerate(prepared):
         top = 1.0 - row * row_in / height_in
-        fig.text(0.01, top - 0.04 * caption_band_in / height_in, wrap_caption(motion.caption, row_style),
-                 ha="left", va="top", fontsize=8)  # fmt: skip
+        fig.text(
+            0.01,
+            top - 0.04 * caption_band_in / height_in,
+            wrap_caption(motion.caption, row_style),
+            ha="left",
+            va="top",
+            fontsize=8,
+        )
         cell_bottom = top - row_in / height_in
         for col, t in enumerate(key_frames(motion.num_frames, num_frames)):
             rect = (col / num_frames, cell_bottom, 1.0 / num_frames, cell_height_in / height_in)

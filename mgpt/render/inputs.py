@@ -10,7 +10,6 @@ import numpy as np
 from mgpt.motion.errors import UnknownSkeletonError
 from mgpt.motion.skeleton import METRES_PER_UNIT, Skeleton, get_skeleton
 
-
 # A given-frame specification: a (T,) boolean mask, or frame ranges [(start, end), ...] (end
 # exclusive), or None (every frame generated).
 GivenSpec = np.ndarray | Sequence[tuple[int, int]] | None
@@ -49,8 +48,9 @@ def _check_joints(index: int, motion: object, skel: Skeleton) -> np.ndarray:
             f"mgpt.motion.features_to_joints(features, {skel.name!r}) first"
         )
     if arr.ndim != 3 or arr.shape[1:] != (J, 3):
-        raise RenderError(f"motion {index}: expected joints of shape (T, {J}, 3) for skeleton {skel.name!r}, "
-                          f"got {arr.shape}")  # fmt: skip
+        raise RenderError(
+            f"motion {index}: expected joints of shape (T, {J}, 3) for skeleton {skel.name!r}, got {arr.shape}"
+        )
     if arr.shape[0] < 1:
         raise RenderError(f"motion {index} has no frames")
     if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):

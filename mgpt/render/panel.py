@@ -85,8 +85,17 @@ def scene_bounds(motions: list[PreparedMotion]) -> SceneBounds:
 class SkeletonPanel:
     """The artists of one motion on one 3-D axes; `show(t)` moves them to frame t."""
 
-    def __init__(self, ax, motion: PreparedMotion, skel: Skeleton, style: RenderStyle, bounds: SceneBounds,
-                 title: str | None = None, title_gap: float = 0.13, frame_count: bool = True):  # fmt: skip
+    def __init__(
+        self,
+        ax,
+        motion: PreparedMotion,
+        skel: Skeleton,
+        style: RenderStyle,
+        bounds: SceneBounds,
+        title: str | None = None,
+        title_gap: float = 0.13,
+        frame_count: bool = True,
+    ):
         self.motion = motion
         self.style = style
         self.bounds = bounds
@@ -116,8 +125,9 @@ class SkeletonPanel:
         for chain in skel.kinematic_chains:
             tip = chain[-1]
             self._shades.append(style.left_shade if tip in left else 1.0 if tip in right else style.spine_shade)
-            (line,) = ax.plot([], [], [], lw=style.bone_width, solid_capstyle="round", marker="o", markersize=2.2,
-                              zorder=4)
+            (line,) = ax.plot(
+                [], [], [], lw=style.bone_width, solid_capstyle="round", marker="o", markersize=2.2, zorder=4
+            )
             self._bones.append(line)
         self._colors = {
             flag: [_shade(style.given_color if flag else style.generated_color, s) for s in self._shades]

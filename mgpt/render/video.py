@@ -42,8 +42,9 @@ def _legend(fig, style: RenderStyle, motions: list[PreparedMotion]) -> None:
     fig.legend(handles=handles, loc="lower right", ncol=2, fontsize=7, frameon=False)
 
 
-def animation_frames(motions: list[PreparedMotion], skel: Skeleton, style: RenderStyle,
-                     stride: int) -> Iterator[np.ndarray]:  # fmt: skip
+def animation_frames(
+    motions: list[PreparedMotion], skel: Skeleton, style: RenderStyle, stride: int
+) -> Iterator[np.ndarray]:
     """(H, W, 3) uint8 images of the side-by-side animation, one per `stride` source frames."""
     fig, canvas = new_figure(style.panel_width_in * len(motions), style.panel_height_in, style.dpi)
     fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=0.85, wspace=0.0)
@@ -72,8 +73,9 @@ def animation_frames(motions: list[PreparedMotion], skel: Skeleton, style: Rende
 def _save_gif(frames: Iterator[np.ndarray], path: Path, frame_ms: float) -> int:
     # Each frame gets its own adaptive palette (128 colours are plenty for flat-shaded lines).
     images = [Image.fromarray(f).quantize(colors=128, method=Image.Quantize.FASTOCTREE) for f in frames]
-    images[0].save(path, save_all=True, append_images=images[1:], duration=int(round(frame_ms)), loop=0,
-                   disposal=1, optimize=False)  # fmt: skip
+    images[0].save(
+        path, save_all=True, append_images=images[1:], duration=int(round(frame_ms)), loop=0, disposal=1, optimize=False
+    )
     return len(images)
 
 
@@ -81,9 +83,29 @@ def _save_mp4(frames: Iterator[np.ndarray], path: Path, fps: float, ffmpeg: str)
     first = next(frames)
     h, w = first.shape[:2]
     pad_h, pad_w = h % 2, w % 2  # H.264 in yuv420p needs even sizes
-    cmd = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
-           "-s", f"{w + pad_w}x{h + pad_h}", "-r", f"{fps:.6f}", "-i", "-",
-           "-c:v", "libx264", "-pix_fmt", "yuv420p", "-movflags", "+faststart", str(path)]  # fmt: skip
+    cmd = [
+        ffmpeg,
+        "-y",
+        "-loglevel",
+        "error",
+        "-f",
+        "rawvideo",
+        "-pix_fmt",
+        "rgb24",
+        "-s",
+        f"{w + pad_w}x{h + pad_h}",
+        "-r",
+        f"{fps:.6f}",
+        "-i",
+        "-",
+        "-c:v",
+        "libx264",
+        "-pix_fmt",
+        "yuv420p",
+        "-movflags",
+        "+faststart",
+        str(path),
+    ]
     # ffmpeg's messages go to a file, not a pipe: a full stderr pipe would block it mid-write.
     with tempfile.TemporaryFile() as log:
         proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=log)
@@ -110,10 +132,16 @@ def _chain(first: np.ndarray, rest: Iterator[np.ndarray]) -> Iterator[np.ndarray
     yield from rest
 
 
-def render_video(motions: np.ndarray | Sequence[np.ndarray], path: str | Path,
-                 captions: Sequence[str | None] | None = None, given_masks: Sequence[GivenSpec] | None = None,
-                 fps: float | None = None, skeleton: str | Skeleton = "humanml3d", stride: int = 1,
-                 style: RenderStyle | None = None) -> int:  # fmt: skip
+def render_video(
+    motions: np.ndarray | Sequence[np.ndarray],
+    path: str | Path,
+    captions: Sequence[str | None] | None = None,
+    given_masks: Sequence[GivenSpec] | None = None,
+    fps: float | None = None,
+    skeleton: str | Skeleton = "humanml3d",
+    stride: int = 1,
+    style: RenderStyle | None = None,
+) -> int:
     """Animate joints (T, J, 3) of one motion or a list of motions side by side; returns the
     number of frames written. The suffix of `path` picks the format: .gif (always available) or
     .mp4 (needs ffmpeg on PATH). `fps` is the motions' frame rate (default: the skeleton's);
@@ -125,8 +153,10 @@ def render_video(motions: np.ndarray | Sequence[np.ndarray], path: str | Path,
         raise RenderError(f"cannot render {path.name!r}: the file name must end in .gif or .mp4")
     ffmpeg = shutil.which("ffmpeg") if suffix == ".mp4" else None
     if suffix == ".mp4" and ffmpeg is None:
-        raise RenderError("MP4 output needs the ffmpeg program on PATH, which was not found; install "
-                          "ffmpeg (e.g. apt-get install ffmpeg) or write a .gif instead")  # fmt: skip
+        raise RenderError(
+            "MP4 output needs the ffmpeg program on PATH, which was not found; install "
+            "ffmpeg (e.g. apt-get install ffmpeg) or write a .gif instead"
+        )
     skel, prepared = prepare_motions(motions, skeleton, captions, given_masks)
     style = style or RenderStyle()
     source_fps = float(fps if fps is not None else skel.fps)
@@ -139,10 +169,16 @@ def render_video(motions: np.ndarray | Sequence[np.ndarray], path: str | Path,
     return _save_mp4(frames, path, source_fps / step, ffmpeg)
 
 
-def render_gif(motions: np.ndarray | Sequence[np.ndarray], path: str | Path,
-               captions: Sequence[str | None] | None = None, given_masks: Sequence[GivenSpec] | None = None,
-               fps: float | None = None, skeleton: str | Skeleton = "humanml3d", stride: int = 1,
-               style: RenderStyle | None = None) -> int:  # fmt: skip
+def render_gif(
+    motions: np.ndarray | Sequence[np.ndarray],
+    path: str | Path,
+    captions: Sequence[str | None] | None = None,
+    given_masks: Sequence[GivenSpec] | None = None,
+    fps: float | None = None,
+    skeleton: str | Skeleton = "humanml3d",
+    stride: int = 1,
+    style: RenderStyle | None = None,
+) -> int:
     """`render_video` to a GIF file (the path must end in .gif)."""
     if Path(path).suffix.lower() != ".gif":
         raise RenderError(f"render_gif writes .gif files, got {Path(path).name!r}")

@@ -44,8 +44,17 @@ BATCH_KEYS = ("word_ids", "pos_onehot", "text_lengths", "motion", "motion_length
 
 
 class EvaluatorTask(L.LightningModule):
-    def __init__(self, model: EvaluatorModel, vocab: WordVocabulary, normalizer: Normalizer,
-                 tagger: CaptionTagger | None, optim: Any, max_steps: int, val_pairs: int, seed: int = 0) -> None:
+    def __init__(
+        self,
+        model: EvaluatorModel,
+        vocab: WordVocabulary,
+        normalizer: Normalizer,
+        tagger: CaptionTagger | None,
+        optim: Any,
+        max_steps: int,
+        val_pairs: int,
+        seed: int = 0,
+    ) -> None:
         super().__init__()
         self.model = model
         self.vocab, self.normalizer, self.tagger = vocab, normalizer, tagger
@@ -73,8 +82,10 @@ class EvaluatorTask(L.LightningModule):
         # Frozen word vectors (and a frozen movement encoder) stay out of the optimiser.
         params = self.model.trainable_parameters()
         decay = float(self.optim_cfg.weight_decay)
-        groups = [{"params": [p for p in params if p.ndim >= 2], "weight_decay": decay},
-                  {"params": [p for p in params if p.ndim < 2], "weight_decay": 0.0}]
+        groups = [
+            {"params": [p for p in params if p.ndim >= 2], "weight_decay": decay},
+            {"params": [p for p in params if p.ndim < 2], "weight_decay": 0.0},
+        ]
         return build_optimizer_and_schedule(groups, self.optim_cfg, self.max_steps)
 
     def _inputs(self, batch: dict[str, Any]) -> dict[str, torch.Tensor]:
@@ -111,8 +122,9 @@ class EvaluatorTask(L.LightningModule):
         if self.trainer.is_global_zero:
             model = self.model
             was_training = model.training
-            save_evaluator(Path(self.trainer.default_root_dir) / EXPORT_DIR, model.eval(), self.vocab,
-                           self.normalizer, self.tagger)
+            save_evaluator(
+                Path(self.trainer.default_root_dir) / EXPORT_DIR, model.eval(), self.vocab, self.normalizer, self.tagger
+            )
             model.train(was_training)
 
 
@@ -136,6 +148,14 @@ def build(cfg: Any) -> tuple[EvaluatorTask, StageDataModule]:
         sizes["word_dim"] = int(vectors.shape[1])
     evaluator_cfg = replace(evaluator_cfg, **sizes)
     model, vocab = EvaluatorModel.from_config(evaluator_cfg, data.vocab)
-    task = EvaluatorTask(model, vocab, data.normalizer, data.tagger, cfg.optim, cfg.trainer.max_steps,
-                         val_pairs=len(data.val_items), seed=int(cfg.seed))
+    task = EvaluatorTask(
+        model,
+        vocab,
+        data.normalizer,
+        data.tagger,
+        cfg.optim,
+        cfg.trainer.max_steps,
+        val_pairs=len(data.val_items),
+        seed=int(cfg.seed),
+    )
     return task, data.datamodule

@@ -62,19 +62,26 @@ def vocabulary_from_files(cfg: EvaluatorConfig) -> WordVocabulary | None:
         words = next((path / n for n in WORD_FILES if (path / n).is_file()), None)
         arrays = sorted(path.glob("*.npy"))
         if words is None or len(arrays) != 1:
-            raise WordFileError(f"word-vector folder {path} needs one of {', '.join(WORD_FILES)} and exactly one "
-                                f".npy of vectors (found {[a.name for a in arrays]})")
+            raise WordFileError(
+                f"word-vector folder {path} needs one of {', '.join(WORD_FILES)} and exactly one "
+                f".npy of vectors (found {[a.name for a in arrays]})"
+            )
         return WordVocabulary.from_files(words, arrays[0])
     if cfg.word_list is None:
-        raise WordFileError(f"model.evaluator.word_vectors={path} is a file: also set model.evaluator.word_list "
-                            "(the pickled word list of its rows), or point word_vectors at the folder")
+        raise WordFileError(
+            f"model.evaluator.word_vectors={path} is a file: also set model.evaluator.word_list "
+            "(the pickled word list of its rows), or point word_vectors at the folder"
+        )
     return WordVocabulary.from_files(cfg.word_list, path)
 
 
 def learned_vocabulary(token_lists: list[list[str]]) -> WordVocabulary:
     """The markers plus every lemma of the given captions, most frequent first (ties by spelling)."""
-    counts = Counter(token.rpartition("/")[0].lower() if "/" in token else token.lower()
-                     for tokens in token_lists for token in tokens)
+    counts = Counter(
+        token.rpartition("/")[0].lower() if "/" in token else token.lower()
+        for tokens in token_lists
+        for token in tokens
+    )
     counts.pop("", None)
     markers = (START, END, UNKNOWN)
     words = [w for w, _ in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])) if w not in markers]
@@ -127,8 +134,13 @@ class PairCollate:
 
     def __call__(self, examples: list[dict[str, Any]]) -> dict[str, Any]:
         batch = collate_examples(examples, stats=self.stats)
-        out = {"motion": batch["features"], "motion_lengths": batch["lengths"], "ids": batch["ids"],
-               "captions": batch["captions"], "index": torch.tensor([e["index"] for e in examples])}
+        out = {
+            "motion": batch["features"],
+            "motion_lengths": batch["lengths"],
+            "ids": batch["ids"],
+            "captions": batch["captions"],
+            "index": torch.tensor([e["index"] for e in examples]),
+        }
         out.update(self.captions(batch["captions"], batch["tokens"]))
         return out
 
@@ -150,31 +162,44 @@ class EvaluatorData:
 
     def __init__(self, data: DataConfig, evaluator: EvaluatorConfig) -> None:
         if data.window:
-            raise EvaluatorDataError("the evaluator trains on whole motions: set data.window=null (stage=evaluator does)")
+            raise EvaluatorDataError(
+                "the evaluator trains on whole motions: set data.window=null (stage=evaluator does)"
+            )
         self.cfg, self.evaluator_cfg = data, evaluator
         self.shard_set = ShardSet(resolve_path(data.shards))
         self.normalizer = self.shard_set.normalizer()
         spec = ExampleSpec(window=None, max_frames=data.max_frames)
-        train_shards, val_shards = (ShardIndexDataset(self.shard_set, split, spec, normalize=False)
-                                    for split in (data.train_split, data.val_split))
+        train_shards, val_shards = (
+            ShardIndexDataset(self.shard_set, split, spec, normalize=False)
+            for split in (data.train_split, data.val_split)
+        )
         train_items, train_captions = _captioned(train_shards)
         self.val_items, _ = _captioned(val_shards)
-        for split, shards, items in ((data.train_split, train_shards, train_items),
-                                     (data.val_split, val_shards, self.val_items)):
+        for split, shards, items in (
+            (data.train_split, train_shards, train_items),
+            (data.val_split, val_shards, self.val_items),
+        ):
             if len(items) < len(shards):
-                rank_zero_warn(f"evaluator: {len(shards) - len(items)} of the {len(shards)} motions of split {split!r} "
-                               "have no caption and are left out")
+                rank_zero_warn(
+                    f"evaluator: {len(shards) - len(items)} of the {len(shards)} motions of split {split!r} "
+                    "have no caption and are left out"
+                )
             if len(items) < 2:
-                raise EvaluatorDataError(f"split {split!r} of {self.shard_set.root} holds {len(items)} captioned "
-                                         "motions; contrastive training and validation need at least 2")
+                raise EvaluatorDataError(
+                    f"split {split!r} of {self.shard_set.root} holds {len(items)} captioned "
+                    "motions; contrastive training and validation need at least 2"
+                )
         self.tagger = self._tagger(train_captions)
         files_vocab = vocabulary_from_files(evaluator)
         encoder = CaptionEncoder(files_vocab or WordVocabulary([START, END, UNKNOWN]), self.tagger, evaluator.max_words)
         self.vocab = files_vocab or learned_vocabulary([encoder.tokens(c.text, c.tokens) for c in train_captions])
         self.captions = CaptionEncoder(self.vocab, self.tagger, evaluator.max_words)
-        self.datamodule = StageDataModule(data, PairDataset(train_shards, train_items, spec, data.seed),
-                                          PairDataset(val_shards, self.val_items, spec, data.seed),
-                                          PairCollate(float32_stats(self.normalizer), self.captions))
+        self.datamodule = StageDataModule(
+            data,
+            PairDataset(train_shards, train_items, spec, data.seed),
+            PairDataset(val_shards, self.val_items, spec, data.seed),
+            PairCollate(float32_stats(self.normalizer), self.captions),
+        )
 
     def _tagger(self, captions: list[Caption]) -> CaptionTagger | None:
         if self.evaluator_cfg.tagger is not None:

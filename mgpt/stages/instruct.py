@@ -20,9 +20,16 @@ from mgpt.lm.model import build_model, check_precision, check_start
 from mgpt.lm.stage_vocab import build_stage_vocab
 from mgpt.stages.instruct_data import InstructFromPairs, InstructFromTokens
 from mgpt.stages.lm_module import LMTask
+from mgpt.stages.lm_setup import (
+    datamodule,
+    init_model,
+    init_vocab,
+    lm_config,
+    load_items,
+    report_unused,
+    token_codebook_size,
+)
 from mgpt.stages.token_data import PAIR_KIND, load_pair_split, read_manifest
-from mgpt.stages.lm_setup import (datamodule, init_model, init_vocab, lm_config, load_items, report_unused,
-                                 token_codebook_size)
 
 
 def _plain(node: Any) -> Any:
@@ -35,12 +42,21 @@ def _datasets(cfg: Any, vocab, lm):
     seed = int(cfg.data.seed)
     if cfg.instruct.pairs:
         splits = read_manifest(cfg.instruct.pairs, PAIR_KIND)["splits"]
-        train = InstructFromPairs(load_pair_split(cfg.instruct.pairs, cfg.data.train_split), vocab, lm, tasks,
-                                  sampling, weights, seed)
+        train = InstructFromPairs(
+            load_pair_split(cfg.instruct.pairs, cfg.data.train_split), vocab, lm, tasks, sampling, weights, seed
+        )
         val = None
         if cfg.data.val_split in splits:
-            val = InstructFromPairs(load_pair_split(cfg.instruct.pairs, cfg.data.val_split), vocab, lm,
-                                    train.tasks, "natural", None, seed, require_all=False).validation_set()
+            val = InstructFromPairs(
+                load_pair_split(cfg.instruct.pairs, cfg.data.val_split),
+                vocab,
+                lm,
+                train.tasks,
+                "natural",
+                None,
+                seed,
+                require_all=False,
+            ).validation_set()
         return train, val
     train_items = load_items(cfg, cfg.data.train_split, vocab.codebook_size)
     val_items = load_items(cfg, cfg.data.val_split, vocab.codebook_size, required=False)
@@ -48,8 +64,9 @@ def _datasets(cfg: Any, vocab, lm):
     report_unused("instruct", train.unusable, len(train_items), train.missing_tasks)
     val = None
     if val_items:
-        val = InstructFromTokens(val_items, vocab, lm, train.tasks, "natural", None, seed,
-                                 require_all=False).validation_set(seed, int(cfg.instruct.val_draws_per_motion))
+        val = InstructFromTokens(
+            val_items, vocab, lm, train.tasks, "natural", None, seed, require_all=False
+        ).validation_set(seed, int(cfg.instruct.val_draws_per_motion))
     return train, val
 
 

@@ -49,9 +49,17 @@ def task_probabilities(tasks: Sequence[str], sampling: str, task_weights: Mappin
 class InstructFromTokens(Dataset):
     """Templates filled on the fly from token-shard motions."""
 
-    def __init__(self, items: Sequence[TokenItem], vocab: MotionVocab, lm: LMConfig, tasks: Sequence[str] | None = None,
-                 sampling: str = "balanced", task_weights: Mapping[str, float] | None = None, seed: int = 0,
-                 require_all: bool = True) -> None:
+    def __init__(
+        self,
+        items: Sequence[TokenItem],
+        vocab: MotionVocab,
+        lm: LMConfig,
+        tasks: Sequence[str] | None = None,
+        sampling: str = "balanced",
+        task_weights: Mapping[str, float] | None = None,
+        seed: int = 0,
+        require_all: bool = True,
+    ) -> None:
         self.items, self.vocab, self.lm, self.seed = list(items), vocab, lm, seed
         wanted = check_tasks(tasks)
         eligibility = Eligibility.of(self.items, wanted)
@@ -89,8 +97,13 @@ class InstructFromTokens(Dataset):
 
     def validation_set(self, seed: int, draws_per_motion: int = 1) -> FixedExamples:
         """Every (motion, task) it can serve, `draws_per_motion` times with fixed templates."""
-        keys = [(row, task, d) for row in range(len(self.items)) for task in self.tasks if row in self.serves[task]
-                for d in range(draws_per_motion)]
+        keys = [
+            (row, task, d)
+            for row in range(len(self.items))
+            for task in self.tasks
+            if row in self.serves[task]
+            for d in range(draws_per_motion)
+        ]
         return FixedExamples(keys, functools.partial(self._fixed_example, seed))
 
     def _fixed_example(self, seed: int, key: tuple[int, str, int]) -> Seq2SeqExample:
@@ -111,9 +124,17 @@ def pair_example(pair: PairSample, vocab: MotionVocab, lm: LMConfig) -> Seq2SeqE
 class InstructFromPairs(Dataset):
     """Pairs of pair shards (already rendered text), tokenised when drawn."""
 
-    def __init__(self, pairs: Sequence[PairSample], vocab: MotionVocab, lm: LMConfig, tasks: Sequence[str] | None = None,
-                 sampling: str = "balanced", task_weights: Mapping[str, float] | None = None, seed: int = 0,
-                 require_all: bool = True) -> None:
+    def __init__(
+        self,
+        pairs: Sequence[PairSample],
+        vocab: MotionVocab,
+        lm: LMConfig,
+        tasks: Sequence[str] | None = None,
+        sampling: str = "balanced",
+        task_weights: Mapping[str, float] | None = None,
+        seed: int = 0,
+        require_all: bool = True,
+    ) -> None:
         self.vocab, self.lm, self.seed = vocab, lm, seed
         wanted = check_tasks(tasks)
         self.pairs = [p for p in pairs if p.task in wanted]

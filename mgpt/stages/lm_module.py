@@ -23,8 +23,9 @@ FINGERPRINT_KEY = "motion_vocab"
 
 
 class LMTask(L.LightningModule):
-    def __init__(self, model: torch.nn.Module, vocab: MotionVocab, task_names: Sequence[str], optim: Any,
-                 max_steps: int) -> None:
+    def __init__(
+        self, model: torch.nn.Module, vocab: MotionVocab, task_names: Sequence[str], optim: Any, max_steps: int
+    ) -> None:
         super().__init__()
         self.model = model
         self.vocab = vocab

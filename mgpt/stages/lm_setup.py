@@ -13,6 +13,7 @@ from torch.utils.data import Dataset
 from transformers import T5ForConditionalGeneration
 
 from mgpt.bundle.spec import LM_DIR
+from mgpt.checkpoint.dcp import load_model_weights
 from mgpt.checkpoint.digests import verify_checkpoint
 from mgpt.checkpoint.folders import find_checkpoint, is_complete
 from mgpt.data.datamodule import StageDataModule, resolve_path
@@ -20,8 +21,14 @@ from mgpt.lm.config import LMConfig
 from mgpt.lm.examples import collate_with_tasks
 from mgpt.lm.stage_vocab import has_vocab
 from mgpt.lm.vocab import MotionVocab
-from mgpt.stages.token_data import TOKEN_KIND, TokenDataError, TokenItem, codebook_size_of, load_token_split, read_manifest
-from mgpt.checkpoint.dcp import load_model_weights
+from mgpt.stages.token_data import (
+    TOKEN_KIND,
+    TokenDataError,
+    TokenItem,
+    codebook_size_of,
+    load_token_split,
+    read_manifest,
+)
 
 
 def lm_config(cfg: Any) -> LMConfig:
@@ -54,16 +61,20 @@ def load_items(cfg: Any, split: str, codebook_size: int, required: bool = True) 
     items = load_token_split(root, split)
     for item in items:
         if len(item.codes) and (item.codes.min() < 0 or item.codes.max() >= codebook_size):
-            raise TokenDataError(f"{root}: motion {item.id} has codes outside 0..{codebook_size - 1} "
-                                 "(token shards of another tokenizer?)")
+            raise TokenDataError(
+                f"{root}: motion {item.id} has codes outside 0..{codebook_size - 1} "
+                "(token shards of another tokenizer?)"
+            )
     return items
 
 
 def report_unused(what: str, unusable: int, total: int, missing_tasks: list[str] | None = None) -> None:
     """Say (once, on rank 0) what part of the data a stage cannot use, instead of dropping it silently."""
     if unusable:
-        rank_zero_warn(f"{what}: {unusable} of {total} motions can serve no task of this stage (no codes, or no "
-                       "caption for the text tasks); they are left out")
+        rank_zero_warn(
+            f"{what}: {unusable} of {total} motions can serve no task of this stage (no codes, or no "
+            "caption for the text tasks); they are left out"
+        )
     if missing_tasks:
         rank_zero_warn(f"{what}: no motion can serve the task(s) {missing_tasks}; they are left out")
 
@@ -91,8 +102,10 @@ def init_vocab(init_from: str, verify_sha256: bool = True) -> MotionVocab:
         verify_checkpoint(path, sha256=verify_sha256)
     folder = path if is_complete(path) and has_vocab(path) else _transformers_folder(path)
     if folder is None:
-        raise InitFromError(f"init_from={init_from}: neither a complete checkpoint folder of an LM stage (COMPLETE "
-                            "marker and motion_vocab.json) nor an exported bundle (lm/ with config.json)")
+        raise InitFromError(
+            f"init_from={init_from}: neither a complete checkpoint folder of an LM stage (COMPLETE "
+            "marker and motion_vocab.json) nor an exported bundle (lm/ with config.json)"
+        )
     return MotionVocab.from_pretrained(folder)
 
 

@@ -50,16 +50,18 @@ class MotionStringer:
         return MOTION_START + "".join(parts) + MOTION_END
 
 
-def build_pairs(items: Sequence[TokenItem], codebook_size: int, seed: int, draws_per_motion: int,
-                tasks: Sequence[str] | None = None) -> list[PairSample]:
+def build_pairs(
+    items: Sequence[TokenItem], codebook_size: int, seed: int, draws_per_motion: int, tasks: Sequence[str] | None = None
+) -> list[PairSample]:
     """`draws_per_motion` pairs of every motion that can serve one of `tasks` (all when None)."""
     if draws_per_motion < 1:
         raise TokenDataError(f"draws_per_motion must be at least 1, got {draws_per_motion}")
     wanted = check_tasks(tasks)
     stringer = MotionStringer(codebook_size)
     pairs = []
-    for item in progress(sorted(items, key=lambda it: it.id), desc="build_instruction_pairs", unit="motions",
-                         leave=False):  # fmt: skip
+    for item in progress(
+        sorted(items, key=lambda it: it.id), desc="build_instruction_pairs", unit="motions", leave=False
+    ):
         served = [t for t in wanted if can_serve(item, t)]
         if not served:
             continue
@@ -68,28 +70,48 @@ def build_pairs(items: Sequence[TokenItem], codebook_size: int, seed: int, draws
             task = served[int(rng.integers(len(served)))]
             template_id, sample = draw_template_sample(item, task, rng)
             source, target = fill(task, template_id, sample, stringer, rng=rng)
-            pairs.append(PairSample(id=f"{item.id}#{draw}", task=task, template_id=str(template_id), input=source,
-                                    target=target, motion_id=item.id))
+            pairs.append(
+                PairSample(
+                    id=f"{item.id}#{draw}",
+                    task=task,
+                    template_id=str(template_id),
+                    input=source,
+                    target=target,
+                    motion_id=item.id,
+                )
+            )
     return pairs
 
 
-def write_pair_shards(pairs_by_split: dict[str, list[PairSample]], out: str | Path, *, seed: int,
-                      rule: ShardRule | None = None, shards_per_split: int | None = None,
-                      provenance: dict[str, Any] | None = None) -> dict[str, Any]:
+def write_pair_shards(
+    pairs_by_split: dict[str, list[PairSample]],
+    out: str | Path,
+    *,
+    seed: int,
+    rule: ShardRule | None = None,
+    shards_per_split: int | None = None,
+    provenance: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """Write every split's pairs (shuffled with (seed, split) across shards) and the manifest."""
     if not any(pairs_by_split.values()):
         raise TokenDataError("no instruction pair to write (no motion could serve the tasks)")
     with StagedOutput(out, False, TokenDataError, "pair shard set") as output:
         splits = _write_splits(pairs_by_split, output.staging, seed, rule or ShardRule(), shards_per_split)
-        manifest = {"kind": PAIR_KIND, "schema_version": SCHEMA_VERSION, "seed": seed, "splits": splits,
-                    **(provenance or {})}
+        manifest = {
+            "kind": PAIR_KIND,
+            "schema_version": SCHEMA_VERSION,
+            "seed": seed,
+            "splits": splits,
+            **(provenance or {}),
+        }
         (output.staging / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
         output.commit()
     return manifest
 
 
-def _write_splits(pairs_by_split: dict[str, list[PairSample]], root: Path, seed: int, rule: ShardRule,
-                  shards_per_split: int | None) -> dict[str, Any]:
+def _write_splits(
+    pairs_by_split: dict[str, list[PairSample]], root: Path, seed: int, rule: ShardRule, shards_per_split: int | None
+) -> dict[str, Any]:
     splits: dict[str, Any] = {}
     for split, pairs in sorted(pairs_by_split.items()):
         if not pairs:
@@ -103,6 +125,9 @@ def _write_splits(pairs_by_split: dict[str, list[PairSample]], root: Path, seed:
             rel = f"{split}/shard-{s:06d}.tar"
             write_tar(root / rel, (encode_pair_sample(p) for p in chunk))
             shards.append({"path": rel, "samples": len(chunk), **file_entry(root, rel)})
-        splits[split] = {"samples": len(pairs), "tasks": dict(sorted(Counter(p.task for p in pairs).items())),
-                         "shards": shards}
+        splits[split] = {
+            "samples": len(pairs),
+            "tasks": dict(sorted(Counter(p.task for p in pairs).items())),
+            "shards": shards,
+        }
     return splits

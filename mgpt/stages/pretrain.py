@@ -33,7 +33,11 @@ def build(cfg: Any):
     val_items = load_items(cfg, cfg.data.val_split, codebook_size, required=False)
     captions = [c.text for item in train_items for c in item.captions]
     vocab = build_stage_vocab(lm, codebook_size, captions, cfg.pretrain.vocab)
-    mixture = OmegaConf.to_container(cfg.pretrain.mixture) if OmegaConf.is_config(cfg.pretrain.mixture) else dict(cfg.pretrain.mixture)
+    mixture = (
+        OmegaConf.to_container(cfg.pretrain.mixture)
+        if OmegaConf.is_config(cfg.pretrain.mixture)
+        else dict(cfg.pretrain.mixture)
+    )
     seed = int(cfg.data.seed)
     train_set = PretrainMixture(train_items, vocab, lm, mixture, seed=seed)
     report_unused("pretrain", train_set.unusable, len(train_items))

@@ -62,16 +62,19 @@ def _can_serve(item: TokenItem, objective: str) -> bool:
 class PretrainMixture(Dataset):
     """Map-style: key (index, epoch) -> one example of a drawn objective for motion `index`."""
 
-    def __init__(self, items: Sequence[TokenItem], vocab: MotionVocab, lm: LMConfig, mixture: Mapping[str, float],
-                 seed: int = 0) -> None:
+    def __init__(
+        self, items: Sequence[TokenItem], vocab: MotionVocab, lm: LMConfig, mixture: Mapping[str, float], seed: int = 0
+    ) -> None:
         self.items, self.vocab, self.lm, self.seed = list(items), vocab, lm, seed
         self.weights = check_mixture(mixture)
         self.objectives = list(self.weights)
         # Per motion, the objectives it can serve (a boolean row per motion).
         self.serves = np.array([[_can_serve(item, o) for o in self.objectives] for item in self.items], dtype=bool)
         if not self.serves.any():
-            raise MixtureError("no motion can serve any objective of the mixture (no codes, or no captions "
-                               f"for the text objectives {sorted(_NEEDS_CAPTION & set(self.objectives))})")
+            raise MixtureError(
+                "no motion can serve any objective of the mixture (no codes, or no captions "
+                f"for the text objectives {sorted(_NEEDS_CAPTION & set(self.objectives))})"
+            )
         self.unusable = int((~self.serves.any(axis=1)).sum())
         self.pool = np.flatnonzero(self.serves.any(axis=1))
 
@@ -104,7 +107,9 @@ class PretrainMixture(Dataset):
 
     def validation_set(self, seed: int) -> FixedExamples:
         """Every (motion, objective) it can serve once, with fixed draws: a per-objective val loss."""
-        keys = [(row, o) for row in range(len(self.items)) for j, o in enumerate(self.objectives) if self.serves[row, j]]
+        keys = [
+            (row, o) for row in range(len(self.items)) for j, o in enumerate(self.objectives) if self.serves[row, j]
+        ]
         return FixedExamples(keys, functools.partial(self._fixed_example, seed))
 
     def _fixed_example(self, seed: int, key: tuple[int, str]) -> Seq2SeqExample:

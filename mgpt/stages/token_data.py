@@ -41,8 +41,9 @@ class TokenItem:
     downsample: int  # frames per code
 
     def whole(self, caption: str = "") -> TemplateSample:
-        return TemplateSample(caption=caption, codes=self.codes, num_frames=self.num_frames, fps=self.fps,
-                              frames_per_code=self.downsample)  # fmt: skip
+        return TemplateSample(
+            caption=caption, codes=self.codes, num_frames=self.num_frames, fps=self.fps, frames_per_code=self.downsample
+        )
 
     def views(self) -> list[TemplateSample]:
         """One sample per caption (sub-clip captions get the sub-clip's codes and frames); a motion
@@ -57,8 +58,15 @@ class TokenItem:
             first = int(cap.start * self.fps)
             stop = min(int(cap.end * self.fps), self.num_frames)
             codes = self.codes[first // self.downsample : stop // self.downsample]
-            out.append(TemplateSample(caption=cap.text, codes=codes, num_frames=stop - first, fps=self.fps,
-                                      frames_per_code=self.downsample))  # fmt: skip
+            out.append(
+                TemplateSample(
+                    caption=cap.text,
+                    codes=codes,
+                    num_frames=stop - first,
+                    fps=self.fps,
+                    frames_per_code=self.downsample,
+                )
+            )
         return out
 
 
@@ -78,8 +86,17 @@ def codebook_size_of(manifest: dict) -> int | None:
 def load_token_split(root: str | Path, split: str) -> list[TokenItem]:
     """Every motion of one split of a token-shard folder, in shard order."""
     samples = TokenShardSet(root, TOKEN_KIND, TokenDataError).read_split(split)
-    items = [TokenItem(s.meta.id, s.codes.astype(np.int64), list(s.captions), int(s.meta.num_frames), float(s.meta.fps),
-                       int(s.meta.downsample)) for s in samples]
+    items = [
+        TokenItem(
+            s.meta.id,
+            s.codes.astype(np.int64),
+            list(s.captions),
+            int(s.meta.num_frames),
+            float(s.meta.fps),
+            int(s.meta.downsample),
+        )
+        for s in samples
+    ]
     if not items:
         raise TokenDataError(f"split {split!r} of {root} holds no motions")
     return items
@@ -159,14 +176,16 @@ class Eligibility:
     by_task: dict[str, list[int]] = field(default_factory=dict)
 
     @classmethod
-    def of(cls, items: Sequence[TokenItem], tasks: Sequence[str]) -> "Eligibility":
+    def of(cls, items: Sequence[TokenItem], tasks: Sequence[str]) -> Eligibility:
         return cls({task: [i for i, item in enumerate(items) if can_serve(item, task)] for task in tasks})
 
     def usable_tasks(self) -> list[str]:
         return [t for t, idx in self.by_task.items() if idx]
 
 
-def draw_template_sample(item: TokenItem, task: str, rng: np.random.Generator, split: str = "train") -> tuple[int, TemplateSample]:
+def draw_template_sample(
+    item: TokenItem, task: str, rng: np.random.Generator, split: str = "train"
+) -> tuple[int, TemplateSample]:
     """A random (template id, sample view) of `task` that fits; TemplateError when none does."""
     choices = [(view, ids) for view in item.views() if (ids := fitting_templates(task, view, split))]
     if not choices:

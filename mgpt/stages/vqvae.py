@@ -38,9 +38,18 @@ from mgpt.stages.vqvae_eval import ReconstructionMetrics, save_code_histogram, s
 from mgpt.vq.checkpoint import TOKENIZER_FILE, tokenizer_description
 from mgpt.vq.model import MotionVQVAE
 
+
 class VQVAETask(L.LightningModule):
-    def __init__(self, model: MotionVQVAE, optim: Any, max_steps: int, normalizer: Normalizer, skeleton: str,
-                 val_every_steps: int, save_media: bool = True) -> None:
+    def __init__(
+        self,
+        model: MotionVQVAE,
+        optim: Any,
+        max_steps: int,
+        normalizer: Normalizer,
+        skeleton: str,
+        val_every_steps: int,
+        save_media: bool = True,
+    ) -> None:
         super().__init__()
         self.model = model
         self.optim_cfg = optim
@@ -140,8 +149,9 @@ class VQVAETask(L.LightningModule):
             # Lightning's own logs count steps from 0 (the batch that made global step n is n - 1).
             for logger in self.loggers:
                 logger.log_metrics(metrics, step=max(0, self.trainer.global_step - 1))
-            self.trainer.callback_metrics.update({k: v.detach().cpu() for k, v in
-                                                  zip(metrics, values.values(), strict=True)})
+            self.trainer.callback_metrics.update(
+                {k: v.detach().cpu() for k, v in zip(metrics, values.values(), strict=True)}
+            )
         self._last_validated_step = self.trainer.global_step
         if self.save_media and self.trainer.is_global_zero:
             self._write_media(values)
@@ -153,16 +163,25 @@ class VQVAETask(L.LightningModule):
         step = self.trainer.global_step
         folder = Path(self.trainer.default_root_dir) / "media"
         folder.mkdir(parents=True, exist_ok=True)
-        title = (f"step {step}: {int(values['used_codes'])}/{self.model.codebook_size} codes used, "
-                 f"perplexity {float(values['perplexity']):.1f}")
-        pictures = {"val/code_usage": save_code_histogram(self.val_metrics.last_code_counts,
-                                                          folder / f"step-{step:08d}_code_usage.png", title)}
+        title = (
+            f"step {step}: {int(values['used_codes'])}/{self.model.codebook_size} codes used, "
+            f"perplexity {float(values['perplexity']):.1f}"
+        )
+        pictures = {
+            "val/code_usage": save_code_histogram(
+                self.val_metrics.last_code_counts, folder / f"step-{step:08d}_code_usage.png", title
+            )
+        }
         if self._example is not None:
             truth, recon, sample_id = self._example
             joints = self.val_metrics.joints(torch.stack([truth, recon]).to(self.val_metrics.mean.device))
             pictures["val/reconstruction"] = save_reconstruction(
-                joints[0].cpu().numpy(), joints[1].cpu().numpy(), folder / f"step-{step:08d}_reconstruction.png",
-                self.skeleton, f"{sample_id} (MPJPE {float(values['mpjpe']):.1f} mm over the set)")
+                joints[0].cpu().numpy(),
+                joints[1].cpu().numpy(),
+                folder / f"step-{step:08d}_reconstruction.png",
+                self.skeleton,
+                f"{sample_id} (MPJPE {float(values['mpjpe']):.1f} mm over the set)",
+            )
         log_pictures(self.loggers, pictures, step)
 
 
@@ -181,9 +200,12 @@ def build(cfg: Any) -> tuple[VQVAETask, StageDataModule]:
     """The stage's LightningModule and DataModule; the feature size comes from the shard set."""
     shard_set = ShardSet(resolve_path(cfg.data.shards))
     datamodule = tokenizer_datamodule(cfg.data, shard_set)
-    vq_values = OmegaConf.to_container(cfg.model.vq, resolve=True) if OmegaConf.is_config(cfg.model.vq) else dict(cfg.model.vq)
+    vq_values = (
+        OmegaConf.to_container(cfg.model.vq, resolve=True) if OmegaConf.is_config(cfg.model.vq) else dict(cfg.model.vq)
+    )
     vq_values["feature_dim"] = shard_set.feature_dim
     model = MotionVQVAE(vq_values)
-    task = VQVAETask(model, cfg.optim, cfg.trainer.max_steps, shard_set.normalizer(), shard_set.skeleton,
-                     cfg.trainer.val_every_steps)
+    task = VQVAETask(
+        model, cfg.optim, cfg.trainer.max_steps, shard_set.normalizer(), shard_set.skeleton, cfg.trainer.val_every_steps
+    )
     return task, datamodule

@@ -89,9 +89,16 @@ def tokenizer_datamodule(cfg: DataConfig, shard_set: ShardSet) -> StageDataModul
     # Pads and normalises a batch in float32, as Normalizer.normalize does on float32 input.
     collate = functools.partial(collate_examples, stats=float32_stats(shard_set.normalizer()))
     if shard_set.remote:
-        train: Any = functools.partial(make_loader, shard_set, cfg.train_split, window=cfg.window,
-                                       seed=split_seed(cfg.seed, cfg.train_split), shuffle_buffer=cfg.shuffle_buffer,
-                                       num_workers=cfg.num_workers, pin_memory=cfg.pin_memory)
+        train: Any = functools.partial(
+            make_loader,
+            shard_set,
+            cfg.train_split,
+            window=cfg.window,
+            seed=split_seed(cfg.seed, cfg.train_split),
+            shuffle_buffer=cfg.shuffle_buffer,
+            num_workers=cfg.num_workers,
+            pin_memory=cfg.pin_memory,
+        )
     else:
         train = WindowDataset(_index(shard_set, cfg.train_split), cfg.window, cfg.seed)
     return StageDataModule(cfg, train, WholeMotionDataset(_index(shard_set, cfg.val_split), cfg.max_frames), collate)

@@ -20,6 +20,7 @@ from mgpt.motion.features import features_to_joints_torch
 from mgpt.motion.normalizer import Normalizer
 from mgpt.render import render_filmstrip
 
+
 class ReconstructionMetrics(nn.Module):
     """Denormalise features, recover joints and feed MPJPE, PA-MPJPE and ACCL (all in mm)."""
 
@@ -28,8 +29,9 @@ class ReconstructionMetrics(nn.Module):
         self.skeleton = skeleton
         scale = joints_scale_to_mm(skeleton)
         self.register_buffer("mean", torch.as_tensor(normalizer.mean, dtype=torch.float32), persistent=False)
-        self.register_buffer("scale", torch.as_tensor(np.maximum(normalizer.std, normalizer.eps), dtype=torch.float32),
-                             persistent=False)
+        self.register_buffer(
+            "scale", torch.as_tensor(np.maximum(normalizer.std, normalizer.eps), dtype=torch.float32), persistent=False
+        )
         self.mpjpe = MPJPE(scale=scale)
         self.pa_mpjpe = PAMPJPE(scale=scale)
         self.accl = AccelerationError(scale=scale)
@@ -54,8 +56,13 @@ class ReconstructionMetrics(nn.Module):
         """The scalars to log; the code histogram of the same pass is kept in `last_code_counts`."""
         perplexity, used, counts = self.codes.compute()
         self.last_code_counts = counts.detach().cpu().numpy()
-        return {"mpjpe": self.mpjpe.compute(), "pa_mpjpe": self.pa_mpjpe.compute(), "accl": self.accl.compute(),
-                "perplexity": perplexity, "used_codes": used}
+        return {
+            "mpjpe": self.mpjpe.compute(),
+            "pa_mpjpe": self.pa_mpjpe.compute(),
+            "accl": self.accl.compute(),
+            "perplexity": perplexity,
+            "used_codes": used,
+        }
 
     def reset(self) -> None:
         for metric in (self.mpjpe, self.pa_mpjpe, self.accl, self.codes):
@@ -79,5 +86,6 @@ def save_code_histogram(counts: np.ndarray, path: Path, title: str) -> Path:
 
 def save_reconstruction(truth: np.ndarray, recon: np.ndarray, path: Path, skeleton: str, caption: str) -> Path:
     """Film strip of a motion (top row) and its reconstruction (bottom row), joints (T, J, 3)."""
-    return render_filmstrip([truth, recon], path, num_frames=6, captions=[f"{caption}: ground truth", "reconstruction"],
-                            skeleton=skeleton)
+    return render_filmstrip(
+        [truth, recon], path, num_frames=6, captions=[f"{caption}: ground truth", "reconstruction"], skeleton=skeleton
+    )

@@ -32,12 +32,15 @@ class Batching:
     def describe(self, batch_size: int, per_device: bool) -> str:
         """One line for the start of a run."""
         scope = "per device" if per_device else "global"
-        return (f"batch: data.batch_size={batch_size} ({scope}) -> global batch {self.global_batch} = "
-                f"{self.micro_batch} per device x {self.world_size} device(s) x {self.accumulate} accumulation step(s)")
+        return (
+            f"batch: data.batch_size={batch_size} ({scope}) -> global batch {self.global_batch} = "
+            f"{self.micro_batch} per device x {self.world_size} device(s) x {self.accumulate} accumulation step(s)"
+        )
 
 
-def resolve_batching(batch_size: int, world_size: int, max_micro_batch: int | None = None,
-                     per_device: bool = False) -> Batching:  # fmt: skip
+def resolve_batching(
+    batch_size: int, world_size: int, max_micro_batch: int | None = None, per_device: bool = False
+) -> Batching:
     if batch_size <= 0 or world_size <= 0:
         raise BatchSizeError(f"batch size {batch_size} and world size {world_size} must be positive")
     global_batch = batch_size * world_size if per_device else batch_size

@@ -16,8 +16,8 @@ from typing import Any
 import lightning as L
 import torch
 
-from mgpt.checkpoint.folders import step_dir_name
 from mgpt.checkpoint.dcp import prune
+from mgpt.checkpoint.folders import step_dir_name
 
 
 def _train_sampler(trainer: L.Trainer):

@@ -17,8 +17,7 @@ from lightning.pytorch.loggers import CSVLogger, Logger, TensorBoardLogger, Wand
 
 from mgpt.train.hparams import flatten
 
-TENSORBOARD_MISSING = ("logger kind tensorboard needs the tensorboard package: "
-                       "pip install 'mgpt[tensorboard]'")  # fmt: skip
+TENSORBOARD_MISSING = "logger kind tensorboard needs the tensorboard package: pip install 'mgpt[tensorboard]'"
 
 
 def _wandb_reachable(host: str = "api.wandb.ai", port: int = 443, timeout: float = 2.0) -> bool:
@@ -52,13 +51,21 @@ def _wandb_logger(run_dir: Path, project: str | None, entity: str | None, group:
     save_dir.mkdir(parents=True, exist_ok=True)
     # The run id is derived from the run folder, so a resumed run continues the same W&B run.
     run_id = "".join(c if c.isalnum() else "-" for c in str(run_dir.resolve()))[-120:]
-    return WandbLogger(project=project or os.environ.get("WANDB_PROJECT") or "mgpt",
-                       entity=entity or os.environ.get("WANDB_ENTITY") or None, group=group, name=run_name,
-                       id=run_id, resume="allow", save_dir=str(save_dir), offline=(wandb_mode() == "offline"))  # fmt: skip
+    return WandbLogger(
+        project=project or os.environ.get("WANDB_PROJECT") or "mgpt",
+        entity=entity or os.environ.get("WANDB_ENTITY") or None,
+        group=group,
+        name=run_name,
+        id=run_id,
+        resume="allow",
+        save_dir=str(save_dir),
+        offline=(wandb_mode() == "offline"),
+    )
 
 
-def build_loggers(kinds: list[str], run_dir: Path, project: str | None, group: str | None, run_name: str,
-                  entity: str | None = None) -> list[Logger]:  # fmt: skip
+def build_loggers(
+    kinds: list[str], run_dir: Path, project: str | None, group: str | None, run_name: str, entity: str | None = None
+) -> list[Logger]:
     loggers: list[Logger] = []
     for kind in dict.fromkeys(str(k) for k in kinds):  # each kind once, in order
         if kind == "csv":

@@ -33,8 +33,9 @@ class StepProgressBar(TQDMProgressBar):
         bar.n = trainer.global_step
         bar.set_description("train steps")
 
-    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any,
-                           batch_idx: int) -> None:  # fmt: skip
+    def on_train_batch_end(
+        self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
         step = trainer.global_step
         if self._should_update(step, trainer.max_steps):
             _update_n(self.train_progress_bar, step)
@@ -62,11 +63,13 @@ class PlainProgressBar(ProgressBar):
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self._enabled:
-            self._train = PlainProgress(total=trainer.max_steps, desc="train", unit="steps",
-                                        initial=trainer.global_step, stream=sys.stdout)  # fmt: skip
+            self._train = PlainProgress(
+                total=trainer.max_steps, desc="train", unit="steps", initial=trainer.global_step, stream=sys.stdout
+            )
 
-    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any,
-                           batch_idx: int) -> None:  # fmt: skip
+    def on_train_batch_end(
+        self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
         if self._train is not None:
             self._train.set_postfix(_short(self.get_metrics(trainer, pl_module)))
             self._train.update_to(trainer.global_step)
@@ -79,11 +82,19 @@ class PlainProgressBar(ProgressBar):
     def on_validation_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self._enabled and not trainer.sanity_checking:
             total = int(sum(b for b in trainer.num_val_batches if b != float("inf")))
-            self._val = PlainProgress(total=total or None, desc=f"validation at step {trainer.global_step}",
-                                      unit="batches", stream=sys.stdout)  # fmt: skip
+            self._val = PlainProgress(
+                total=total or None, desc=f"validation at step {trainer.global_step}", unit="batches", stream=sys.stdout
+            )
 
-    def on_validation_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any,
-                                batch_idx: int, dataloader_idx: int = 0) -> None:  # fmt: skip
+    def on_validation_batch_end(
+        self,
+        trainer: L.Trainer,
+        pl_module: L.LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
         if self._val is not None:
             self._val.update()
 

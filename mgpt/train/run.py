@@ -16,17 +16,17 @@ from lightning.pytorch.callbacks import LearningRateMonitor
 from lightning.pytorch.utilities import rank_zero_info
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from mgpt.checkpoint.folders import CheckpointError, is_complete, latest_checkpoint
 from mgpt.train.batching import Batching, resolve_batching
 from mgpt.train.callbacks import DataPosition, PeriodicCheckpoint, StepSeeding
-from mgpt.checkpoint.folders import CheckpointError, is_complete, latest_checkpoint
 from mgpt.train.environment import accelerator_name, build_strategy, devices_from_env, num_nodes_from_env, precision_for
 from mgpt.train.hparams import run_hyperparameters
 from mgpt.train.loggers import build_loggers, finish_loggers, log_hyperparameters
 from mgpt.train.preemption import Preemption
 from mgpt.train.progress import progress_bar
 from mgpt.train.registry import build_stage
-from mgpt.train.startup import startup_summary
 from mgpt.train.run_info import git_revision, sweep_name, update_run_info, write_run_info
+from mgpt.train.startup import startup_summary
 from mgpt.train.submitit_env import SubmititLocalEnvironment
 from mgpt.train.throughput import Throughput
 
@@ -69,8 +69,9 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
     accelerator = accelerator_name(str(t.accelerator))
     devices = devices_from_env(t.devices, accelerator)
     num_nodes = num_nodes_from_env(t.num_nodes)
-    batching = resolve_batching(cfg.data.batch_size, devices * num_nodes, t.max_micro_batch,
-                                per_device=bool(cfg.data.batch_per_device))  # fmt: skip
+    batching = resolve_batching(
+        cfg.data.batch_size, devices * num_nodes, t.max_micro_batch, per_device=bool(cfg.data.batch_per_device)
+    )
     with open_dict(cfg):
         cfg.data.micro_batch_size = batching.micro_batch
     checkpoint = PeriodicCheckpoint(run_dir / "checkpoints", t.checkpoint_every_steps, t.keep_last_checkpoints)
@@ -81,8 +82,15 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
     strategy.extra_checkpoint_files = {"config.yaml": checkpoint_config}
     strategy.verify_checkpoint_sha256 = bool(t.verify_checkpoint_sha256)
 
-    callbacks = [DataPosition(), StepSeeding(cfg.seed), checkpoint, Preemption(checkpoint),
-                 Throughput(), LearningRateMonitor(logging_interval="step"), *user_callbacks(cfg.callbacks)]
+    callbacks = [
+        DataPosition(),
+        StepSeeding(cfg.seed),
+        checkpoint,
+        Preemption(checkpoint),
+        Throughput(),
+        LearningRateMonitor(logging_interval="step"),
+        *user_callbacks(cfg.callbacks),
+    ]
     if t.enable_progress_bar:
         callbacks.append(progress_bar())
     plugins = []
@@ -92,8 +100,9 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
         # Preemption (our callback) saves and requeues; Lightning's own SLURM requeue stays off.
         plugins.append(SLURMEnvironment(auto_requeue=False))
     lg = cfg.logger
-    loggers = build_loggers([lg.kind, *lg.also], run_dir, lg.project, lg.group or sweep_name(), run_dir.name,
-                            entity=lg.entity)  # fmt: skip
+    loggers = build_loggers(
+        [lg.kind, *lg.also], run_dir, lg.project, lg.group or sweep_name(), run_dir.name, entity=lg.entity
+    )
     log_hyperparameters(loggers, run_hyperparameters(cfg, batching, git_revision()))
     trainer = L.Trainer(
         accelerator=accelerator,
@@ -140,8 +149,9 @@ def prepare_run(cfg: DictConfig, run_dir: Path | None = None) -> PreparedRun:
     trainer, _, batching = build_trainer(cfg, run_dir)
     resume_from = resolve_resume(cfg.resume, run_dir / "checkpoints")
     if trainer.is_global_zero:
-        write_run_info(run_dir, cfg, {"resumed_from": str(resume_from) if resume_from else None,
-                                      "batching": asdict(batching)})  # fmt: skip
+        write_run_info(
+            run_dir, cfg, {"resumed_from": str(resume_from) if resume_from else None, "batching": asdict(batching)}
+        )
     try:
         module, datamodule = build_stage(cfg)
     except Exception:

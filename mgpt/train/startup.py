@@ -28,8 +28,11 @@ def _data_line(shards: str) -> str:
         manifest = json.loads((path / "manifest.json").read_text())
     except (OSError, ValueError):
         return str(path)
-    splits = ", ".join(f"{name} {info.get('samples', '?'):,}" for name, info in manifest.get("splits", {}).items()
-                       if isinstance(info, dict))  # fmt: skip
+    splits = ", ".join(
+        f"{name} {info.get('samples', '?'):,}"
+        for name, info in manifest.get("splits", {}).items()
+        if isinstance(info, dict)
+    )
     return f"{path} ({manifest.get('kind', 'shards')}; samples: {splits})"
 
 
@@ -41,8 +44,14 @@ def _model_line(module: L.LightningModule | None) -> str:
     return f"{type(module).__name__}, {_count(params)} parameters ({_count(trainable)} trainable)"
 
 
-def startup_summary(cfg: DictConfig, trainer: L.Trainer, module: L.LightningModule | None, batching: Batching,
-                    run_dir: Path, resume_from: Path | None) -> str:  # fmt: skip
+def startup_summary(
+    cfg: DictConfig,
+    trainer: L.Trainer,
+    module: L.LightningModule | None,
+    batching: Batching,
+    run_dir: Path,
+    resume_from: Path | None,
+) -> str:
     """`module` None: the stage failed to build; the block still says what was asked for."""
     strategy = type(trainer.strategy).__name__
     kind = type(trainer.accelerator).__name__.removesuffix("Accelerator").lower()
@@ -50,12 +59,18 @@ def startup_summary(cfg: DictConfig, trainer: L.Trainer, module: L.LightningModu
         ("stage", str(cfg.stage)),
         ("model", _model_line(module)),
         ("data", _data_line(str(cfg.data.shards))),
-        ("devices", f"{trainer.num_devices} {kind} device(s) x {trainer.num_nodes} node(s) = world size "
-                    f"{batching.world_size}, {strategy}"),
+        (
+            "devices",
+            f"{trainer.num_devices} {kind} device(s) x {trainer.num_nodes} node(s) = world size "
+            f"{batching.world_size}, {strategy}",
+        ),
         ("batch", batching.describe(int(cfg.data.batch_size), bool(cfg.data.batch_per_device)).removeprefix("batch: ")),
         ("precision", str(trainer.precision)),
-        ("schedule", f"{cfg.trainer.max_steps:,} steps, validation every {cfg.trainer.val_every_steps:,}, "
-                     f"checkpoint every {cfg.trainer.checkpoint_every_steps:,}"),
+        (
+            "schedule",
+            f"{cfg.trainer.max_steps:,} steps, validation every {cfg.trainer.val_every_steps:,}, "
+            f"checkpoint every {cfg.trainer.checkpoint_every_steps:,}",
+        ),
         ("run folder", str(run_dir)),
         ("resume", str(resume_from) if resume_from else "no (fresh start)"),
     ]

@@ -11,8 +11,9 @@ on resume:
 from __future__ import annotations
 
 import shutil
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import torch
 from lightning.pytorch.strategies import DDPStrategy, ModelParallelStrategy, SingleDeviceStrategy
@@ -24,7 +25,7 @@ from mgpt.checkpoint.dcp import load_sharded, save_sharded
 class _DCPCheckpointing:
     """Mixin: save/load the whole Lightning checkpoint as a sharded DCP folder."""
 
-    extra_checkpoint_files: dict[str, str] = {}
+    extra_checkpoint_files: dict[str, str] = {}  # noqa: RUF012 - each run assigns its own dict, none mutates this one
     # Resume checks every file's size against COMPLETE, and its SHA-256 unless this is off
     # (trainer.verify_checkpoint_sha256=false, for checkpoints too large to read twice).
     verify_checkpoint_sha256: bool = True
@@ -45,8 +46,13 @@ class _DCPCheckpointing:
     def load_checkpoint(self, checkpoint_path, weights_only: bool | None = None) -> dict[str, Any]:
         path = Path(self.broadcast(str(checkpoint_path)))
         optimizers = [getattr(o, "_optimizer", o) for o in self.optimizers]
-        state = load_sharded(path, self.lightning_module, optimizers, strict=self.lightning_module.strict_loading,
-                             verify_sha256=self.verify_checkpoint_sha256)
+        state = load_sharded(
+            path,
+            self.lightning_module,
+            optimizers,
+            strict=self.lightning_module.strict_loading,
+            verify_sha256=self.verify_checkpoint_sha256,
+        )
         # Lightning's restore code expects these keys; the tensors are already in place.
         state["state_dict"] = {}
         state["optimizer_states"] = [{} for _ in optimizers]

@@ -36,9 +36,14 @@ class TokenizerLoadError(ValueError):
 
 def tokenizer_description(model: MotionVQVAE, normalizer: Normalizer, skeleton: str) -> dict[str, Any]:
     """The content of `tokenizer.json`: what rebuilds the tokenizer next to its weights."""
-    return {"format": TOKENIZER_FORMAT, "vq": asdict(model.cfg), "skeleton": skeleton,
-            "frames_per_code": model.frames_per_code, "weights_prefix": WEIGHTS_PREFIX,
-            "normalizer": {"mean": normalizer.mean.tolist(), "std": normalizer.std.tolist(), "eps": normalizer.eps}}
+    return {
+        "format": TOKENIZER_FORMAT,
+        "vq": asdict(model.cfg),
+        "skeleton": skeleton,
+        "frames_per_code": model.frames_per_code,
+        "weights_prefix": WEIGHTS_PREFIX,
+        "normalizer": {"mean": normalizer.mean.tolist(), "std": normalizer.std.tolist(), "eps": normalizer.eps},
+    }
 
 
 def read_description(checkpoint: Path) -> dict[str, Any] | None:
@@ -115,8 +120,10 @@ def resolve_checkpoint(path: str | Path) -> Path:
     """A complete checkpoint folder: `path` itself, or the newest one under <path>/checkpoints."""
     newest = find_checkpoint(path)
     if newest is None:
-        raise TokenizerLoadError(f"{path} is neither a complete checkpoint folder (with a COMPLETE marker) nor a run "
-                                 "folder with one under checkpoints/")
+        raise TokenizerLoadError(
+            f"{path} is neither a complete checkpoint folder (with a COMPLETE marker) nor a run "
+            "folder with one under checkpoints/"
+        )
     return newest
 
 

@@ -128,13 +128,17 @@ def validate_vq_config(cfg: VQConfig) -> None:
     _require(cfg.quantizer in QUANTIZERS, f"VQConfig.quantizer={cfg.quantizer!r}; use one of {QUANTIZERS}")
     for name, minimum in (("fsq_levels", 2), ("rvq_codebook_sizes", 1)):
         sizes = values[name]
-        _require(isinstance(sizes, list) and len(sizes) >= 1 and all(int(v) >= minimum for v in sizes),
-                 f"VQConfig.{name} must be a non-empty list of integers >= {minimum}, got {sizes}")
+        _require(
+            isinstance(sizes, list) and len(sizes) >= 1 and all(int(v) >= minimum for v in sizes),
+            f"VQConfig.{name} must be a non-empty list of integers >= {minimum}, got {sizes}",
+        )
     _require(0.0 <= cfg.rvq_dropout <= 1.0, f"rvq_dropout must be in [0, 1], got {cfg.rvq_dropout}")
     if cfg.quantizer in ("fsq", "rvq"):
         name = "fsq_levels" if cfg.quantizer == "fsq" else "rvq_codebook_sizes"
         product = math.prod(values[name])
-        _require(product == cfg.codebook_size,
-                 f"quantizer={cfg.quantizer}: codebook_size ({cfg.codebook_size}) must equal the product of "
-                 f"{name} {values[name]} = {product} (one integer code per time step); pick a preset of "
-                 f"mgpt/conf/model/codes/ or set both")
+        _require(
+            product == cfg.codebook_size,
+            f"quantizer={cfg.quantizer}: codebook_size ({cfg.codebook_size}) must equal the product of "
+            f"{name} {values[name]} = {product} (one integer code per time step); pick a preset of "
+            f"mgpt/conf/model/codes/ or set both",
+        )

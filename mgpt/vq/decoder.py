@@ -22,14 +22,10 @@ class MotionDecoder(nn.Module):
         self.conv_in = nn.Conv1d(cfg.code_dim, cfg.width, 3, padding=1)
         self.act_in = make_activation(cfg.activation)
         self.stacks = nn.ModuleList(
-            ResidualStack(
-                cfg.width, cfg.depth, cfg.dilation_growth, cfg.activation, cfg.norm, reverse=True
-            )
+            ResidualStack(cfg.width, cfg.depth, cfg.dilation_growth, cfg.activation, cfg.norm, reverse=True)
             for _ in range(cfg.down_t)
         )
-        self.up_convs = nn.ModuleList(
-            nn.Conv1d(cfg.width, cfg.width, 3, padding=1) for _ in range(cfg.down_t)
-        )
+        self.up_convs = nn.ModuleList(nn.Conv1d(cfg.width, cfg.width, 3, padding=1) for _ in range(cfg.down_t))
         self.conv_mid = nn.Conv1d(cfg.width, cfg.width, 3, padding=1)
         self.act_mid = make_activation(cfg.activation)
         self.conv_out = nn.Conv1d(cfg.width, cfg.feature_dim, 3, padding=1)

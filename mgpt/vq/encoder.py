@@ -18,13 +18,9 @@ class MotionEncoder(nn.Module):
         self.conv_in = nn.Conv1d(cfg.feature_dim, cfg.width, 3, padding=1)
         self.act_in = make_activation(cfg.activation)
         # Kernel 4, stride 2, padding 1 halves an even length exactly.
-        self.downs = nn.ModuleList(
-            nn.Conv1d(cfg.width, cfg.width, 4, stride=2, padding=1) for _ in range(cfg.down_t)
-        )
+        self.downs = nn.ModuleList(nn.Conv1d(cfg.width, cfg.width, 4, stride=2, padding=1) for _ in range(cfg.down_t))
         self.stacks = nn.ModuleList(
-            ResidualStack(
-                cfg.width, cfg.depth, cfg.dilation_growth, cfg.activation, cfg.norm, reverse=False
-            )
+            ResidualStack(cfg.width, cfg.depth, cfg.dilation_growth, cfg.activation, cfg.norm, reverse=False)
             for _ in range(cfg.down_t)
         )
         self.conv_out = nn.Conv1d(cfg.width, cfg.code_dim, 3, padding=1)

@@ -68,9 +68,7 @@ class ResidualBlock(nn.Module):
 class ResidualStack(nn.Module):
     """`depth` residual blocks with dilations growth**0, growth**1, ... (reversed if asked)."""
 
-    def __init__(
-        self, width: int, depth: int, growth: int, activation: str, norm: str, reverse: bool
-    ) -> None:
+    def __init__(self, width: int, depth: int, growth: int, activation: str, norm: str, reverse: bool) -> None:
         super().__init__()
         dilations = [growth**i for i in range(depth)]
         if reverse:

@@ -63,11 +63,7 @@ class VQLoss:
             loss_joints = masked_smooth_l1(recon[..., self.joints], target[..., self.joints], mask)
         else:
             loss_joints = loss_features.new_zeros(())
-        loss = (
-            self.w_features * loss_features
-            + self.w_joints * loss_joints
-            + self.w_commit * commit_loss
-        )
+        loss = self.w_features * loss_features + self.w_joints * loss_joints + self.w_commit * commit_loss
         return {
             "loss": loss,
             "loss_features": loss_features.detach(),

@@ -41,9 +41,7 @@ def pad_codes(sequences: Sequence[torch.Tensor]) -> tuple[torch.Tensor, torch.Te
         if seq.dim() != 1:
             raise VQInputError(f"code sequence {i} must be 1-D, got shape {tuple(seq.shape)}")
     lengths = torch.tensor([len(s) for s in sequences], dtype=torch.long)
-    codes = torch.full(
-        (len(sequences), int(lengths.max())), PAD_CODE, dtype=torch.long, device=sequences[0].device
-    )
+    codes = torch.full((len(sequences), int(lengths.max())), PAD_CODE, dtype=torch.long, device=sequences[0].device)
     for i, seq in enumerate(sequences):
         codes[i, : len(seq)] = seq.to(torch.long)
     return codes, lengths.to(codes.device)
@@ -132,9 +130,7 @@ class MotionVQVAE(nn.Module):
         return recon, out
 
     @torch.no_grad()
-    def encode(
-        self, features: torch.Tensor, lengths: torch.Tensor | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def encode(self, features: torch.Tensor, lengths: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalised features (B, T, D) + lengths (B,) -> codes (B, T // f) padded with PAD_CODE
         and code lengths (B,) = lengths // f. Never changes the codebook.
         """
@@ -167,9 +163,7 @@ class MotionVQVAE(nn.Module):
         if not isinstance(codes, torch.Tensor):
             codes, code_lengths = pad_codes(codes)
         if codes.dim() != 2 or codes.dtype not in (torch.long, torch.int32, torch.int64):
-            raise VQInputError(
-                f"codes must be a (B, T') integer tensor, got {codes.dtype} {tuple(codes.shape)}"
-            )
+            raise VQInputError(f"codes must be a (B, T') integer tensor, got {codes.dtype} {tuple(codes.shape)}")
         codes = codes.to(device=next(self.decoder.parameters()).device, dtype=torch.long)
         if code_lengths is None:
             code_lengths = torch.full((codes.shape[0],), codes.shape[1], device=codes.device)
@@ -178,16 +172,14 @@ class MotionVQVAE(nn.Module):
             ((code_lengths < 0) | (code_lengths > codes.shape[1])).any()
         ):
             raise VQInputError(
-                f"code_lengths {code_lengths.tolist()} must be one value in [0, {codes.shape[1]}] "
-                "per clip"
+                f"code_lengths {code_lengths.tolist()} must be one value in [0, {codes.shape[1]}] per clip"
             )
         code_mask = _prefix_mask(code_lengths, codes.shape[1])
         bad = code_mask & ((codes < 0) | (codes >= self.codebook_size))
         if bool(bad.any()):
             clips = sorted(set(bad.nonzero()[:, 0].tolist()))
             raise VQInputError(
-                f"codes outside [0, {self.codebook_size}) in clips {clips}: "
-                f"{codes[bad].unique().tolist()[:10]}"
+                f"codes outside [0, {self.codebook_size}) in clips {clips}: {codes[bad].unique().tolist()[:10]}"
             )
         quantized = self.quantizer.lookup(codes.masked_fill(~code_mask, 0))
         return self.decoder(quantized.transpose(1, 2), code_lengths).transpose(1, 2)
@@ -219,9 +211,7 @@ class MotionVQVAE(nn.Module):
     def _check_lengths(self, features: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         lengths = torch.as_tensor(lengths, device=features.device).to(torch.long)
         if lengths.shape != (features.shape[0],) or bool((lengths > features.shape[1]).any()):
-            raise VQInputError(
-                f"lengths {lengths.tolist()} must be one value <= {features.shape[1]} per clip"
-            )
+            raise VQInputError(f"lengths {lengths.tolist()} must be one value <= {features.shape[1]} per clip")
         short = (lengths < self.frames_per_code).nonzero().flatten().tolist()
         if short:
             raise VQInputError(
@@ -230,9 +220,7 @@ class MotionVQVAE(nn.Module):
             )
         return lengths
 
-    def _crop(
-        self, features: torch.Tensor, lengths: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _crop(self, features: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         f = self.frames_per_code
         usable = (features.shape[1] // f) * f
         if usable == 0:

@@ -101,9 +101,7 @@ class EMAVectorQuantizer(nn.Module):
         self.dead_code_threshold = dead_code_threshold
         # A placeholder until the first training batch seeds the codebook.
         bound = 1.0 / codebook_size
-        self.register_buffer(
-            "codebook", torch.empty(codebook_size, code_dim).uniform_(-bound, bound)
-        )
+        self.register_buffer("codebook", torch.empty(codebook_size, code_dim).uniform_(-bound, bound))
         self.register_buffer("ema_cluster_size", torch.ones(codebook_size))
         self.register_buffer("ema_embed_sum", self.codebook.clone())
         self.register_buffer("initialised", torch.tensor(False))
@@ -133,9 +131,7 @@ class EMAVectorQuantizer(nn.Module):
         """(N, C) latents -> (N,) index of the nearest code (squared Euclidean, float32)."""
         rows = latents.detach().float()
         distances = (
-            rows.pow(2).sum(1, keepdim=True)
-            - 2.0 * rows @ self.codebook.t()
-            + self.codebook.pow(2).sum(1)[None, :]
+            rows.pow(2).sum(1, keepdim=True) - 2.0 * rows @ self.codebook.t() + self.codebook.pow(2).sum(1)[None, :]
         )
         return distances.argmin(1)
 
@@ -155,10 +151,7 @@ class EMAVectorQuantizer(nn.Module):
             indices = self.nearest_codes(rows)
             codes = self.lookup(indices)
             valid_rows, valid_indices = rows[valid], indices[valid]
-            if valid_rows.shape[0] > 0:
-                commit_loss = F.mse_loss(valid_rows, codes[valid].detach())
-            else:
-                commit_loss = rows.sum() * 0.0
+            commit_loss = F.mse_loss(valid_rows, codes[valid].detach()) if valid_rows.shape[0] > 0 else rows.sum() * 0.0
             counts = torch.bincount(valid_indices, minlength=self.codebook_size).float()
             perplexity, used = usage_stats(counts)
             reset = torch.zeros((), dtype=torch.long, device=rows.device)
@@ -182,9 +175,7 @@ class EMAVectorQuantizer(nn.Module):
 
     def _seed_codebook(self, rows: torch.Tensor) -> None:
         # Every rank must agree on whether seeding happens this step: rank 0 decides.
-        available = broadcast_from_rank0_(
-            torch.tensor([rows.shape[0]], dtype=torch.long, device=rows.device)
-        )
+        available = broadcast_from_rank0_(torch.tensor([rows.shape[0]], dtype=torch.long, device=rows.device))
         if available.item() == 0:
             return
         seeds = torch.empty_like(self.codebook)
@@ -201,9 +192,7 @@ class EMAVectorQuantizer(nn.Module):
         self.ema_cluster_size.fill_(1.0)
         self.initialised.fill_(True)
 
-    def _ema_update(
-        self, rows: torch.Tensor, indices: torch.Tensor, counts: torch.Tensor
-    ) -> torch.Tensor:
+    def _ema_update(self, rows: torch.Tensor, indices: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
         """Fold this step's (all-reduced) statistics in; returns the count of active codes."""
         sums = torch.zeros_like(self.codebook).index_add_(0, indices, rows)
         # Summed over ranks, so every rank folds in the same statistics.
@@ -212,9 +201,7 @@ class EMAVectorQuantizer(nn.Module):
         self.ema_cluster_size.mul_(self.decay).add_(counts, alpha=1.0 - self.decay)
         self.ema_embed_sum.mul_(self.decay).add_(sums, alpha=1.0 - self.decay)
         total = self.ema_cluster_size.sum()
-        smoothed = (
-            (self.ema_cluster_size + self.eps) / (total + self.codebook_size * self.eps) * total
-        )
+        smoothed = (self.ema_cluster_size + self.eps) / (total + self.codebook_size * self.eps) * total
         self.codebook.copy_(self.ema_embed_sum / smoothed[:, None])
         return self.active_codes()
 

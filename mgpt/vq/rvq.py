@@ -47,9 +47,17 @@ class ResidualVectorQuantizer(nn.Module):
 
     @classmethod
     def from_config(cls, cfg: VQConfig) -> ResidualVectorQuantizer:
-        return cls(cfg.rvq_codebook_sizes, cfg.code_dim, dropout=cfg.rvq_dropout, decay=cfg.ema_decay,
-                   eps=cfg.ema_eps, codebook_init=cfg.codebook_init, init_max_rows=cfg.init_max_rows,
-                   reset_policy=cfg.reset_policy, dead_code_threshold=cfg.dead_code_threshold)
+        return cls(
+            cfg.rvq_codebook_sizes,
+            cfg.code_dim,
+            dropout=cfg.rvq_dropout,
+            decay=cfg.ema_decay,
+            eps=cfg.ema_eps,
+            codebook_init=cfg.codebook_init,
+            init_max_rows=cfg.init_max_rows,
+            reset_policy=cfg.reset_policy,
+            dead_code_threshold=cfg.dead_code_threshold,
+        )
 
     @property
     def is_initialised(self) -> bool:

@@ -24,12 +24,12 @@ HUMANACT12 = "humanact12"
 __all__ = [
     "HEAD_TRIM_SECONDS",
     "HUMANACT12",
-    "trim_head",
     "cut_frames",
-    "negate_x",
-    "mirror_joints",
-    "mirror_caption",
     "humanml3d_clip",
+    "mirror_caption",
+    "mirror_joints",
+    "negate_x",
+    "trim_head",
 ]
 
 

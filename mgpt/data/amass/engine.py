@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from mgpt.data.records import Rejected
+from mgpt.hashing import sha256_file
 from mgpt.motion import features_to_joints, joints_to_features
 from mgpt.motion.errors import MotionError
-from mgpt.hashing import sha256_file
 
 from .body_model import BodyModelBank
 from .conventions import HUMANACT12, cut_frames, humanml3d_clip, mirror_joints, negate_x

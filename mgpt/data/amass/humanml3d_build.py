@@ -226,8 +226,9 @@ def _build(cfg: BuildConfig, out: Path) -> BuildReport:
         out=str(out), body_models=cfg.body_models, fps=cfg.fps, head_trims=bool(cfg.index), mirror=cfg.mirror
     )
     report = BuildReport(mode="index" if cfg.index else "subset", mirror=cfg.mirror, unmatched_captions=unmatched)
-    for result in progress(run_units(units, settings, cfg.workers), total=len(units), desc="AMASS rebuild",
-                           unit="files", leave=False):  # fmt: skip
+    for result in progress(
+        run_units(units, settings, cfg.workers), total=len(units), desc="AMASS rebuild", unit="files", leave=False
+    ):
         report.add(result)
     splits = copy_splits(_split_folder(cfg), out)
     written = set(report.written_ids())

@@ -92,13 +92,10 @@ def read_captions(path: str | Path) -> dict[str, list[SegmentCaption]]:
 def frames_at_fps(path: Path, fps: int = 20) -> int | None:
     """Frame count after AMASS downsampling, read from the npz headers only (None if not possible)."""
     try:
-        with zipfile.ZipFile(path) as archive:
-            with archive.open("poses.npy") as handle:
-                version = np.lib.format.read_magic(handle)
-                reader = (
-                    np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-                )
-                shape = reader(handle)[0]
+        with zipfile.ZipFile(path) as archive, archive.open("poses.npy") as handle:
+            version = np.lib.format.read_magic(handle)
+            reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape = reader(handle)[0]
         with np.load(path, allow_pickle=False) as npz:
             rate = float(np.asarray(npz["mocap_framerate"]).reshape(-1)[0])
     except (OSError, KeyError, ValueError, zipfile.BadZipFile):

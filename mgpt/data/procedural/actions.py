@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from mgpt.data.procedural import actions_gestures as ges
 from mgpt.data.procedural import actions_locomotion as loc
-from mgpt.data.procedural.kinematics import CENTER_CHANNELS, SIDE_CHANNELS, FPS, PoseCurves
+from mgpt.data.procedural.kinematics import CENTER_CHANNELS, FPS, SIDE_CHANNELS, PoseCurves
 from mgpt.data.procedural.timeline import ActionSpec, deg
 
 

@@ -21,8 +21,15 @@ from mgpt.data.procedural.timeline import (
 
 
 def _repeated(
-    rng: np.random.Generator, family: str, lo: int, hi: int, reps: int, period: float, extra: float,
-    attrs: dict, style: dict,
+    rng: np.random.Generator,
+    family: str,
+    lo: int,
+    hi: int,
+    reps: int,
+    period: float,
+    extra: float,
+    attrs: dict,
+    style: dict,
 ) -> ActionSpec:
     """Spec of `reps` repetitions of `period` frames plus `extra` frames, cut down to fit `hi`."""
     while reps > 1 and reps * period + extra > hi:
@@ -49,8 +56,9 @@ def sample_wave(rng: np.random.Generator, lo: int, hi: int) -> ActionSpec:
     side = str(rng.choice(["left", "right"]))
     style = {"raise": rng.uniform(8, 12), "abd": rng.uniform(145, 165), "swing": rng.uniform(25, 40)}
     period = rng.uniform(8, 13)
-    return _repeated(rng, "wave", lo, hi, int(rng.integers(2, 7)), period, 2 * style["raise"] + 4,
-                     {"side": side}, style)
+    return _repeated(
+        rng, "wave", lo, hi, int(rng.integers(2, 7)), period, 2 * style["raise"] + 4, {"side": side}, style
+    )
 
 
 def build_wave(spec: ActionSpec) -> PoseCurves:
@@ -128,7 +136,9 @@ def sample_punch(rng: np.random.Generator, lo: int, hi: int) -> ActionSpec:
     side = str(rng.choice(["left", "right"]))
     style = {"strike": rng.uniform(3, 5), "recoil": rng.uniform(5, 8), "guard": rng.uniform(6, 10)}
     period = style["strike"] + style["recoil"] + rng.uniform(3, 8)
-    return _repeated(rng, "punch", lo, hi, int(rng.integers(1, 5)), period, 2 * style["guard"] + 4, {"side": side}, style)
+    return _repeated(
+        rng, "punch", lo, hi, int(rng.integers(1, 5)), period, 2 * style["guard"] + 4, {"side": side}, style
+    )
 
 
 def build_punch(spec: ActionSpec) -> PoseCurves:
@@ -183,8 +193,17 @@ def sample_raise_arms(rng: np.random.Generator, lo: int, hi: int) -> ActionSpec:
     mode = str(rng.choice(["front", "side"]))
     style = {"raise": rng.uniform(12, 18), "hold": rng.uniform(8, 25), "angle": rng.uniform(160, 175)}
     _fit_hold(style, "raise", hi)
-    return _repeated(rng, "raise_arms", lo, hi, int(rng.integers(1, 3)), 2 * style["raise"] + style["hold"] + 3, 4,
-                     {"mode": mode}, style)
+    return _repeated(
+        rng,
+        "raise_arms",
+        lo,
+        hi,
+        int(rng.integers(1, 3)),
+        2 * style["raise"] + style["hold"] + 3,
+        4,
+        {"mode": mode},
+        style,
+    )
 
 
 def build_raise_arms(spec: ActionSpec) -> PoseCurves:
@@ -202,8 +221,12 @@ def build_raise_arms(spec: ActionSpec) -> PoseCurves:
 
 
 def sample_crouch(rng: np.random.Generator, lo: int, hi: int) -> ActionSpec:
-    style = {"down": rng.uniform(14, 22), "hold": rng.uniform(seconds(1.5), seconds(3.5)),
-             "hip": rng.uniform(105, 120), "knee": rng.uniform(125, 140)}
+    style = {
+        "down": rng.uniform(14, 22),
+        "hold": rng.uniform(seconds(1.5), seconds(3.5)),
+        "hip": rng.uniform(105, 120),
+        "knee": rng.uniform(125, 140),
+    }
     _fit_hold(style, "down", hi)
     return _repeated(rng, "crouch", lo, hi, 1, 2 * style["down"] + style["hold"], 4, {}, style)
 
@@ -247,8 +270,13 @@ def build_bow(spec: ActionSpec) -> PoseCurves:
 
 def sample_balance(rng: np.random.Generator, lo: int, hi: int) -> ActionSpec:
     side = str(rng.choice(["left", "right"]))
-    style = {"lift": rng.uniform(12, 18), "hold": rng.uniform(seconds(1.5), seconds(3.5)),
-             "hip": rng.uniform(70, 90), "knee": rng.uniform(80, 100), "arms": rng.uniform(60, 90)}
+    style = {
+        "lift": rng.uniform(12, 18),
+        "hold": rng.uniform(seconds(1.5), seconds(3.5)),
+        "hip": rng.uniform(70, 90),
+        "knee": rng.uniform(80, 100),
+        "arms": rng.uniform(60, 90),
+    }
     _fit_hold(style, "lift", hi)
     return _repeated(rng, "balance", lo, hi, 1, 2 * style["lift"] + style["hold"], 4, {"side": side}, style)
 

@@ -137,9 +137,21 @@ def build_jump(spec: ActionSpec) -> PoseCurves:
     for _ in range(spec.attrs["reps"]):
         take_off = start + st["prep"]
         landing = take_off + st["flight"]
-        crouch_keys += [(start, 0.0), (take_off - 1, st["crouch"]), (take_off + 1, -0.3), (landing - 1, -0.2),
-                        (landing + 2, 0.7 * st["crouch"]), (landing + st["land"], 0.0)]
-        arm_keys += [(start, 0.0), (take_off - 1, -35.0), (take_off + 2, 140.0), (landing, 60.0), (landing + st["land"], 0.0)]
+        crouch_keys += [
+            (start, 0.0),
+            (take_off - 1, st["crouch"]),
+            (take_off + 1, -0.3),
+            (landing - 1, -0.2),
+            (landing + 2, 0.7 * st["crouch"]),
+            (landing + st["land"], 0.0),
+        ]
+        arm_keys += [
+            (start, 0.0),
+            (take_off - 1, -35.0),
+            (take_off + 2, 140.0),
+            (landing, 60.0),
+            (landing + st["land"], 0.0),
+        ]
         tf = st["flight"] / FPS
         u = (np.arange(n) - take_off) / st["flight"]
         air = (u > 0) & (u < 1)

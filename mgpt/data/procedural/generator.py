@@ -56,7 +56,9 @@ class ProceduralConfig:
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ProceduralConfigError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if not 1 <= self.min_captions <= self.max_captions:
-            raise ProceduralConfigError(f"need 1 <= min_captions <= max_captions, got {self.min_captions}, {self.max_captions}")
+            raise ProceduralConfigError(
+                f"need 1 <= min_captions <= max_captions, got {self.min_captions}, {self.max_captions}"
+            )
         fr = self.split_fractions
         if len(fr) != 3 or min(fr) < 0 or abs(sum(fr) - 1.0) > 1e-6:
             raise ProceduralConfigError(f"split_fractions must be 3 non-negative shares summing to 1, got {fr}")

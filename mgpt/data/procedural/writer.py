@@ -57,8 +57,15 @@ def make_record(index: int, cfg: ProceduralConfig, offsets: np.ndarray) -> Motio
     recovered = np.asarray(features_to_joints(features), dtype=np.float32)
     if not (np.isfinite(features).all() and np.isfinite(recovered).all()):
         raise ProceduralBuildError(f"motion {plan.id} ({plan.family}) has NaN/Inf values")
-    return MotionRecord(id=plan.id, source="procedural", fps=FPS, features=features, joints=recovered,
-                        captions=plan.captions, meta=plan.meta())  # fmt: skip
+    return MotionRecord(
+        id=plan.id,
+        source="procedural",
+        fps=FPS,
+        features=features,
+        joints=recovered,
+        captions=plan.captions,
+        meta=plan.meta(),
+    )
 
 
 def iter_records(cfg: ProceduralConfig) -> Iterator[MotionRecord]:
@@ -147,4 +154,3 @@ def _write_folder(cfg: ProceduralConfig, out: Path) -> dict[str, Any]:
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return manifest
-

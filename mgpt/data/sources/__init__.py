@@ -15,8 +15,9 @@ several sources are read as one stream with sources/merged.py.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator
+from typing import Any
 
 from mgpt.data.records import MotionRecord, Rejected
 from mgpt.data.sources import bvh, humanml3d, joint_arrays, kitml_json

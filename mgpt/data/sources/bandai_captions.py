@@ -47,13 +47,32 @@ _ACTIONS = {
 # The action word of a content label: the verb its captions are built on (lemma), which a caption
 # of the motion must name to name the action ("walk-turn-left" -> "walk", "byebye" -> "wave").
 ACTION_WORDS = {
-    "walk": "walk", "run": "run", "dash": "dash", "walk-back": "walk", "walk-left": "walk", "walk-right": "walk",
-    "walk-turn-left": "walk", "walk-turn-right": "walk", "bow": "bow", "bye": "wave", "byebye": "wave",
-    "guide": "gesture", "respond": "answer", "call": "call", "punch": "punch", "kick": "kick", "slash": "slash",
-    "dance-short": "dance", "dance-long": "dance", "wave-both-hands": "wave", "wave-left-hand": "wave",
-    "wave-right-hand": "wave", "raise-up-both-hands": "raise", "raise-up-left-hand": "raise",
+    "walk": "walk",
+    "run": "run",
+    "dash": "dash",
+    "walk-back": "walk",
+    "walk-left": "walk",
+    "walk-right": "walk",
+    "walk-turn-left": "walk",
+    "walk-turn-right": "walk",
+    "bow": "bow",
+    "bye": "wave",
+    "byebye": "wave",
+    "guide": "gesture",
+    "respond": "answer",
+    "call": "call",
+    "punch": "punch",
+    "kick": "kick",
+    "slash": "slash",
+    "dance-short": "dance",
+    "dance-long": "dance",
+    "wave-both-hands": "wave",
+    "wave-left-hand": "wave",
+    "wave-right-hand": "wave",
+    "raise-up-both-hands": "raise",
+    "raise-up-left-hand": "raise",
     "raise-up-right-hand": "raise",
-}  # fmt: skip
+}
 # Bandai file names: dataset-<n>_<content>_<style>_<take>.bvh
 _BANDAI_STEM = re.compile(r"dataset-\d+_([^_/]+)_([^_/]+)_\d+")
 
@@ -67,8 +86,16 @@ def labels_from_id(sample_id: str) -> tuple[str, str] | None:
 def names_action(caption: str, action_word: str) -> bool:
     """Whether a caption uses the action word in some inflection ("bows", "waving", "danced")."""
     stem = action_word[:-1] if action_word.endswith("e") else action_word
-    forms = {action_word, action_word + "s", action_word + "es", action_word + "d", stem + "ing", stem + "ed",
-             stem + stem[-1] + "ing", stem + stem[-1] + "ed"}
+    forms = {
+        action_word,
+        action_word + "s",
+        action_word + "es",
+        action_word + "d",
+        stem + "ing",
+        stem + "ed",
+        stem + stem[-1] + "ing",
+        stem + stem[-1] + "ed",
+    }
     return any(w in forms for w in re.findall(r"[a-z]+", caption.lower()))
 
 
@@ -103,6 +130,7 @@ def _strip_prefix(label: str) -> str:
 
 def read_labels(cfg_dir: Path) -> tuple[list[str], list[str]]:
     """Content and style label lists (by line index) of a Bandai cfg/ folder."""
+
     def lines(name: str) -> list[str]:
         return [ln.strip() for ln in (cfg_dir / name).read_text(encoding="utf-8").splitlines() if ln.strip()]
 

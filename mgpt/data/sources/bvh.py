@@ -8,17 +8,17 @@ or above the data folder), else a sidecar `<stem>.txt` in the HumanML3D text for
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 from mgpt.data.records import Caption, MotionRecord, Rejected
 from mgpt.data.sources.bandai_captions import clip_captions, read_labels
 from mgpt.data.sources.captions import read_caption_file
 from mgpt.data.sources.common import UNIT_SCALE, ItemRejected, SourceConfigError, limit_lengths, split_subclips
 from mgpt.data.sources.from_joints import record_from_joints
-from mgpt.data.sources.windows import DEFAULT_MIN_FRAMES, DEFAULT_WINDOW_SECONDS, window_rule, windowed
 from mgpt.data.sources.retarget import JointMap, to_metres_y_up
+from mgpt.data.sources.windows import DEFAULT_MIN_FRAMES, DEFAULT_WINDOW_SECONDS, window_rule, windowed
 from mgpt.motion.bvh import BvhClip, BvhError, read_bvh
 
 

@@ -9,9 +9,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -82,8 +82,9 @@ def ids_by_split(splits_dir: Path, names: list[str]) -> tuple[list[tuple[str, st
 
 def split_conflicts(conflicts: list[tuple[str, str, str]], source: str) -> Iterator[Rejected]:
     for motion_id, split, first in conflicts:
-        yield Rejected(motion_id, "split_conflict", source, f"listed in {first}.txt and {split}.txt; kept in {first}",
-                       split=split)
+        yield Rejected(
+            motion_id, "split_conflict", source, f"listed in {first}.txt and {split}.txt; kept in {first}", split=split
+        )
 
 
 def _listed_ids(opts: HumanML3DOptions, root: Path) -> tuple[list[tuple[str, str | None]], list[tuple[str, str, str]]]:
@@ -106,8 +107,10 @@ def iter_records(opts: HumanML3DOptions) -> Iterator[MotionRecord | Rejected]:
     # A rebuild from AMASS (data_pipelines.build_humanml3d) writes manifest.json last, next to its
     # per-unit records: the records without it are an interrupted rebuild.
     if (root / SIDECAR_DIR).is_dir() and not (root / "manifest.json").is_file():
-        raise SourceConfigError(f"{root} is a rebuild from AMASS that has not finished (it has {SIDECAR_DIR}/ but no "
-                                "manifest.json): run data_pipelines.build_humanml3d again to complete it")
+        raise SourceConfigError(
+            f"{root} is a rebuild from AMASS that has not finished (it has {SIDECAR_DIR}/ but no "
+            "manifest.json): run data_pipelines.build_humanml3d again to complete it"
+        )
     if opts.read not in READ_CHOICES:
         raise SourceConfigError(f"read must be one of {READ_CHOICES}, got {opts.read!r}")
     skel = get_skeleton(opts.skeleton)
@@ -128,12 +131,20 @@ def iter_records(opts: HumanML3DOptions) -> Iterator[MotionRecord | Rejected]:
         yield from limit_lengths(split_subclips(record, opts.split_subclips), opts.min_frames, opts.max_frames)
 
 
-def _read_one(root: Path, motion_id: str, split: str | None, opts: HumanML3DOptions, skel, source: str,
-              present: dict[str, set[str]]) -> MotionRecord:
+def _read_one(
+    root: Path,
+    motion_id: str,
+    split: str | None,
+    opts: HumanML3DOptions,
+    skel,
+    source: str,
+    present: dict[str, set[str]],
+) -> MotionRecord:
     feat_path = root / "new_joint_vecs" / f"{motion_id}.npy"
     joint_path = root / "new_joints" / f"{motion_id}.npy"
-    needed = [sub for sub, use in (("new_joint_vecs", opts.read != "joints"), ("new_joints", opts.read != "features"))
-              if use]
+    needed = [
+        sub for sub, use in (("new_joint_vecs", opts.read != "joints"), ("new_joints", opts.read != "features")) if use
+    ]
     absent = [sub for sub in needed if motion_id not in present[sub]]
     if absent:
         raise ItemRejected("missing_motion", f"{motion_id}.npy absent from {', '.join(absent)}")

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -109,7 +109,13 @@ def iter_records(opts: JointArrayOptions) -> Iterator[MotionRecord | Rejected]:
             joints, fps = load_joint_array(path, opts)
             captions, bad_lines = _captions(path, motion_id, mapping, opts.require_captions)
             record = record_from_joints(
-                motion_id, "joints", joints, fps, opts.skeleton, captions, keep_joints=opts.keep_joints,
+                motion_id,
+                "joints",
+                joints,
+                fps,
+                opts.skeleton,
+                captions,
+                keep_joints=opts.keep_joints,
                 meta={"path": str(path), **({"bad_caption_lines": bad_lines} if bad_lines else {})},
             )
         except ItemRejected as rej:

@@ -9,16 +9,16 @@ A caption with start == 0 and end == duration covers the whole motion; others ar
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 from mgpt.data.records import Caption, MotionRecord, Rejected
 from mgpt.data.sources.common import ItemRejected, SourceConfigError, limit_lengths, split_subclips
 from mgpt.data.sources.from_joints import record_from_joints
-from mgpt.data.sources.windows import DEFAULT_MIN_FRAMES, DEFAULT_WINDOW_SECONDS, window_rule, windowed
 from mgpt.data.sources.humanml3d import ids_by_split, split_conflicts
 from mgpt.data.sources.joint_arrays import JointArrayOptions, load_joint_array
+from mgpt.data.sources.windows import DEFAULT_MIN_FRAMES, DEFAULT_WINDOW_SECONDS, window_rule, windowed
 from mgpt.motion.skeleton import get_skeleton
 
 # Two annotation times closer than this (s) are the same instant (durations are rounded to 0.01).
@@ -104,7 +104,14 @@ def iter_records(opts: KitJsonOptions) -> Iterator[MotionRecord | Rejected]:
                 raise ItemRejected("empty_caption", f"{motion_id} has no annotation text")
             joints, fps = load_joint_array(path, array_opts)
             record = record_from_joints(
-                motion_id, "kitml_json", joints, fps, skel.name, captions, keep_joints=opts.keep_joints, split=split,
+                motion_id,
+                "kitml_json",
+                joints,
+                fps,
+                skel.name,
+                captions,
+                keep_joints=opts.keep_joints,
+                split=split,
                 meta={"path": str(path), "amass_path": entry.get("path"), "duration": entry.get("duration")},
             )
         except ItemRejected as rej:

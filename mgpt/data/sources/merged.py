@@ -7,9 +7,10 @@ Each source has a name (default: the last folder of its path); every item is tag
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from mgpt.data.records import MotionRecord, Rejected
 from mgpt.data.sources import Source, SourceConfigError, open_source
@@ -33,7 +34,7 @@ class MergedSources:
     sources: list[tuple[str, Source]]
 
     @classmethod
-    def open(cls, specs: list[SourceSpec]) -> "MergedSources":
+    def open(cls, specs: list[SourceSpec]) -> MergedSources:
         if not specs:
             raise SourceConfigError("no source given")
         names = [spec.resolved_name() for spec in specs]

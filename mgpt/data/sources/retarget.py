@@ -53,7 +53,7 @@ class JointMap:
             raise SourceConfigError(f"joint map {self.name!r}: bad units {self.units!r} or up_axis {self.up_axis!r}")
 
     @classmethod
-    def load(cls, name_or_path: str | Path) -> "JointMap":
+    def load(cls, name_or_path: str | Path) -> JointMap:
         """A shipped map by name ("bandai_namco") or a JSON file of the same form."""
         path = Path(name_or_path)
         if not path.suffix:

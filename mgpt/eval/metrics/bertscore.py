@@ -50,7 +50,9 @@ class BERTScore(Metric):
         super().__init__(**kwargs)
         model_dir = Path(model_dir)
         if not (model_dir / "config.json").is_file():
-            raise FileNotFoundError(f"BERTScore needs a local transformers model folder with config.json; {model_dir} has none")
+            raise FileNotFoundError(
+                f"BERTScore needs a local transformers model folder with config.json; {model_dir} has none"
+            )
         from transformers import AutoModel, AutoTokenizer  # transformers only when BERTScore is asked for
 
         tokenizer = AutoTokenizer.from_pretrained(model_dir, local_files_only=True)
@@ -78,12 +80,18 @@ class BERTScore(Metric):
         out: list[torch.Tensor] = []
         for start in range(0, len(texts), self.batch_size):
             enc = tokenizer(
-                texts[start : start + self.batch_size], padding=True, truncation=True, max_length=self.max_length,
-                return_tensors="pt", return_special_tokens_mask=True,
-            )  # fmt: skip
+                texts[start : start + self.batch_size],
+                padding=True,
+                truncation=True,
+                max_length=self.max_length,
+                return_tensors="pt",
+                return_special_tokens_mask=True,
+            )
             special = enc.pop("special_tokens_mask").bool()
             enc = {k: v.to(self.device) for k, v in enc.items()}
-            hidden = model(**enc, output_hidden_states=True).hidden_states[-1 if self.num_layers is None else self.num_layers]
+            hidden = model(**enc, output_hidden_states=True).hidden_states[
+                -1 if self.num_layers is None else self.num_layers
+            ]
             hidden = torch.nn.functional.normalize(hidden.float(), dim=-1)
             keep = enc["attention_mask"].bool() & ~special.to(self.device)
             out.extend(h[k] for h, k in zip(hidden, keep))

@@ -98,7 +98,9 @@ def _ngrams(words: Sequence[str], max_n: int) -> Counter[tuple[str, ...]]:
 def cider_d(preds: Sequence[str], targets: Sequence[Sequence[str]], max_n: int = 4, sigma: float = 6.0) -> float:
     """Corpus CIDEr-D of whitespace-tokenised captions: mean over samples of the per-sample score."""
     if len(preds) != len(targets) or not preds:
-        raise MetricInputError(f"CIDEr needs one list of references per prediction, got {len(preds)} and {len(targets)}")
+        raise MetricInputError(
+            f"CIDEr needs one list of references per prediction, got {len(preds)} and {len(targets)}"
+        )
     if any(not refs for refs in targets):
         raise MetricInputError("every prediction needs at least one reference caption")
     pred_counts = [_ngrams(p.split(), max_n) for p in preds]

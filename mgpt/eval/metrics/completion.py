@@ -17,7 +17,9 @@ from mgpt.eval.metrics.ordering import MetricInputError
 
 def _check_joints(pred: torch.Tensor, target: torch.Tensor) -> None:
     if pred.shape != target.shape or pred.ndim != 4 or pred.shape[-1] != 3:
-        raise MetricInputError(f"expected matching (B, T, J, 3) joints, got {tuple(pred.shape)} and {tuple(target.shape)}")
+        raise MetricInputError(
+            f"expected matching (B, T, J, 3) joints, got {tuple(pred.shape)} and {tuple(target.shape)}"
+        )
 
 
 def frame_errors(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -69,8 +71,9 @@ class _DisplacementError(RunningMean):
         super().__init__(scale=scale, **kwargs)
         self.per_joint = per_joint
 
-    def _errors(self, pred: torch.Tensor, target: torch.Tensor,
-                lengths: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _errors(
+        self, pred: torch.Tensor, target: torch.Tensor, lengths: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         err = frame_errors(pred, target) if self.per_joint else pose_errors(pred, target)
         return err, valid_lengths(lengths, err.shape[0], err.shape[1]).to(err.device)
 

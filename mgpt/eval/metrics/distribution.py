@@ -49,7 +49,9 @@ class FrechetDistance(Metric):
     def compute(self) -> torch.Tensor:
         real, generated = dim_zero_cat(self.real), dim_zero_cat(self.generated)
         if real.shape[0] < 2 or generated.shape[0] < 2:
-            raise MetricInputError(f"FID needs at least 2 embeddings per set, got {real.shape[0]} real and {generated.shape[0]} generated")
+            raise MetricInputError(
+                f"FID needs at least 2 embeddings per set, got {real.shape[0]} real and {generated.shape[0]} generated"
+            )
         return torch.tensor(frechet_distance(real.cpu().numpy(), generated.cpu().numpy()), dtype=torch.float32)
 
 
@@ -110,6 +112,8 @@ class MultiModality(Metric):
         if emb.shape[0] == 0:
             raise MetricInputError("MultiModality has no captions")
         if emb.shape[1] < self.num_pairs:
-            raise MetricInputError(f"MultiModality draws {self.num_pairs} distinct generations but each caption has {emb.shape[1]}")
+            raise MetricInputError(
+                f"MultiModality draws {self.num_pairs} distinct generations but each caption has {emb.shape[1]}"
+            )
         first, second = _two_draws(emb.shape[1], self.num_pairs, self.seed)
         return torch.linalg.vector_norm(emb[:, first] - emb[:, second], dim=-1).mean().float()

@@ -11,7 +11,9 @@ from mgpt.eval.metrics.ordering import MetricInputError, index_rows, sort_by_ind
 
 def _check_pairs(text: torch.Tensor, motion: torch.Tensor) -> None:
     if text.ndim != 2 or text.shape != motion.shape:
-        raise MetricInputError(f"expected matched (N, E) text and motion embeddings, got {tuple(text.shape)} and {tuple(motion.shape)}")
+        raise MetricInputError(
+            f"expected matched (N, E) text and motion embeddings, got {tuple(text.shape)} and {tuple(motion.shape)}"
+        )
 
 
 class RPrecision(Metric):
@@ -32,7 +34,9 @@ class RPrecision(Metric):
     full_state_update = False
     higher_is_better = True
 
-    def __init__(self, top_k: int = 3, group_size: int = 32, seed: int = 0, query: str = "text", **kwargs: object) -> None:
+    def __init__(
+        self, top_k: int = 3, group_size: int = 32, seed: int = 0, query: str = "text", **kwargs: object
+    ) -> None:
         super().__init__(**kwargs)
         if query not in ("text", "motion"):
             raise ValueError(f"query must be 'text' or 'motion', got {query!r}")
@@ -60,8 +64,9 @@ class RPrecision(Metric):
         queries, candidates = (text, motion) if self.query == "text" else (motion, text)
         # Differences, not the |a|^2 + |b|^2 - 2ab expansion: identical candidates then get
         # bit-identical distances, so exact ties stay ties.
-        dist = torch.cdist(queries[chosen].double(), candidates[chosen].double(),
-                           compute_mode="donot_use_mm_for_euclid_dist")  # (G, S, S)
+        dist = torch.cdist(
+            queries[chosen].double(), candidates[chosen].double(), compute_mode="donot_use_mm_for_euclid_dist"
+        )  # (G, S, S)
         matched = torch.diagonal(dist, dim1=1, dim2=2).unsqueeze(-1)
         # Rank of the true partner i = its position in a stable argsort of the query's row:
         # the candidates strictly closer, plus those equally close that come before i.

@@ -38,8 +38,9 @@ from mgpt.lm.vocab import MASKED_CODE, MotionVocab
 
 SPLITS = ("train", "heldout")
 FORMAT_VERSION = 2
-PLACEHOLDERS = frozenset({"caption", "motion", "frames", "seconds", "min_frames", "max_frames", "min_seconds",
-                          "max_seconds"})  # fmt: skip
+PLACEHOLDERS = frozenset(
+    {"caption", "motion", "frames", "seconds", "min_frames", "max_frames", "min_seconds", "max_seconds"}
+)
 # Kinds of length request, in template-id order.
 LENGTH_KINDS = ("exact", "at_most", "at_least", "between")
 # What the two length macros expand to, per kind; entry i of a task uses phrase i % len(...).
@@ -47,21 +48,36 @@ LENGTH_PHRASES: dict[str, dict[str, tuple[str, ...]]] = {
     "frame_count": {
         "exact": ("{frames} frames", "exactly {frames} frames"),
         "at_most": ("at most {max_frames} frames", "no more than {max_frames} frames", "up to {max_frames} frames"),
-        "at_least": ("at least {min_frames} frames", "no fewer than {min_frames} frames",
-                     "a minimum of {min_frames} frames"),
-        "between": ("between {min_frames} and {max_frames} frames", "from {min_frames} to {max_frames} frames",
-                    "anywhere from {min_frames} to {max_frames} frames"),
+        "at_least": (
+            "at least {min_frames} frames",
+            "no fewer than {min_frames} frames",
+            "a minimum of {min_frames} frames",
+        ),
+        "between": (
+            "between {min_frames} and {max_frames} frames",
+            "from {min_frames} to {max_frames} frames",
+            "anywhere from {min_frames} to {max_frames} frames",
+        ),
     },
     "duration": {
         "exact": ("{seconds} seconds", "exactly {seconds} seconds"),
-        "at_most": ("at most {max_seconds} seconds", "no longer than {max_seconds} seconds",
-                    "up to {max_seconds} seconds"),
-        "at_least": ("at least {min_seconds} seconds", "no less than {min_seconds} seconds",
-                     "a minimum of {min_seconds} seconds"),
-        "between": ("between {min_seconds} and {max_seconds} seconds", "from {min_seconds} to {max_seconds} seconds",
-                    "anywhere from {min_seconds} to {max_seconds} seconds"),
+        "at_most": (
+            "at most {max_seconds} seconds",
+            "no longer than {max_seconds} seconds",
+            "up to {max_seconds} seconds",
+        ),
+        "at_least": (
+            "at least {min_seconds} seconds",
+            "no less than {min_seconds} seconds",
+            "a minimum of {min_seconds} seconds",
+        ),
+        "between": (
+            "between {min_seconds} and {max_seconds} seconds",
+            "from {min_seconds} to {max_seconds} seconds",
+            "anywhere from {min_seconds} to {max_seconds} seconds",
+        ),
     },
-}  # fmt: skip
+}
 # The protocol's defaults, for callers without a config (the evaluation protocol).
 PREDICTION_GIVEN = CompletionConfig.prediction_given
 INBETWEEN_KEPT = CompletionConfig.inbetween_kept
@@ -205,8 +221,10 @@ def load_templates(split: str = "train") -> dict[str, list[Template]]:
     """Every task's templates of one split, by task name; template_id is the index in the list."""
     if split not in SPLITS:
         raise TemplateError(f"split must be one of {SPLITS}, got {split!r}")
-    return {task: [Template(task, i, split, s, t) for i, (s, t) in enumerate(spec[split])]
-            for task, spec in _load_data().items()}  # fmt: skip
+    return {
+        task: [Template(task, i, split, s, t) for i, (s, t) in enumerate(spec[split])]
+        for task, spec in _load_data().items()
+    }
 
 
 def get_template(task: str, template_id: int, split: str = "train") -> Template:
@@ -235,8 +253,9 @@ def format_seconds(num_frames: int, fps: float, rounding: str = "nearest") -> st
     return text[:-2] if text.endswith(".0") else text
 
 
-def split_for_task(task: str, codes: Sequence[int], completion: CompletionConfig | None = None,
-                   rng: np.random.Generator | None = None) -> tuple[list[int], list[int]]:  # fmt: skip
+def split_for_task(
+    task: str, codes: Sequence[int], completion: CompletionConfig | None = None, rng: np.random.Generator | None = None
+) -> tuple[list[int], list[int]]:
     """(input codes, target codes) for the motion-completion tasks; input holds MASKED_CODE for
     in-between. With `rng` (training) in-between masks a random span of about
     completion.inbetween_masked of the codes; without (evaluation, generation) it keeps the
@@ -265,8 +284,9 @@ def split_for_task(task: str, codes: Sequence[int], completion: CompletionConfig
     return codes, codes
 
 
-def with_length_bounds(sample: TemplateSample, placeholders: frozenset[str],
-                       rng: np.random.Generator | None = None) -> TemplateSample:  # fmt: skip
+def with_length_bounds(
+    sample: TemplateSample, placeholders: frozenset[str], rng: np.random.Generator | None = None
+) -> TemplateSample:
     """The sample with the range bounds a template needs, drawn around its length when unset.
 
     Bounds sit on a half-second grid: the upper one at or above the true length, the lower one at
@@ -289,9 +309,15 @@ def with_length_bounds(sample: TemplateSample, placeholders: frozenset[str],
     return replace(sample, **bounds)
 
 
-def fill(task: str, template_id: int, sample: TemplateSample | Mapping[str, Any], vocab: MotionVocab,
-         split: str = "train", completion: CompletionConfig | None = None,
-         rng: np.random.Generator | None = None) -> tuple[str, str]:  # fmt: skip
+def fill(
+    task: str,
+    template_id: int,
+    sample: TemplateSample | Mapping[str, Any],
+    vocab: MotionVocab,
+    split: str = "train",
+    completion: CompletionConfig | None = None,
+    rng: np.random.Generator | None = None,
+) -> tuple[str, str]:
     """(input_text, target_text) of one template filled from one sample. `rng` draws what
     training varies (the in-between span, range bounds); without it both are the fixed ones."""
     template = get_template(task, template_id, split)
@@ -303,8 +329,14 @@ def fill(task: str, template_id: int, sample: TemplateSample | Mapping[str, Any]
     )
 
 
-def fill_input(task: str, template_id: int, sample: TemplateSample | Mapping[str, Any], vocab: MotionVocab,
-               split: str = "train", completion: CompletionConfig | None = None) -> str:  # fmt: skip
+def fill_input(
+    task: str,
+    template_id: int,
+    sample: TemplateSample | Mapping[str, Any],
+    vocab: MotionVocab,
+    split: str = "train",
+    completion: CompletionConfig | None = None,
+) -> str:
     """The prompt alone (what generation needs): the target's placeholders may be absent."""
     template = get_template(task, template_id, split)
     sample = _as_sample(sample)
