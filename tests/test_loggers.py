@@ -76,18 +76,14 @@ def test_wandb_offline_run_and_csv_hold_the_resolved_config(shards, tmp_path, mo
     assert hparams["logger"]["group"] == "codebook-k"
 
 
-def test_csv_alone_writes_hparams_yaml(shards, tmp_path):
-    run(compose_vqvae(shards, TINY_RUN), tmp_path)
-    hparams = yaml.safe_load((tmp_path / "logs" / "hparams.yaml").read_text())
+def test_csv_alone_writes_hparams_yaml_and_a_callbacks_entry_is_instantiated_and_runs(shards, tmp_path):
+    # One run for both: the default logger (CSV alone) and a `callbacks:` entry of the command line.
+    marker = tmp_path / "marker.json"
+    entry = f"callbacks=[{{_target_:test_loggers.MarkerCallback,path:'{marker}',label:mine}}]"
+    run(compose_vqvae(shards, [*TINY_RUN, entry]), tmp_path / "run")
+    hparams = yaml.safe_load((tmp_path / "run" / "logs" / "hparams.yaml").read_text())
     assert hparams["stage"] == "vqvae" and hparams["model"]["vq"]["codebook_size"] == 64
     assert hparams["derived"]["world_size"] == 1
-
-
-def test_a_callbacks_entry_is_instantiated_and_runs(shards, tmp_path):
-    marker = tmp_path / "marker.json"
-    entry = f"+callbacks=[{{_target_:test_loggers.MarkerCallback,path:'{marker}',label:mine}}]"
-    cfg = compose_vqvae(shards, [*TINY_RUN, entry.replace("+callbacks", "callbacks")])
-    run(cfg, tmp_path / "run")
     assert json.loads(marker.read_text()) == {"label": "mine", "batches": 2}
 
 

@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
+from mgpt.cli import main as mgpt_main
+
 REPO = Path(__file__).resolve().parents[1]
 
 SMOKE = {
@@ -27,7 +29,7 @@ SMOKE = {
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)  # 90 s on 2 idle cores; several times that when the cores are shared
-def test_quickstart_pipeline_writes_its_report_and_the_bundle_serves(tmp_path):
+def test_quickstart_pipeline_writes_its_report_and_the_bundle_serves(tmp_path, capsys):
     env = {k: v for k, v in os.environ.items() if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE")}
     env.update(SMOKE, OUT=str(tmp_path / "qs"), PATH=f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}")
     proc = subprocess.run(["bash", "launch/quickstart.sh"], cwd=REPO, env=env, capture_output=True, text=True,
@@ -42,9 +44,10 @@ def test_quickstart_pipeline_writes_its_report_and_the_bundle_serves(tmp_path):
     assert Image.open(gifs[0]).n_frames > 1
     assert report.count("\n| 0") >= 1  # captioned test motions
 
+    # The verb in this process: the script above already ran the `mgpt` console script (`mgpt export`),
+    # and one more process start would only load torch and transformers again.
     wave = tmp_path / "wave.gif"
-    gen = subprocess.run(["mgpt", "generate", "a person waves the right hand", "--seconds", "2",
-                          "--model", str(tmp_path / "qs" / "bundle"), "-o", str(wave)],
-                         env=env, capture_output=True, text=True, timeout=120)
-    assert gen.returncode == 0, gen.stderr[-2000:]
+    code = mgpt_main(["generate", "a person waves the right hand", "--seconds", "2",
+                      "--model", str(tmp_path / "qs" / "bundle"), "-o", str(wave)])
+    assert code == 0, capsys.readouterr().err[-2000:]
     assert Image.open(wave).n_frames == 40  # 2 s at 20 fps

@@ -1,7 +1,7 @@
 """Scale-out on the real stages, through `mgpt-train` as a subprocess (CPU, gloo, 2 ranks):
 SIGKILL + resume=auto is bitwise exact, a 2-rank LM checkpoint resumes on 1 rank, uneven shards do
 not hang, a local-launcher multirun feeds the sweep report, the sbatch dry-run renders, SIGUSR1
-saves and exits, and W&B falls back to offline."""
+saves and exits, and W&B falls back to offline (on the resumed run)."""
 
 from __future__ import annotations
 
@@ -223,7 +223,9 @@ def test_sbatch_dry_run_renders_a_valid_script(nodes, tmp_path):
     assert "hydra.run.dir='runs/big run'" in srun  # quoted: the fixed run folder requeues find
 
 
-def test_sigusr1_saves_exits_cleanly_and_resume_auto_continues(motion_shards, tmp_path):
+def test_sigusr1_saves_exits_cleanly_and_resume_auto_continues_and_wandb_falls_back_offline(motion_shards, tmp_path):
+    """SIGUSR1 saves and exits 0; resume=auto continues from that checkpoint. The resumed run also
+    logs to W&B without an API key or ~/.netrc: it falls back to offline, promptly."""
     run_dir = tmp_path / "preempted"
     run_dir.mkdir()
     overrides = [*VQ_RUN, "trainer=cpu", f"data.shards={motion_shards}", "trainer.val_every_steps=1000",
@@ -243,18 +245,13 @@ def test_sigusr1_saves_exits_cleanly_and_resume_auto_continues(motion_shards, tm
     saved = latest_checkpoint(run_dir / "checkpoints")
     stopped_at = json.loads((run_dir / "metrics.json").read_text())["steps"]
     assert saved.name == f"step-{stopped_at:08d}" and 1 <= stopped_at < 400
-    summary = _train(run_dir, [*overrides, f"trainer.max_steps={stopped_at + 2}"])
-    assert summary["resumed_from"] == str(saved) and summary["steps"] == stopped_at + 2
+    assert not (run_dir / "wandb").exists()
 
-
-def test_wandb_without_key_falls_back_to_offline(motion_shards, tmp_path):
-    run_dir = tmp_path / "wandb_run"
-    run_dir.mkdir()
     env = _env(HOME=str(tmp_path))  # no ~/.netrc
     for name in ("WANDB_MODE", "WANDB_API_KEY"):
         env.pop(name, None)
     started = time.monotonic()
-    _train(run_dir, [*VQ_RUN, "trainer=cpu", f"data.shards={motion_shards}", "trainer.max_steps=1",
-                     "trainer.checkpoint_every_steps=0", "logger.kind=wandb"], env=env)
+    summary = _train(run_dir, [*overrides, f"trainer.max_steps={stopped_at + 2}", "logger.kind=wandb"], env=env)
     assert time.monotonic() - started < 60
+    assert summary["resumed_from"] == str(saved) and summary["steps"] == stopped_at + 2
     assert list((run_dir / "wandb").glob("offline-run-*"))
