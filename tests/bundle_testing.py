@@ -21,8 +21,9 @@ FEATURE_DIM = 263
 
 
 def tiny_vq_config(codebook_size: int = CODEBOOK):
-    return vq_config_from_preset("tiny", width=16, depth=1, code_dim=8, codebook_size=codebook_size,
-                                 feature_dim=FEATURE_DIM)  # fmt: skip
+    return vq_config_from_preset(
+        "tiny", width=16, depth=1, code_dim=8, codebook_size=codebook_size, feature_dim=FEATURE_DIM
+    )
 
 
 def tiny_vq(seed: int = 0, codebook_size: int = CODEBOOK) -> MotionVQVAE:
@@ -44,8 +45,14 @@ def tiny_spec(vq_cfg=None) -> BundleSpec:
     # Short answers keep the random model's generations fast.
     decoding = DecodingConfig(max_new_tokens=8, max_motion_codes=12)
     lm = LMConfig(preset="tiny", dropout_rate=0.0, decoding=decoding)
-    return BundleSpec(feature_dim=FEATURE_DIM, codebook_size=CODEBOOK, tasks=task_names(), stage="instruct",
-                      vq=vq_cfg or tiny_vq_config(), lm=lm)
+    return BundleSpec(
+        feature_dim=FEATURE_DIM,
+        codebook_size=CODEBOOK,
+        tasks=task_names(),
+        stage="instruct",
+        vq=vq_cfg or tiny_vq_config(),
+        lm=lm,
+    )
 
 
 def tiny_motiongpt(vocab=None) -> MotionGPT:
@@ -85,8 +92,14 @@ def _save(run: Path, module: torch.nn.Module, step: int, files: dict[str, str]) 
         save_sharded(run / "checkpoints" / f"step-{step:08d}", module, [optimizer], {"global_step": step}, files)
 
 
-def write_vq_run(root: Path, vq: MotionVQVAE, normalizer: Normalizer, tokenizer_json: bool = True,
-                 skeleton: str = "humanml3d", frames_per_code: int = 4) -> Path:  # fmt: skip
+def write_vq_run(
+    root: Path,
+    vq: MotionVQVAE,
+    normalizer: Normalizer,
+    tokenizer_json: bool = True,
+    skeleton: str = "humanml3d",
+    frames_per_code: int = 4,
+) -> Path:
     """A tokenizer run folder holding `vq` as mgpt.train writes it (statistics in tokenizer.json,
     or, tokenizer_json=False, only in <root>/shards)."""
     from dataclasses import asdict
@@ -95,10 +108,16 @@ def write_vq_run(root: Path, vq: MotionVQVAE, normalizer: Normalizer, tokenizer_
     normalizer.save(shards)
     files = {"config.yaml": run_config("vqvae", shards, vq.cfg)}
     if tokenizer_json:
-        files["tokenizer.json"] = json.dumps({
-            "format": "mgpt-vq-tokenizer/1", "vq": asdict(vq.cfg), "skeleton": skeleton,
-            "frames_per_code": frames_per_code, "weights_prefix": "model.",
-            "normalizer": {"mean": normalizer.mean.tolist(), "std": normalizer.std.tolist(), "eps": normalizer.eps}})  # fmt: skip
+        files["tokenizer.json"] = json.dumps(
+            {
+                "format": "mgpt-vq-tokenizer/1",
+                "vq": asdict(vq.cfg),
+                "skeleton": skeleton,
+                "frames_per_code": frames_per_code,
+                "weights_prefix": "model.",
+                "normalizer": {"mean": normalizer.mean.tolist(), "std": normalizer.std.tolist(), "eps": normalizer.eps},
+            }
+        )
     _save(root / "vq_run", TrainingModule(vq), 30, files)
     return root / "vq_run"
 
@@ -110,11 +129,17 @@ def write_training_checkpoints(root: Path, model: MotionGPT, tokenizer_json: boo
 
     from mgpt.lm.stage_vocab import vocab_files
 
-    vq_run = write_vq_run(root, model.vq, model.normalizer, tokenizer_json, model.spec.skeleton,
-                          model.spec.frames_per_code)  # fmt: skip
+    vq_run = write_vq_run(
+        root, model.vq, model.normalizer, tokenizer_json, model.spec.skeleton, model.spec.frames_per_code
+    )
     lm_run = root / "lm_run"
-    config = run_config("instruct", root / "tokens", model.vq.cfg, tokenizer_ckpt=str(vq_run),
-                        **{"model.lm.decoding": asdict(model.spec.lm.decoding)})  # fmt: skip
+    config = run_config(
+        "instruct",
+        root / "tokens",
+        model.vq.cfg,
+        tokenizer_ckpt=str(vq_run),
+        **{"model.lm.decoding": asdict(model.spec.lm.decoding)},
+    )
     _save(lm_run, TrainingModule(model.lm), 50, {"config.yaml": config, **vocab_files(model.vocab)})
     return lm_run, vq_run
 

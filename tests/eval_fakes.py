@@ -9,16 +9,17 @@ import torch
 from mgpt.data.loader import ShardSet
 from mgpt.data.procedural import ProceduralConfig, iter_records
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
+from mgpt.eval.protocol_data import load_split
+from mgpt.evaluator.checkpoint import LoadedEvaluator
 from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.evaluator.model import EvaluatorModel
-from mgpt.evaluator.checkpoint import LoadedEvaluator
 from mgpt.evaluator.pos_tagger import CaptionTagger
-from mgpt.eval.protocol_data import load_split
 from mgpt.stages.evaluator_data import learned_vocabulary
 
 
-def procedural_shards(out: Path, num_motions: int, seed: int = 0,
-                      splits: tuple[float, float, float] = (0.7, 0.1, 0.2)) -> Path:
+def procedural_shards(
+    out: Path, num_motions: int, seed: int = 0, splits: tuple[float, float, float] = (0.7, 0.1, 0.2)
+) -> Path:
     """A motion shard set of procedural motions (HumanML3D features, captions with word/POS tokens)."""
     records = iter_records(ProceduralConfig(num_motions=num_motions, seed=seed, split_fractions=splits))
     build_motion_shards(records, out, ShardBuildOptions(), source={"kind": "procedural"}, command=["test"])

@@ -18,7 +18,9 @@ CODEBOOK = 32
 ACTIONS = ["walks forward", "jumps twice", "waves the right hand", "sits down", "turns around"]
 
 
-def fake_token_sample(i: int, split: str, seed: int = 0, captioned: bool = True, codebook: int = CODEBOOK) -> TokenSample:
+def fake_token_sample(
+    i: int, split: str, seed: int = 0, captioned: bool = True, codebook: int = CODEBOOK
+) -> TokenSample:
     rng = np.random.default_rng([seed, i])
     frames = int(rng.integers(40, 100))
     codes = rng.integers(0, codebook, size=frames // 4).astype(np.int16)
@@ -28,13 +30,21 @@ def fake_token_sample(i: int, split: str, seed: int = 0, captioned: bool = True,
         captions = [Caption(text=f"a person {action}"), Caption(text=f"someone {action} slowly")]
         if i % 3 == 0:  # a sub-clip caption: the second half of the motion
             captions.append(Caption(text=f"then the person {action}", start=frames / 40.0, end=frames / 20.0))
-    meta = TokenMeta(id=f"{split}{i:04d}", source="fake", fps=20.0, skeleton="humanml3d", num_frames=frames,
-                     split=split, downsample=4)
+    meta = TokenMeta(
+        id=f"{split}{i:04d}",
+        source="fake",
+        fps=20.0,
+        skeleton="humanml3d",
+        num_frames=frames,
+        split=split,
+        downsample=4,
+    )
     return TokenSample(meta=meta, codes=codes, captions=captions)
 
 
-def write_token_shards(out: Path, samples: dict[str, list[TokenSample]], codebook: int = CODEBOOK,
-                       shards_per_split: int = 2) -> Path:
+def write_token_shards(
+    out: Path, samples: dict[str, list[TokenSample]], codebook: int = CODEBOOK, shards_per_split: int = 2
+) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     splits = {}
     for split, items in samples.items():
@@ -47,8 +57,12 @@ def write_token_shards(out: Path, samples: dict[str, list[TokenSample]], codeboo
             write_tar(out / rel, (encode_token_sample(x) for x in chunk))
             shards.append({"path": rel, "samples": len(chunk), **file_entry(out, rel)})
         splits[split] = {"samples": len(items), "shards": shards}
-    manifest = {"kind": TOKEN_KIND, "schema_version": SCHEMA_VERSION, "splits": splits,
-                "tokenizer": {"codebook_size": codebook, "frames_per_code": 4}}
+    manifest = {
+        "kind": TOKEN_KIND,
+        "schema_version": SCHEMA_VERSION,
+        "splits": splits,
+        "tokenizer": {"codebook_size": codebook, "frames_per_code": 4},
+    }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
     return out
 

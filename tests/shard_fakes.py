@@ -16,17 +16,27 @@ DIM = 263  # humanml3d features, so the writer's feature-size check applies
 FPS = 20.0
 
 
-def fake_record(i: int, frames: int, split: str = "train", seed: int = 0, captions: list[Caption] | None = None) -> MotionRecord:
+def fake_record(
+    i: int, frames: int, split: str = "train", seed: int = 0, captions: list[Caption] | None = None
+) -> MotionRecord:
     rng = np.random.default_rng([seed, i])
     feats = (rng.normal(size=(frames, DIM)) * 0.5 + 3.0 * (i % 7)).astype(np.float32)
-    caps = captions if captions is not None else [
-        Caption(text=f"a person walks to the left {i}", tokens=["a/DET", "person/NOUN", "left/ADJ"]),
-        Caption(text=f"someone strolls {i}", tokens=["someone/PRON"]),
-    ]
-    return MotionRecord(id=f"{i:06d}", source="fake", fps=FPS, skeleton="humanml3d", features=feats, captions=caps, split=split)
+    caps = (
+        captions
+        if captions is not None
+        else [
+            Caption(text=f"a person walks to the left {i}", tokens=["a/DET", "person/NOUN", "left/ADJ"]),
+            Caption(text=f"someone strolls {i}", tokens=["someone/PRON"]),
+        ]
+    )
+    return MotionRecord(
+        id=f"{i:06d}", source="fake", fps=FPS, skeleton="humanml3d", features=feats, captions=caps, split=split
+    )
 
 
-def fake_records(n: int, split_of=lambda i: "train", frames_of=lambda i: 12 + (i * 7) % 29, seed: int = 0) -> list[MotionRecord]:
+def fake_records(
+    n: int, split_of=lambda i: "train", frames_of=lambda i: 12 + (i * 7) % 29, seed: int = 0
+) -> list[MotionRecord]:
     return [fake_record(i, frames_of(i), split_of(i), seed) for i in range(n)]
 
 
@@ -47,6 +57,9 @@ def read_samples(out: Path) -> dict[str, dict]:
         for shard in split["shards"]:
             for sample in iter_shard(str(out / shard["path"])):
                 meta = decode_json(sample["meta.json"])
-                samples[meta["id"]] = {"meta": meta, "captions": decode_json(sample["captions.json"]),
-                                       "frames": decode_npy(sample["features.npy"]).shape[0]}
+                samples[meta["id"]] = {
+                    "meta": meta,
+                    "captions": decode_json(sample["captions.json"]),
+                    "frames": decode_npy(sample["features.npy"]).shape[0],
+                }
     return samples

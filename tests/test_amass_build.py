@@ -12,8 +12,8 @@ from amass_synth import write_body_models, write_sequence, write_shape_only
 
 from mgpt.data.amass import BodyModelBank, BuildConfig, build, read_amass_file
 from mgpt.data.amass.checks import check_outputs
-from mgpt.hashing import sha256_file
 from mgpt.data.records import MotionRecord
+from mgpt.hashing import sha256_file
 from mgpt.motion import joints_to_features, mirror_joints
 
 CAPTION = "a person kicks with the left leg.#a/DET person/NOUN kick/VERB with/ADP the/DET left/ADJ leg/NOUN#0.0#0.0"
@@ -100,14 +100,16 @@ def test_mirrored_copy_swaps_joints_and_caption_words(built):
     np.testing.assert_allclose(
         np.load(f"{cfg.out}/new_joint_vecs/M000000.npy"), joints_to_features(mirrored), atol=1e-5
     )
-    text = open(f"{cfg.out}/texts/M000000.txt").read()
+    text = Path(f"{cfg.out}/texts/M000000.txt").read_text()
     assert text == CAPTION.replace("left", "right") + "\n"
-    assert open(f"{cfg.out}/texts/M000001.txt").read().startswith("given mirror caption")  # shipped mirror text wins
+    assert (
+        Path(f"{cfg.out}/texts/M000001.txt").read_text().startswith("given mirror caption")
+    )  # shipped mirror text wins
 
 
 def test_report_accounts_for_every_row_per_subdataset_and_reason(built):
-    cfg, report, _ = built
-    data = json.loads(open(f"{cfg.out}/build_report.json").read())
+    cfg, _report, _ = built
+    data = json.loads(Path(f"{cfg.out}/build_report.json").read_text())
     assert data["totals"]["read"] == len(INDEX_ROWS) and data["totals"]["accounted"]
     assert data["totals"]["rejected"] == {"missing_motion": 2, "no_pose_data": 1}
     sub = data["subdatasets"]
@@ -117,8 +119,8 @@ def test_report_accounts_for_every_row_per_subdataset_and_reason(built):
     assert data["checks"]["problems"] == {"too_short": 2}
     assert {i["id"] for i in data["checks"]["issues"]} == {"000003", "M000003"}
     assert data["missing_split_ids"] == {"train": 1, "test": 0}
-    assert "| KIT | 3 | 2 |" in open(f"{cfg.out}/build_report.md").read()
-    manifest = json.loads(open(f"{cfg.out}/manifest.json").read())
+    assert "| KIT | 3 | 2 |" in Path(f"{cfg.out}/build_report.md").read_text()
+    manifest = json.loads(Path(f"{cfg.out}/manifest.json").read_text())
     assert manifest["counts"] == data["totals"] and manifest["config"]["index"] == cfg.index
     assert manifest["inputs"]["body_model_male"]["sha256"] == sha256_file(
         Path(cfg.body_models) / "smplh/male/model.npz"
@@ -127,7 +129,7 @@ def test_report_accounts_for_every_row_per_subdataset_and_reason(built):
 
 def test_splits_are_copied_and_stats_come_from_the_train_split(built):
     cfg, report, root = built
-    assert open(f"{cfg.out}/train.txt").read() == (root / "splits" / "train.txt").read_text()
+    assert Path(f"{cfg.out}/train.txt").read_text() == (root / "splits" / "train.txt").read_text()
     train = [
         np.load(f"{cfg.out}/new_joint_vecs/{i}.npy")
         for i in ("000000", "M000000", "000001", "M000001", "000002", "M000002")
@@ -194,7 +196,7 @@ def test_checks_catch_varying_bone_lengths_and_bad_values(built, tmp_path):
     for sub in ("new_joints", "new_joint_vecs"):
         (folder / sub).mkdir(parents=True)
         for name in ("000000", "000001"):
-            (folder / sub / f"{name}.npy").write_bytes(open(f"{cfg.out}/{sub}/{name}.npy", "rb").read())
+            (folder / sub / f"{name}.npy").write_bytes(Path(f"{cfg.out}/{sub}/{name}.npy").read_bytes())
     joints = np.load(folder / "new_joints" / "000000.npy")
     joints[::2, 4] *= 1.2  # knee position jitters: thigh and shin lengths change
     np.save(folder / "new_joints" / "000000.npy", joints)
@@ -221,8 +223,8 @@ def test_cli_builds_and_streams_into_motion_shards(tmp_path, capsys):
     from data_pipelines.build_humanml3d import main
 
     cfg = _write_inputs(tmp_path)
-    rows = open(cfg.index).read().splitlines()
-    open(cfg.index, "w").write(
+    rows = Path(cfg.index).read_text().splitlines()
+    Path(cfg.index).write_text(
         "\n".join(r for r in rows if "000003" not in r) + "\n"
     )  # the shard step rejects short clips
     shards = tmp_path / "shards"
@@ -296,7 +298,8 @@ def test_an_interrupted_rebuild_is_refused_until_a_build_finishes_and_builds_are
     with BuildLock(out, BuildInputError):
         with pytest.raises(BuildInputError, match="another build is writing"):
             build(cfg)
-        assert main(["--amass", cfg.amass, "--body-models", cfg.body_models, "--index", cfg.index,
-                     "--out", cfg.out]) == 2
+        assert (
+            main(["--amass", cfg.amass, "--body-models", cfg.body_models, "--index", cfg.index, "--out", cfg.out]) == 2
+        )
     assert build(cfg).totals()["resumed"] == 4 and (out / "manifest.json").is_file()
     assert any(isinstance(r, MotionRecord) for r in open_source("humanml3d", path=str(out)))

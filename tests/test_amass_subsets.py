@@ -49,8 +49,10 @@ def test_windows_cut_the_sequence_and_its_caption_segments(inputs):
     report = build(inputs)
     joints = read_amass_file(f"{inputs.amass}/KIT/4/Walk01_poses.npz", BodyModelBank(inputs.body_models)).joints.copy()
     joints[..., 0] *= -1
-    windows = sorted((p.stem for p in (Path(inputs.out) / "new_joint_vecs").glob("00007@*.npy")),
-                     key=lambda name: int(name.split("@")[1]))
+    windows = sorted(
+        (p.stem for p in (Path(inputs.out) / "new_joint_vecs").glob("00007@*.npy")),
+        key=lambda name: int(name.split("@")[1]),
+    )
     # starts 0, 2, 4, 6 s, and the 2 s remainder (40 frames, the minimum) as a last, shorter window
     assert windows == ["00007@0", "00007@40", "00007@80", "00007@120", "00007@160"]
     for name in windows:
@@ -62,7 +64,7 @@ def test_windows_cut_the_sequence_and_its_caption_segments(inputs):
         )
 
     def lines(name):
-        return open(f"{inputs.out}/texts/{name}.txt").read().splitlines()
+        return Path(f"{inputs.out}/texts/{name}.txt").read_text().splitlines()
 
     assert lines("00007@0") == ["a person walks forward.##0.0#0.0", "a person waves the left hand.##1.0#3.0"]
     assert lines("00007@40") == ["a person walks forward.##0.0#0.0", "a person waves the left hand.##0.0#1.0"]
@@ -83,7 +85,7 @@ def test_whole_sequences_named_by_the_annotation_id_or_the_path(inputs):
     assert (out / "new_joint_vecs" / "00007.npy").exists()
     assert np.load(out / "new_joint_vecs" / "ACCAD__Male1__run_poses.npy").shape == (99, 263)
     # both annotations cover [0, 10] s or part of it; the whole-sequence one is 0.0#0.0
-    assert open(out / "texts" / "00007.txt").read().splitlines()[0] == "a person walks forward.##0.0#0.0"
+    assert Path(out / "texts" / "00007.txt").read_text().splitlines()[0] == "a person walks forward.##0.0#0.0"
     assert report.checks["checked"] == 4 and report.stats_over == "all written motions"
 
 

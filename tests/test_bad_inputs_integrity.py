@@ -21,8 +21,13 @@ from mgpt.eval.app import main as eval_main
 CAPTION = "a person jumps#a/DET person/NOUN jump/VERB#0.0#0.0"
 
 
-def _humanml3d(root: Path, ids: list[str], splits: dict[str, list[str]] | None = None,
-               texts: dict[str, str] | None = None, features=None) -> Path:
+def _humanml3d(
+    root: Path,
+    ids: list[str],
+    splits: dict[str, list[str]] | None = None,
+    texts: dict[str, str] | None = None,
+    features=None,
+) -> Path:
     (root / "new_joint_vecs").mkdir(parents=True)
     (root / "texts").mkdir()
     rng = np.random.default_rng(0)
@@ -111,7 +116,7 @@ class _RunsShell:
     def __init__(self, marker: Path) -> None:
         self.marker = marker
 
-    def __reduce__(self):  # noqa: ANN204 - pickle protocol
+    def __reduce__(self):
         return (os.system, (f"touch {self.marker}",))
 
 
@@ -125,8 +130,16 @@ def test_a_crafted_official_evaluator_is_refused_in_one_line(tmp_path, capsys):
     (glove / "eval_meta").mkdir()
     marker = tmp_path / "ran"
     torch.save(_RunsShell(marker), glove / "finest.tar")
-    args = ["--shards", str(shards), "--official-evaluator", str(glove / "finest.tar"), "--glove", str(glove),
-            "--eval-meta", str(glove / "eval_meta")]
+    args = [
+        "--shards",
+        str(shards),
+        "--official-evaluator",
+        str(glove / "finest.tar"),
+        "--glove",
+        str(glove),
+        "--eval-meta",
+        str(glove / "eval_meta"),
+    ]
     assert eval_main(args) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "finest.tar holds objects other than tensors" in err

@@ -41,8 +41,19 @@ def source(tmp_path_factory) -> Path:
 
 
 def _args(source: Path, out: Path, seed: int, *extra: str) -> list[str]:
-    return ["--kind", "humanml3d", "--source", str(source), "--out", str(out), "--shards-per-split", "4",
-            "--seed", str(seed), *extra]
+    return [
+        "--kind",
+        "humanml3d",
+        "--source",
+        str(source),
+        "--out",
+        str(out),
+        "--shards-per-split",
+        "4",
+        "--seed",
+        str(seed),
+        *extra,
+    ]
 
 
 def _contents(out: Path) -> dict[str, bytes]:

@@ -60,8 +60,14 @@ def test_round_trip_gives_identical_models_and_outputs(model, loaded):
 
 def test_bundle_files_and_manifest(bundle, model):
     names = {p.relative_to(bundle).as_posix() for p in bundle.rglob("*") if p.is_file()}
-    assert {"bundle.json", "vq.safetensors", "stats.npz", "manifest.json", "lm/config.json",
-            "lm/motion_vocab.json"} <= names  # fmt: skip
+    assert {
+        "bundle.json",
+        "vq.safetensors",
+        "stats.npz",
+        "manifest.json",
+        "lm/config.json",
+        "lm/motion_vocab.json",
+    } <= names
     manifest = json.loads((bundle / MANIFEST_FILE).read_text())
     # Every file is hashed but the model card (documentation that mgpt-eval may rewrite).
     assert set(manifest["files"]) == names - {MANIFEST_FILE, "README.md"} and "README.md" in names
@@ -119,8 +125,11 @@ def test_verbs_decode_with_the_bundles_per_task_settings(model):
 
 
 def test_generate_honours_a_range_of_seconds(model):
-    for bounds, low, high in (({"max_seconds": 1.1}, 4, 22), ({"min_seconds": 1.0}, 20, 48),
-                              ({"min_seconds": 0.6, "max_seconds": 0.9}, 12, 18)):  # fmt: skip
+    for bounds, low, high in (
+        ({"max_seconds": 1.1}, 4, 22),
+        ({"min_seconds": 1.0}, 20, 48),
+        ({"min_seconds": 0.6, "max_seconds": 0.9}, 12, 18),
+    ):
         for result in model.generate("a man walks", n=3, seed=1, **bounds):
             assert low <= result.num_frames <= high, (bounds, result.num_frames)
     prompt = model.generate("a man walks", max_seconds=2.5, template_id=1)[0].prompt
@@ -192,26 +201,29 @@ def test_ask_answers_motion_or_text_as_the_model_prefers(model):
         handle.remove()
 
 
-@pytest.mark.parametrize("call, error, message", [
-    (lambda m: m.generate("   "), RequestError, "empty"),
-    (lambda m: m.generate("walk", seconds=0), RequestError, "positive"),
-    (lambda m: m.generate("walk", seconds=-2), RequestError, "positive"),
-    (lambda m: m.generate("walk", seconds=float("nan")), RequestError, "positive"),
-    (lambda m: m.generate("walk", seconds=9.9), RequestError, "9.8 s"),
-    (lambda m: m.generate("walk", seconds=0.1), RequestError, "one motion code"),
-    (lambda m: m.generate("walk", n=0), RequestError, "n must be"),
-    (lambda m: m.generate("walk", colour="red"), RequestError, "unknown decoding"),
-    (lambda m: m.caption(np.zeros((40, 10))), MotionInputError, "not a motion"),
-    (lambda m: m.caption(np.full((40, 263), np.nan)), MotionInputError, "NaN"),
-    (lambda m: m.caption(np.zeros((40, 251))), MotionInputError, "kit motion"),
-    (lambda m: m.caption(np.zeros((2, 263))), MotionInputError, "at least 4"),
-    (lambda m: m.caption(np.zeros((300, 263))), MotionInputError, "at most 196"),
-    (lambda m: m.inbetween(random_features(40), keep=0.5), RequestError, "keep"),
-    (lambda m: m.inbetween(random_features(8), keep=0.25), MotionInputError, "too short"),
-    (lambda m: m.ask("describe <motion>"), RequestError, "no motion"),
-    (lambda m: m.ask("a <motion> and <motion>", motion=random_features(8)), RequestError, "placeholders"),
-    (lambda m: m.ask("hi", answer="both"), RequestError, "answer"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "call, error, message",
+    [
+        (lambda m: m.generate("   "), RequestError, "empty"),
+        (lambda m: m.generate("walk", seconds=0), RequestError, "positive"),
+        (lambda m: m.generate("walk", seconds=-2), RequestError, "positive"),
+        (lambda m: m.generate("walk", seconds=float("nan")), RequestError, "positive"),
+        (lambda m: m.generate("walk", seconds=9.9), RequestError, "9.8 s"),
+        (lambda m: m.generate("walk", seconds=0.1), RequestError, "one motion code"),
+        (lambda m: m.generate("walk", n=0), RequestError, "n must be"),
+        (lambda m: m.generate("walk", colour="red"), RequestError, "unknown decoding"),
+        (lambda m: m.caption(np.zeros((40, 10))), MotionInputError, "not a motion"),
+        (lambda m: m.caption(np.full((40, 263), np.nan)), MotionInputError, "NaN"),
+        (lambda m: m.caption(np.zeros((40, 251))), MotionInputError, "kit motion"),
+        (lambda m: m.caption(np.zeros((2, 263))), MotionInputError, "at least 4"),
+        (lambda m: m.caption(np.zeros((300, 263))), MotionInputError, "at most 196"),
+        (lambda m: m.inbetween(random_features(40), keep=0.5), RequestError, "keep"),
+        (lambda m: m.inbetween(random_features(8), keep=0.25), MotionInputError, "too short"),
+        (lambda m: m.ask("describe <motion>"), RequestError, "no motion"),
+        (lambda m: m.ask("a <motion> and <motion>", motion=random_features(8)), RequestError, "placeholders"),
+        (lambda m: m.ask("hi", answer="both"), RequestError, "answer"),
+    ],
+)
 def test_bad_requests_raise_clear_errors(model, call, error, message):
     with pytest.raises(error, match=message):
         call(model)

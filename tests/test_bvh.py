@@ -198,7 +198,7 @@ def test_bandai_units_and_up_axis(bandai1):
     assert 0.75 < metres[0, 0, 1] - metres[0, :, 1].min() < 1.1  # hip height in metres
     # The same motion stored Z-up is detected and turned back to Y-up.
     z_up = np.stack([-metres[..., 0], metres[..., 2], metres[..., 1]], axis=-1)
-    back, units2, up2 = to_metres_y_up(z_up, "m", "auto")
+    back, _units2, up2 = to_metres_y_up(z_up, "m", "auto")
     assert up2 == "z"
     np.testing.assert_allclose(back, metres, atol=1e-12)
 
@@ -249,8 +249,9 @@ def test_bandai_item_rejections(bandai1, tmp_path):
 
 def test_mixamo_map_on_namespaced_rig(shared_data):
     misc = shared_data / "bvh" / "misc"
-    (rec,) = list(open_source("bvh", path=str(misc / "test_freebvh.bvh"), rig="mixamo", require_captions=False,
-                              keep_joints=True))
+    (rec,) = list(
+        open_source("bvh", path=str(misc / "test_freebvh.bvh"), rig="mixamo", require_captions=False, keep_joints=True)
+    )
     assert isinstance(rec, MotionRecord) and rec.meta["units"] == "cm" and rec.captions == []
     assert (rec.joints[:, 15, 1] > rec.joints[:, 0, 1] + 0.4).all()
     (other,) = list(open_source("bvh", path=str(misc / "test_mocapbank.bvh"), rig="mixamo", require_captions=False))

@@ -21,8 +21,13 @@ SCRIPT = Path(__file__).parent / "scripts" / "toy_train.py"
 
 def _train(out: Path, devices: int, strategy: str, *extra: str, check: bool = True) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE")}
-    proc = subprocess.run([sys.executable, str(SCRIPT), str(out), str(devices), strategy, *extra],
-                          capture_output=True, text=True, env=env, timeout=240)
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), str(out), str(devices), strategy, *extra],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=240,
+    )
     if check:
         assert proc.returncode == 0, proc.stderr[-3000:]
     return proc

@@ -24,16 +24,15 @@ from shard_fakes import fake_records
 from data_pipelines.build_token_shards import main as build_token_shards_main
 from mgpt.bundle.consolidate import export_checkpoints
 from mgpt.bundle.errors import BundleError
-from mgpt.checkpoint.dcp import ALLOWED_GLOBALS, load_state
+from mgpt.checkpoint.dcp import ALLOWED_GLOBALS, load_model_weights, load_sharded, load_state, save_sharded
 from mgpt.checkpoint.digests import file_digests, read_digests, write_complete
 from mgpt.checkpoint.folders import COMPLETE_MARKER, CheckpointError, latest_checkpoint
 from mgpt.cli import main as mgpt_main
 from mgpt.evaluator.checkpoint import EVALUATOR_FILE, EvaluatorLoadError, load_evaluator
 from mgpt.lm.config import LMConfig
 from mgpt.stages.lm_setup import init_model, init_vocab
-from mgpt.vq.checkpoint import TOKENIZER_FILE, tokenizer_description
-from mgpt.checkpoint.dcp import load_model_weights, load_sharded, save_sharded
 from mgpt.train.environment import build_strategy
+from mgpt.vq.checkpoint import TOKENIZER_FILE, tokenizer_description
 
 
 class _RunsShell:
@@ -42,7 +41,7 @@ class _RunsShell:
     def __init__(self, marker: Path) -> None:
         self.marker = marker
 
-    def __reduce__(self):  # noqa: ANN204 - pickle protocol
+    def __reduce__(self):
         return (os.system, (f"touch {self.marker}",))
 
 
@@ -66,8 +65,11 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("ckpts")
     model = tiny_motiongpt()
     lm_run, vq_run = write_training_checkpoints(root, model)
-    evaluator = _save(root / "evaluator" / "step-00000001", TrainingModule(torch.nn.Linear(3, 2)),
-                      {EVALUATOR_FILE: json.dumps({"format": "mgpt-evaluator/1"})})
+    evaluator = _save(
+        root / "evaluator" / "step-00000001",
+        TrainingModule(torch.nn.Linear(3, 2)),
+        {EVALUATOR_FILE: json.dumps({"format": "mgpt-evaluator/1"})},
+    )
     return {"lm": lm_run, "vq": vq_run, "evaluator": evaluator, "model": model}
 
 
@@ -102,8 +104,15 @@ def test_resume_through_the_trainer_refuses_crafted_metadata(tmp_path):
     marker = tmp_path / "ran"
     _craft(checkpoint, marker)
     module = Tiny()
-    trainer = L.Trainer(accelerator="cpu", devices=1, strategy=build_strategy("single", "cpu", []), max_steps=2,
-                        logger=False, enable_progress_bar=False, enable_checkpointing=False)
+    trainer = L.Trainer(
+        accelerator="cpu",
+        devices=1,
+        strategy=build_strategy("single", "cpu", []),
+        max_steps=2,
+        logger=False,
+        enable_progress_bar=False,
+        enable_checkpointing=False,
+    )
     with pytest.raises(CheckpointError, match=r"posix\.system.*refusing"):
         trainer.fit(module, torch.utils.data.DataLoader(torch.randn(4, 2), batch_size=2), ckpt_path=str(checkpoint))
     assert module.steps == 0 and not marker.exists()
@@ -282,8 +291,9 @@ def test_each_rank_records_its_own_files_and_every_rank_names_a_damaged_one(tmp_
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
-        mp.start_processes(_two_rank_worker, args=(port, str(tmp_path), damage), nprocs=2, join=True,
-                           start_method="fork")
+        mp.start_processes(
+            _two_rank_worker, args=(port, str(tmp_path), damage), nprocs=2, join=True, start_method="fork"
+        )
 
     run(damage=False)
     checkpoint = tmp_path / "step-00000001"

@@ -54,8 +54,14 @@ def test_help_is_fast_and_needs_no_torch():
         "    codes = [main(['--help'])] + [main([verb, '--help']) for verb in VERBS]\n"
         "print(codes, 'torch' in sys.modules, time.perf_counter() - start)\n"
     )
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=REPO, timeout=60,
-                          env={**os.environ, "PYTHONPATH": str(REPO)})  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
     codes, torch_loaded, seconds = done.stdout.rsplit(" ", 2)
     assert codes == str([0] * (len(VERBS) + 1)) and torch_loaded == "False", done.stderr
     assert float(seconds) < 1.0
@@ -69,8 +75,18 @@ def test_every_verb_documents_examples(capsys):
 
 def test_generate_writes_every_format(files, tmp_path, capsys):
     outs = [tmp_path / n for n in ("w.gif", "w.npy", "w.joints.npy", "w.bvh", "w.png")]
-    code, out, err = run(["generate", "a person waves the right hand", "--seconds", 2, "--model", files["bundle"],
-                          *[x for o in outs for x in ("-o", o)]], capsys)  # fmt: skip
+    code, out, err = run(
+        [
+            "generate",
+            "a person waves the right hand",
+            "--seconds",
+            2,
+            "--model",
+            files["bundle"],
+            *[x for o in outs for x in ("-o", o)],
+        ],
+        capsys,
+    )
     assert code == 0, err
     assert out.count("wrote") == 5 and "40 frames" in out
     with Image.open(outs[0]) as gif:
@@ -95,18 +111,20 @@ def test_generate_n_numbers_the_files_and_follows_the_seed(files, tmp_path, caps
 def test_caption_prints_the_models_caption(files, model, capsys):
     expected = model.caption(np.load(files["features"])).text
     for key in ("features", "joints"):
-        code, out, err = run(["caption", files[key], "--model", files["bundle"]], capsys)
+        code, _out, err = run(["caption", files[key], "--model", files["bundle"]], capsys)
         assert code == 0, err
     assert run(["caption", files["features"], "--model", files["bundle"]], capsys)[1].strip() == expected
 
 
 def test_predict_and_inbetween_write_whole_motions(files, tmp_path, capsys):
-    code, out, err = run(["predict", files["features"], "--seconds", 1, "-o", tmp_path / "p.npy",
-                          "--model", files["bundle"]], capsys)  # fmt: skip
+    code, out, err = run(
+        ["predict", files["features"], "--seconds", 1, "-o", tmp_path / "p.npy", "--model", files["bundle"]], capsys
+    )
     assert code == 0, err
     assert np.load(tmp_path / "p.npy").shape == (60, 263) and "40 given, 20 generated" in out
-    code, out, err = run(["inbetween", files["features"], "--keep", 0.2, "-o", tmp_path / "i.gif",
-                          "--model", files["bundle"]], capsys)  # fmt: skip
+    code, out, err = run(
+        ["inbetween", files["features"], "--keep", 0.2, "-o", tmp_path / "i.gif", "--model", files["bundle"]], capsys
+    )
     assert code == 0, err
     with Image.open(tmp_path / "i.gif") as gif:
         assert gif.n_frames == 40
@@ -114,21 +132,59 @@ def test_predict_and_inbetween_write_whole_motions(files, tmp_path, capsys):
 
 
 def test_ask_prints_text_or_writes_motion(files, tmp_path, capsys):
-    code, out, err = run(["ask", "What is done in <motion> ?", "--motion", files["features"], "--answer", "text",
-                          "--model", files["bundle"]], capsys)  # fmt: skip
+    code, out, err = run(
+        [
+            "ask",
+            "What is done in <motion> ?",
+            "--motion",
+            files["features"],
+            "--answer",
+            "text",
+            "--model",
+            files["bundle"],
+        ],
+        capsys,
+    )
     assert code == 0 and out.strip(), err
-    code, out, err = run(["ask", "Show a cartwheel", "--answer", "motion", "-o", tmp_path / "c.npy",
-                          "--model", files["bundle"]], capsys)  # fmt: skip
+    code, out, err = run(
+        ["ask", "Show a cartwheel", "--answer", "motion", "-o", tmp_path / "c.npy", "--model", files["bundle"]], capsys
+    )
     assert code == 0 and (tmp_path / "c.npy").is_file(), err
 
 
 def test_generate_bounds_the_length_and_info_lists_the_decoding(files, tmp_path, capsys):
-    code, out, err = run(["generate", "a person dances", "--max-seconds", "1.1", "--seed", 3, "-o", tmp_path / "d.npy",
-                          "--model", files["bundle"]], capsys)  # fmt: skip
+    code, out, err = run(
+        [
+            "generate",
+            "a person dances",
+            "--max-seconds",
+            "1.1",
+            "--seed",
+            3,
+            "-o",
+            tmp_path / "d.npy",
+            "--model",
+            files["bundle"],
+        ],
+        capsys,
+    )
     assert code == 0, err
     assert np.load(tmp_path / "d.npy").shape[0] <= 22  # 1.1 s at 20 fps: at most 5 codes of 4 frames
-    code, _, err = run(["generate", "walk", "--seconds", "2", "--min-seconds", "1", "-o", tmp_path / "x.npy",
-                        "--model", files["bundle"]], capsys)  # fmt: skip
+    code, _, err = run(
+        [
+            "generate",
+            "walk",
+            "--seconds",
+            "2",
+            "--min-seconds",
+            "1",
+            "-o",
+            tmp_path / "x.npy",
+            "--model",
+            files["bundle"],
+        ],
+        capsys,
+    )
     assert code == 2 and "not both" in err
     code, out, _ = run(["info", "--model", files["bundle"]], capsys)
     decoding = next(line for line in out.splitlines() if line.startswith("decoding"))
@@ -161,7 +217,7 @@ def test_render_and_motion_export(files, tmp_path, capsys):
 
 def test_export_consolidates_sharded_checkpoints(model, tmp_path, capsys):
     lm_run, vq_run = write_training_checkpoints(tmp_path, model)
-    code, out, err = run(["export", lm_run, "--vq", vq_run, "-o", tmp_path / "b"], capsys)
+    code, _out, err = run(["export", lm_run, "--vq", vq_run, "-o", tmp_path / "b"], capsys)
     assert code == 0, err
     exported = MotionGPT.from_pretrained(tmp_path / "b", device="cpu")
     for seconds in (None, 2.0):
@@ -277,8 +333,14 @@ def test_console_run_shows_no_traceback_and_loads_no_training_stack(files, bad_f
         "print(json.dumps({'codes': codes, 'training': sorted(roots & {'lightning', 'pytorch_lightning',"
         " 'lightning_fabric', 'hydra', 'omegaconf'}), 'mgpt_train': 'mgpt.train' in sys.modules}))\n"
     )
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=REPO, timeout=120,
-                          env={**os.environ, "PYTHONPATH": str(REPO)})  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
     assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
     report = json.loads(done.stdout.strip().splitlines()[-1])
     assert report == {"codes": [0, 2, 2], "training": [], "mgpt_train": False}

@@ -8,8 +8,16 @@ from mgpt.motion.normalizer import Normalizer
 
 
 def _examples(lengths, rng):
-    return [{"id": str(i), "features": rng.normal(3, 2, (n, 7)).astype(np.float32), "caption": f"c{i}",
-             "tokens": [], "repeat": i == 1} for i, n in enumerate(lengths)]  # fmt: skip
+    return [
+        {
+            "id": str(i),
+            "features": rng.normal(3, 2, (n, 7)).astype(np.float32),
+            "caption": f"c{i}",
+            "tokens": [],
+            "repeat": i == 1,
+        }
+        for i, n in enumerate(lengths)
+    ]
 
 
 def test_collate_equals_per_example_normalising_and_padding():
@@ -28,4 +36,6 @@ def test_collate_equals_per_example_normalising_and_padding():
         assert batch["mask"].sum(dim=1).tolist() == lengths and batch["lengths"].tolist() == lengths
         assert batch["repeat"].tolist() == [i == 1 for i in range(len(lengths))]
         raw = collate_examples(examples)  # no statistics: the features as they are
-        assert all(np.array_equal(raw["features"][i, : lengths[i]].numpy(), e["features"]) for i, e in enumerate(examples))
+        assert all(
+            np.array_equal(raw["features"][i, : lengths[i]].numpy(), e["features"]) for i, e in enumerate(examples)
+        )

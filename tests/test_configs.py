@@ -14,8 +14,18 @@ import mgpt.train.app  # noqa: F401  (registers the structured base config)
 from mgpt.motion.skeleton import get_skeleton
 
 CONF = Path(__file__).resolve().parents[1] / "mgpt" / "conf"
-GROUPS = ["stage", "model/vq", "model/codes", "model/lm", "model/evaluator", "data", "trainer", "logger", "recipe",
-          "experiment"]
+GROUPS = [
+    "stage",
+    "model/vq",
+    "model/codes",
+    "model/lm",
+    "model/evaluator",
+    "data",
+    "trainer",
+    "logger",
+    "recipe",
+    "experiment",
+]
 
 
 def _options(group: str) -> list[str]:
@@ -63,27 +73,35 @@ def test_every_config_option_composes(group, option):
 
 
 def test_unknown_key_is_rejected():
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        with pytest.raises(ConfigCompositionException, match="not_a_field"):
-            compose(config_name="config", overrides=["trainer.not_a_field=1"])
+    with (
+        initialize_config_dir(config_dir=str(CONF), version_base="1.3"),
+        pytest.raises(ConfigCompositionException, match="not_a_field"),
+    ):
+        compose(config_name="config", overrides=["trainer.not_a_field=1"])
 
 
 def test_a_tasks_decoding_is_set_from_the_command_line():
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=["model.lm.decoding.tasks.m2t.mode=beam",
-                                                        "model.lm.decoding.tasks.t2m.top_k=10"])  # fmt: skip
+        cfg = compose(
+            config_name="config",
+            overrides=["model.lm.decoding.tasks.m2t.mode=beam", "model.lm.decoding.tasks.t2m.top_k=10"],
+        )
     decoding = OmegaConf.to_object(cfg.model.lm).decoding
     assert decoding.for_task("m2t", "text").mode == "beam" and decoding.for_task("m2length", "text").mode == "greedy"
     assert decoding.for_task("t2m", "motion").top_k == 10 and decoding.for_task("t2m_frames", "motion").top_k == 50
-    with pytest.raises(ConfigCompositionException, match="nucleus"):
-        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-            compose(config_name="config", overrides=["model.lm.decoding.tasks.m2t.mode=nucleus"])
+    with (
+        pytest.raises(ConfigCompositionException, match="nucleus"),
+        initialize_config_dir(config_dir=str(CONF), version_base="1.3"),
+    ):
+        compose(config_name="config", overrides=["model.lm.decoding.tasks.m2t.mode=nucleus"])
 
 
 def test_a_typo_in_a_choice_fails_at_composition():
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        with pytest.raises(ConfigCompositionException, match="instruct.sampling=balance") as err:
-            compose(config_name="config", overrides=["instruct.sampling=balance"])
+    with (
+        initialize_config_dir(config_dir=str(CONF), version_base="1.3"),
+        pytest.raises(ConfigCompositionException, match="instruct.sampling=balance") as err,
+    ):
+        compose(config_name="config", overrides=["instruct.sampling=balance"])
     assert "expected one of [balanced, natural]" in str(err.value.__cause__)
 
 

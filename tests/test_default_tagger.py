@@ -8,8 +8,17 @@ from mgpt.evaluator.default_tagger import DEFAULT_TAGGER_PATH, agreement, defaul
 def test_shipped_tagger_loads_and_tags_in_the_dataset_convention():
     assert DEFAULT_TAGGER_PATH.is_file()
     tokens = default_tagger().tag("Someone walks forward and then waves the right hand.")
-    assert tokens == ["someone/PRON", "walk/VERB", "forward/ADV", "and/CCONJ", "then/ADV", "wave/VERB",
-                      "the/DET", "right/ADJ", "hand/NOUN"]
+    assert tokens == [
+        "someone/PRON",
+        "walk/VERB",
+        "forward/ADV",
+        "and/CCONJ",
+        "then/ADV",
+        "wave/VERB",
+        "the/DET",
+        "right/ADJ",
+        "hand/NOUN",
+    ]
 
 
 def test_agreement_with_real_humanml3d_tokens(shared_data):

@@ -99,8 +99,10 @@ def test_bert_score_matches_torchmetrics_pairwise(monkeypatch) -> None:
     preds = ["a man walks forward", "a dog barks loudly at night", "someone sits", "a person jumps high"]
     refs = ["a man walks forward", "a person sits on a chair", "someone sits down", "a person jumps"]
     # torchmetrics is right for a single pair (its multi-pair reordering is what BERTScore avoids).
-    expected = [torchmetrics_bert_score([p], [r], model_name_or_path=str(folder), num_layers=6)["f1"].item()
-                for p, r in zip(preds, refs)]
+    expected = [
+        torchmetrics_bert_score([p], [r], model_name_or_path=str(folder), num_layers=6)["f1"].item()
+        for p, r in zip(preds, refs)
+    ]
     metric = BERTScore(folder, num_layers=6)
     metric.update([], [])  # an empty update (a rank without rows) adds nothing
     metric.update(preds[:3], refs[:3])
@@ -126,6 +128,7 @@ def test_bert_score_reports_a_missing_model_folder(tmp_path) -> None:
 
 # ---- POS tagging of generated captions ----
 
+
 def _caption_lines(shared_data) -> list[tuple[str, list[str]]]:
     pairs = []
     for path in sorted((shared_data / "humanml3d_mini" / "texts").glob("*.txt")):
@@ -137,8 +140,16 @@ def _caption_lines(shared_data) -> list[tuple[str, list[str]]]:
 
 def test_surface_words_follow_the_dataset_tokenisation() -> None:
     assert surface_words("The person's arms go up-and-down, then don't move 2 times.") == [
-        "the", "person", "arms", "go", "upanddown", "then", "do", "move", "times",
-    ]  # fmt: skip
+        "the",
+        "person",
+        "arms",
+        "go",
+        "upanddown",
+        "then",
+        "do",
+        "move",
+        "times",
+    ]
 
 
 def test_tagger_reproduces_dataset_tokens_and_round_trips(shared_data, tmp_path) -> None:

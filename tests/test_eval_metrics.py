@@ -61,8 +61,15 @@ def test_r_precision_perfect_and_random() -> None:
         too_few.compute()
 
 
-def _stable_argsort_r_precision(text: torch.Tensor, motion: torch.Tensor, seed: int, query: str,
-                                top_k: int = 3, group: int = 32, ties_are_hits: bool = False) -> list[float]:
+def _stable_argsort_r_precision(
+    text: torch.Tensor,
+    motion: torch.Tensor,
+    seed: int,
+    query: str,
+    top_k: int = 3,
+    group: int = 32,
+    ties_are_hits: bool = False,
+) -> list[float]:
     """Reference: the official ranking, i.e. the true partner's position in a stable argsort of
     the distances (numpy), after the metric's seeded shuffle. ties_are_hits: the ranking before
     the fix (only strictly closer candidates counted)."""
@@ -270,13 +277,13 @@ def _every_metric() -> list[tuple[str, object, int, object]]:
     pred, target = torch.randn(3, 6, 4, 3, generator=gen), torch.randn(3, 6, 4, 3, generator=gen)
     lengths, codes = torch.tensor([6, 4, 5]), torch.tensor([0, 3, 3, 7, 1])
 
-    def pairs(r):  # noqa: ANN001, ANN202
+    def pairs(r):
         return (text[r], motion[r]), {}
 
-    def joints(r):  # noqa: ANN001, ANN202
+    def joints(r):
         return (pred[r], target[r], lengths[r]), {}
 
-    def captions(r):  # noqa: ANN001, ANN202
+    def captions(r):
         return ([_CAPTIONS[i] for i in r.tolist()], [_REFS[i] for i in r.tolist()]), {}
 
     return [
@@ -302,7 +309,7 @@ def _every_metric() -> list[tuple[str, object, int, object]]:
 _INDEXED = ("r_precision", "diversity", "multimodality")
 
 
-def _flat(value) -> list[float]:  # noqa: ANN001 - tensor, tuple or dict of tensors
+def _flat(value) -> list[float]:
     if isinstance(value, dict):
         return [float(v) for k in sorted(value) for v in value[k].reshape(-1)]
     if isinstance(value, tuple):
@@ -314,7 +321,7 @@ def _flat(value) -> list[float]:  # noqa: ANN001 - tensor, tuple or dict of tens
 def test_every_metric_accepts_an_empty_update(with_index: bool) -> None:
     for name, make, count, batch in _every_metric():
 
-        def update(metric, rows: torch.Tensor) -> None:  # noqa: ANN001 - any metric
+        def update(metric, rows: torch.Tensor, batch=batch, name=name) -> None:
             args, kwargs = batch(rows)
             if with_index and name in _INDEXED:
                 kwargs["index"] = rows
@@ -335,6 +342,7 @@ def test_every_metric_accepts_an_empty_update(with_index: bool) -> None:
 
 # ---- DDP: list states must be gathered (the reference implementation's bug) ----
 
+
 def _data() -> dict[str, torch.Tensor]:
     gen = torch.Generator().manual_seed(0)
     # Odd counts: the ranks hold different numbers of samples (uneven all-gather).
@@ -350,8 +358,13 @@ def _data() -> dict[str, torch.Tensor]:
 
 
 _CAPTIONS = [f"a person walks {w} slowly" for w in ("forward", "left", "in circles", "back", "up the stairs")]
-_REFS = [["a person walks forward", "someone walks"], ["a man walks left"], ["a person walks in a circle"],
-         ["walking back slowly"], ["a person climbs stairs", "someone walks up stairs"]]
+_REFS = [
+    ["a person walks forward", "someone walks"],
+    ["a man walks left"],
+    ["a person walks in a circle"],
+    ["walking back slowly"],
+    ["a person climbs stairs", "someone walks up stairs"],
+]
 
 
 def _rows(rank: int, world: int, count: int, share: str) -> torch.Tensor:
@@ -367,10 +380,16 @@ def _metric_values(rank: int, world: int, share: str = "interleaved") -> dict[st
     updates, with empty tensors (as a DDP step that got no rows does)."""
     data = _data()
     metrics = {
-        "r_precision": RPrecision(seed=3), "mm_dist": MultimodalDistance(), "fid": FrechetDistance(),
-        "diversity": Diversity(num_pairs=90, seed=5), "multimodality": MultiModality(num_pairs=10),
-        "ade": AverageDisplacementError(), "pa_mpjpe": PAMPJPE(), "cider": CIDErD(),
-        "bleu4": bleu_score(4), "rouge_l": rouge_l(),
+        "r_precision": RPrecision(seed=3),
+        "mm_dist": MultimodalDistance(),
+        "fid": FrechetDistance(),
+        "diversity": Diversity(num_pairs=90, seed=5),
+        "multimodality": MultiModality(num_pairs=10),
+        "ade": AverageDisplacementError(),
+        "pa_mpjpe": PAMPJPE(),
+        "cider": CIDErD(),
+        "bleu4": bleu_score(4),
+        "rouge_l": rouge_l(),
     }
     rows = _rows(rank, world, 97, share)
     for chunk in rows.split(16) or (rows,):
@@ -391,7 +410,7 @@ def _metric_values(rank: int, world: int, share: str = "interleaved") -> dict[st
     return {name: v.reshape(-1).tolist() for name, v in values.items()}
 
 
-def _ddp_worker(rank: int, world: int, port: int, share: str, queue) -> None:  # noqa: ANN001 - mp queue
+def _ddp_worker(rank: int, world: int, port: int, share: str, queue) -> None:
     torch.set_num_threads(1)
     dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
     try:

@@ -10,12 +10,29 @@ from bundle_testing import tiny_motiongpt
 from eval_fakes import procedural_shards, random_evaluator
 
 from mgpt.eval.app import main
-from mgpt.evaluator.checkpoint import save_evaluator
 from mgpt.eval.protocol import REAL_ROW
 from mgpt.eval.tables import TABLE2_COLUMNS
+from mgpt.evaluator.checkpoint import save_evaluator
 
-SMALL = ["--replications", "2", "--group-size", "8", "--diversity-pairs", "8", "--mm-captions", "2",
-         "--mm-generations", "3", "--mm-pairs", "2", "--decoding", "sample", "--no-progress", "--batch-size", "16"]
+SMALL = [
+    "--replications",
+    "2",
+    "--group-size",
+    "8",
+    "--diversity-pairs",
+    "8",
+    "--mm-captions",
+    "2",
+    "--mm-generations",
+    "3",
+    "--mm-pairs",
+    "2",
+    "--decoding",
+    "sample",
+    "--no-progress",
+    "--batch-size",
+    "16",
+]
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +77,13 @@ def test_evaluate_writes_json_and_paper_tables(evaluated):
     assert "Table 8" in tables and "| Real |" in tables and "| MotionGPT |" in tables
     # The paper protocol is the default; every table's caption names it and the decoding.
     assert report["protocol"]["protocol"] == "paper"
-    assert report["protocol"]["decoding"]["MotionGPT"]["m2t"] == {"mode": "sample", "temperature": 1.0, "top_k": 50,
-                                                                  "top_p": 1.0, "max_new_tokens": 39}  # --decoding sample
+    assert report["protocol"]["decoding"]["MotionGPT"]["m2t"] == {
+        "mode": "sample",
+        "temperature": 1.0,
+        "top_k": 50,
+        "top_p": 1.0,
+        "max_new_tokens": 39,
+    }  # --decoding sample
     captions = [line for line in tables.splitlines() if line.startswith("*Protocol: paper (")]
     assert len(captions) == tables.count("| Methods |") == 7
     assert all("MotionGPT decoding:" in c for c in captions[:-1]) and "Tokenizer" in captions[-1]
@@ -69,7 +91,9 @@ def test_evaluate_writes_json_and_paper_tables(evaluated):
 
 def test_length_protocol_is_labelled_not_comparable(inputs, tmp_path, capsys):
     shards, evaluator, bundle = inputs
-    assert _run(shards, evaluator, bundle, tmp_path, "--tasks", "t2m", "--protocol", "length", "--replications", "1") == 0
+    assert (
+        _run(shards, evaluator, bundle, tmp_path, "--tasks", "t2m", "--protocol", "length", "--replications", "1") == 0
+    )
     report = json.loads((tmp_path / "metrics.json").read_text())
     assert (report["protocol"]["protocol"], report["protocol"]["length"]) == ("length", "gt")
     tables = (tmp_path / "tables.md").read_text()
@@ -83,14 +107,30 @@ def test_greedy_answers_still_get_sampled_multimodality(inputs, tmp_path):
     shards, evaluator, bundle = inputs
     args = [a for a in SMALL if a not in ("--decoding", "sample")] + ["--decoding", "greedy", "--tasks", "t2m"]
     args[args.index("--replications") + 1] = "1"
-    assert main(["--shards", str(shards), "--evaluator", str(evaluator), "--bundle", str(bundle), "--out",
-                 str(tmp_path), *args]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "--shards",
+                str(shards),
+                "--evaluator",
+                str(evaluator),
+                "--bundle",
+                str(bundle),
+                "--out",
+                str(tmp_path),
+                *args,
+            ]
+        )
+        == 0
+    )
     report = json.loads((tmp_path / "metrics.json").read_text())
     sampled = {"mode": "sample", "temperature": 1.0, "top_k": 50, "top_p": 1.0}  # the paper's MultiModality sampling
     assert report["protocol"]["decoding"]["MotionGPT"] == {"t2m": {"mode": "greedy"}, "multimodality": sampled}
     assert report["results"]["t2m"]["MotionGPT"]["multimodality"]["mean"] > 0
-    assert ("MotionGPT decoding: text-to-motion greedy; MultiModality sampling (temperature 1, top-k 50, top-p 1)"
-            in (tmp_path / "tables.md").read_text())
+    assert (
+        "MotionGPT decoding: text-to-motion greedy; MultiModality sampling (temperature 1, top-k 50, top-p 1)"
+        in (tmp_path / "tables.md").read_text()
+    )
 
 
 def test_same_seed_gives_the_same_files(inputs, evaluated, tmp_path):
@@ -102,28 +142,33 @@ def test_same_seed_gives_the_same_files(inputs, evaluated, tmp_path):
 
 def test_without_a_model_only_the_real_rows(inputs, tmp_path, capsys):
     shards, evaluator, _ = inputs
-    assert _run(shards, evaluator, None, tmp_path, "--tasks", "t2m,m2t", "--protocol", "length", "--length",
-                "predicted") == 0
+    assert (
+        _run(shards, evaluator, None, tmp_path, "--tasks", "t2m,m2t", "--protocol", "length", "--length", "predicted")
+        == 0
+    )
     report = json.loads((tmp_path / "metrics.json").read_text())
     assert report["protocol"]["length"] == "predicted" and report["protocol"]["protocol"] == "length"
     assert all(list(rows) == [REAL_ROW] for rows in report["results"].values())
     assert "T2M R TOP1" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("case, message", [
-    ("missing_shards", "does not exist"),
-    ("missing_evaluator", "does not exist"),
-    ("not_an_evaluator", "holds no evaluator"),
-    ("bad_task", "unknown or no tasks"),
-    ("reconstruction_without_tokenizer", "needs a tokenizer"),
-    ("too_few_motions", "captioned motions"),
-    ("bad_bundle", "bundle"),
-    ("missing_tagger", "does not exist"),
-    ("official_without_glove", "--glove"),
-    ("paper_with_predicted_length", "--protocol length"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "case, message",
+    [
+        ("missing_shards", "does not exist"),
+        ("missing_evaluator", "does not exist"),
+        ("not_an_evaluator", "holds no evaluator"),
+        ("bad_task", "unknown or no tasks"),
+        ("reconstruction_without_tokenizer", "needs a tokenizer"),
+        ("too_few_motions", "captioned motions"),
+        ("bad_bundle", "bundle"),
+        ("missing_tagger", "does not exist"),
+        ("official_without_glove", "--glove"),
+        ("paper_with_predicted_length", "--protocol length"),
+    ],
+)
 def test_bad_inputs_exit_2_with_one_line(inputs, tmp_path, capsys, case, message):
-    shards, evaluator, bundle = inputs
+    shards, evaluator, _bundle = inputs
     empty = tmp_path / "empty"
     empty.mkdir()
     args = {
@@ -191,7 +236,7 @@ def _official_files(folder: Path, normalizer) -> Path:
         net, _, rest = name.partition(".")
         if net in OFFICIAL_NAME_MAP:
             old, new = next((o, n) for o, n in OFFICIAL_NAME_MAP[net].items() if rest == n or rest.startswith(n))
-            checkpoint[net][old + rest[len(new):]] = value
+            checkpoint[net][old + rest[len(new) :]] = value
     torch.save(checkpoint, folder / "finest.tar")
     (folder / "eval_meta").mkdir()
     np.save(folder / "eval_meta" / "mean.npy", normalizer.mean.astype(np.float32))
@@ -203,13 +248,27 @@ def test_official_evaluator_with_its_own_statistics(inputs, tmp_path):
     from mgpt.data.loader import ShardSet
     from mgpt.evaluator.checkpoint import load_official_bundle
 
-    shards, evaluator, _ = inputs
+    shards, _evaluator, _ = inputs
     official = _official_files(tmp_path / "official", ShardSet(shards).normalizer())
     loaded = load_official_bundle(official / "finest.tar", official, official / "eval_meta")
     assert (loaded.normalizer.std == 2.0 * ShardSet(shards).normalizer().std.astype("float32")).all()
-    args = ["--shards", str(shards), "--official-evaluator", str(official / "finest.tar"), "--glove", str(official),
-            "--eval-meta", str(official / "eval_meta"), "--out", str(tmp_path / "out"), "--tasks", "t2m", *SMALL,
-            "--replications", "1"]
+    args = [
+        "--shards",
+        str(shards),
+        "--official-evaluator",
+        str(official / "finest.tar"),
+        "--glove",
+        str(official),
+        "--eval-meta",
+        str(official / "eval_meta"),
+        "--out",
+        str(tmp_path / "out"),
+        "--tasks",
+        "t2m",
+        *SMALL,
+        "--replications",
+        "1",
+    ]
     assert main(args) == 0
     report = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert report["protocol"]["evaluator"].endswith("finest.tar")
@@ -220,8 +279,8 @@ def test_tokenizer_checkpoint_gives_table8(inputs, tmp_path):
     import torch
     from bundle_testing import tiny_normalizer, tiny_vq
 
-    from mgpt.vq.checkpoint import TOKENIZER_FILE, tokenizer_description
     from mgpt.checkpoint.dcp import save_sharded
+    from mgpt.vq.checkpoint import TOKENIZER_FILE, tokenizer_description
 
     shards, evaluator, _ = inputs
     holder = torch.nn.Module()  # the tokenizer stage keeps its model as `self.model`
@@ -230,8 +289,21 @@ def test_tokenizer_checkpoint_gives_table8(inputs, tmp_path):
     checkpoint = tmp_path / "checkpoints" / "step-00000001"
     checkpoint.parent.mkdir()
     save_sharded(checkpoint, holder, [], {}, {TOKENIZER_FILE: json.dumps(description)})
-    args = ["--shards", str(shards), "--evaluator", str(evaluator), "--tokenizer", str(tmp_path), "--name", "tiny-vq",
-            "--tasks", "reconstruction", "--out", str(tmp_path / "out"), *SMALL]
+    args = [
+        "--shards",
+        str(shards),
+        "--evaluator",
+        str(evaluator),
+        "--tokenizer",
+        str(tmp_path),
+        "--name",
+        "tiny-vq",
+        "--tasks",
+        "reconstruction",
+        "--out",
+        str(tmp_path / "out"),
+        *SMALL,
+    ]
     assert main(args) == 0
     report = json.loads((tmp_path / "out" / "metrics.json").read_text())
     row = report["results"]["reconstruction"]["tiny-vq"]
@@ -269,4 +341,4 @@ def test_reconstruction_runs_without_an_evaluator(inputs, tmp_path, capsys):
     full = json.loads((tmp_path / "full" / "metrics.json").read_text())["results"]["reconstruction"]["MotionGPT"]
     assert full["mpjpe"]["mean"] == pytest.approx(row["mpjpe"]["mean"]) and full["fid"] is not None
     # The generation tasks still need one.
-    assert main([*base[:-len(SMALL)], "--tasks", "t2m,reconstruction", "--out", str(tmp_path / "x"), *SMALL]) == 2
+    assert main([*base[: -len(SMALL)], "--tasks", "t2m,reconstruction", "--out", str(tmp_path / "x"), *SMALL]) == 2

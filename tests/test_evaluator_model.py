@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+from mgpt.eval.metrics.retrieval import RPrecision
 from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.evaluator.contrastive import margin_contrastive_loss, shifted_negatives
 from mgpt.evaluator.model import EvaluatorModel
-from mgpt.eval.metrics.retrieval import RPrecision
 from mgpt.evaluator.official import OfficialCheckpointError, load_official_evaluator, load_official_weights
 from mgpt.evaluator.words import (
     POS_INDEX,
@@ -107,23 +107,48 @@ def test_contrastive_loss_hand_values_and_shift() -> None:
 
 def _official_checkpoint(word_dim: int = 300) -> dict[str, dict[str, torch.Tensor]]:
     """Random tensors with the names and shapes of the official finest.tar (sizes 512/512/1024)."""
+
     def gru(width: int) -> dict[str, tuple[int, ...]]:
         shapes = {}
         for suffix in ("", "_reverse"):
-            shapes.update({f"gru.weight_ih_l0{suffix}": (3 * width, width), f"gru.weight_hh_l0{suffix}": (3 * width, width),
-                           f"gru.bias_ih_l0{suffix}": (3 * width,), f"gru.bias_hh_l0{suffix}": (3 * width,)})
+            shapes.update(
+                {
+                    f"gru.weight_ih_l0{suffix}": (3 * width, width),
+                    f"gru.weight_hh_l0{suffix}": (3 * width, width),
+                    f"gru.bias_ih_l0{suffix}": (3 * width,),
+                    f"gru.bias_hh_l0{suffix}": (3 * width,),
+                }
+            )
         return shapes
 
     def head(width: int) -> dict[str, tuple[int, ...]]:
-        return {"output_net.0.weight": (width, 2 * width), "output_net.0.bias": (width,), "output_net.1.weight": (width,),
-                "output_net.1.bias": (width,), "output_net.3.weight": (512, width), "output_net.3.bias": (512,),
-                "hidden": (2, 1, width)}
+        return {
+            "output_net.0.weight": (width, 2 * width),
+            "output_net.0.bias": (width,),
+            "output_net.1.weight": (width,),
+            "output_net.1.bias": (width,),
+            "output_net.3.weight": (512, width),
+            "output_net.3.bias": (512,),
+            "hidden": (2, 1, width),
+        }
 
     shapes = {
-        "text_encoder": {"pos_emb.weight": (word_dim, 15), "pos_emb.bias": (word_dim,), "input_emb.weight": (512, word_dim),
-                         "input_emb.bias": (512,), **gru(512), **head(512)},
-        "movement_encoder": {"main.0.weight": (512, 259, 4), "main.0.bias": (512,), "main.3.weight": (512, 512, 4),
-                             "main.3.bias": (512,), "out_net.weight": (512, 512), "out_net.bias": (512,)},
+        "text_encoder": {
+            "pos_emb.weight": (word_dim, 15),
+            "pos_emb.bias": (word_dim,),
+            "input_emb.weight": (512, word_dim),
+            "input_emb.bias": (512,),
+            **gru(512),
+            **head(512),
+        },
+        "movement_encoder": {
+            "main.0.weight": (512, 259, 4),
+            "main.0.bias": (512,),
+            "main.3.weight": (512, 512, 4),
+            "main.3.bias": (512,),
+            "out_net.weight": (512, 512),
+            "out_net.bias": (512,),
+        },
         "motion_encoder": {"input_emb.weight": (1024, 512), "input_emb.bias": (1024,), **gru(1024), **head(1024)},
     }
     gen = torch.Generator().manual_seed(0)
@@ -138,7 +163,9 @@ def test_official_name_mapping_on_synthetic_checkpoint(tmp_path) -> None:
     assert torch.equal(model.text_encoder.initial_state, ckpt["text_encoder"]["hidden"])
     assert torch.equal(model.movement_encoder.conv2.weight, ckpt["movement_encoder"]["main.3.weight"])
     assert torch.equal(model.motion_encoder.head[3].bias, ckpt["motion_encoder"]["output_net.3.bias"])
-    assert torch.equal(model.motion_encoder.gru.weight_hh_l0_reverse, ckpt["motion_encoder"]["gru.weight_hh_l0_reverse"])
+    assert torch.equal(
+        model.motion_encoder.gru.weight_hh_l0_reverse, ckpt["motion_encoder"]["gru.weight_hh_l0_reverse"]
+    )
 
     del ckpt["movement_encoder"]["out_net.bias"]
     with pytest.raises(OfficialCheckpointError, match="movement_encoder.proj.bias"):
@@ -160,7 +187,7 @@ def test_load_official_evaluator_from_files(tmp_path) -> None:
 
 
 class _Exploit:
-    def __reduce__(self):  # noqa: ANN204 - pickle protocol
+    def __reduce__(self):
         return (os.system, ("echo pwned > /dev/null",))
 
 
@@ -183,10 +210,15 @@ def test_real_word_files_load(shared_data) -> None:
     assert load_word_list(folder / "our_vab_idx.pkl") == words
     vocab = WordVocabulary.from_folder(folder)
     assert vocab.vectors.shape == (4199, 50)
-    cfg = EvaluatorConfig.tiny(word_dim=50, word_list=str(folder / "our_vab_words.pkl"),
-                               word_vectors=str(folder / "our_vab_data_glove6B_50d.npy"))
+    cfg = EvaluatorConfig.tiny(
+        word_dim=50,
+        word_list=str(folder / "our_vab_words.pkl"),
+        word_vectors=str(folder / "our_vab_data_glove6B_50d.npy"),
+    )
     model, vocab = EvaluatorModel.from_config(cfg)
-    assert torch.equal(model.word_embedding.weight[vocab.index["kick"]], torch.from_numpy(vocab.vectors[vocab.index["kick"]]))
+    assert torch.equal(
+        model.word_embedding.weight[vocab.index["kick"]], torch.from_numpy(vocab.vectors[vocab.index["kick"]])
+    )
     learned, _ = EvaluatorModel.from_config(EvaluatorConfig.tiny(word_list=cfg.word_list))
     assert learned.word_embedding.weight.shape == (4199, 8) and learned.word_embedding.weight.requires_grad
 
@@ -206,8 +238,13 @@ def test_tiny_evaluator_learns_separable_pairs() -> None:
         enc = encode_captions([[f"w{int(c)}/NOUN"] for c in label], vocab, max_words=3)
         motion = torch.randn(n, 8, 12, generator=gen) * 0.3
         motion[..., :8] += patterns[label].unsqueeze(1)
-        return {"word_ids": enc.word_ids, "pos_onehot": enc.pos_onehot, "text_lengths": enc.lengths,
-                "motion": motion, "motion_lengths": torch.full((n,), 8)}
+        return {
+            "word_ids": enc.word_ids,
+            "pos_onehot": enc.pos_onehot,
+            "text_lengths": enc.lengths,
+            "motion": motion,
+            "motion_lengths": torch.full((n,), 8),
+        }
 
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     for _ in range(150):

@@ -13,13 +13,13 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 import mgpt.train.app  # noqa: F401  (registers the structured base config)
-from mgpt.evaluator.default_tagger import default_tagger
 from mgpt.data.records import Caption, MotionRecord
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
-from mgpt.evaluator.embedding import Embedder
-from mgpt.evaluator.checkpoint import EVALUATOR_FILE, TAGGER_FILE, load_evaluator
 from mgpt.eval.metrics import RPrecision
 from mgpt.eval.protocol_data import draw_samples, load_split
+from mgpt.evaluator.checkpoint import EVALUATOR_FILE, TAGGER_FILE, load_evaluator
+from mgpt.evaluator.default_tagger import default_tagger
+from mgpt.evaluator.embedding import Embedder
 from mgpt.stages import evaluator as stage
 from mgpt.train.run import run
 
@@ -31,10 +31,23 @@ CHANCE_TOP3 = 3 / 32
 def _cfg(shards: Path, *overrides: str):
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[
-            "stage=evaluator", "trainer=cpu", "model/evaluator=tiny", f"data.shards={shards}", "data.batch_size=32",
-            "data.num_workers=0", "trainer.log_every_steps=10", "trainer.enable_progress_bar=false",
-            "optim.warmup_steps=0", "optim.lr=5e-3", "model.evaluator.dropout=0.0", *overrides])
+        cfg = compose(
+            config_name="config",
+            overrides=[
+                "stage=evaluator",
+                "trainer=cpu",
+                "model/evaluator=tiny",
+                f"data.shards={shards}",
+                "data.batch_size=32",
+                "data.num_workers=0",
+                "trainer.log_every_steps=10",
+                "trainer.enable_progress_bar=false",
+                "optim.warmup_steps=0",
+                "optim.lr=5e-3",
+                "model.evaluator.dropout=0.0",
+                *overrides,
+            ],
+        )
     GlobalHydra.instance().clear()
     return cfg
 
@@ -47,8 +60,15 @@ def shards(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def trained(shards, tmp_path_factory) -> Path:
     run_dir = tmp_path_factory.mktemp("evaluator_run")
-    summary = run(_cfg(shards, f"trainer.max_steps={STEPS}", f"trainer.val_every_steps={STEPS}",
-                       f"trainer.checkpoint_every_steps={STEPS}"), run_dir=run_dir)
+    summary = run(
+        _cfg(
+            shards,
+            f"trainer.max_steps={STEPS}",
+            f"trainer.val_every_steps={STEPS}",
+            f"trainer.checkpoint_every_steps={STEPS}",
+        ),
+        run_dir=run_dir,
+    )
     assert summary["steps"] == STEPS
     return run_dir
 
@@ -133,4 +153,9 @@ def test_captions_without_tokens_are_tagged_by_a_fitted_or_the_shipped_tagger(tm
     task, data = stage.build(_cfg(bare))  # no caption has tokens: nothing to fit, the shipped tagger
     assert task.tagger is default_tagger()
     assert data.collate_fn.captions.tokens("a person walks to the left", [])[:5] == [
-        "a/DET", "person/NOUN", "walk/VERB", "to/ADP", "the/DET"]
+        "a/DET",
+        "person/NOUN",
+        "walk/VERB",
+        "to/ADP",
+        "the/DET",
+    ]

@@ -23,19 +23,30 @@ from lm_testing import template_texts
 import mgpt.train.app  # noqa: F401  (registers the structured base config)
 from mgpt.bundle.consolidate import export_checkpoints
 from mgpt.bundle.pipeline import MotionGPT
+from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.lm.config import LMConfig
 from mgpt.lm.model import LMBuildError, build_model, new_model
 from mgpt.lm.text_tokenizer import train_sentencepiece_tokenizer
 from mgpt.lm.vocab import MotionVocab
 from mgpt.train.app import CONF_DIR
-from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.train.run import run
 
 PADDING_ROWS = 28  # embedding rows past the tokenizer, as in Flan-T5
-PROMPTS = ["Translate to German: a person walks forward", "What is the capital of France?",
-           "Summarize: someone jumps twice and waves the right hand", "a person sits down"]  # fmt: skip
-QUIET = ["trainer=cpu", "trainer.enable_progress_bar=false", "data.num_workers=0", "trainer.log_every_steps=1",
-         "trainer.checkpoint_every_steps=0", "optim.warmup_steps=0", "trainer.limit_val_batches=1"]  # fmt: skip
+PROMPTS = [
+    "Translate to German: a person walks forward",
+    "What is the capital of France?",
+    "Summarize: someone jumps twice and waves the right hand",
+    "a person sits down",
+]
+QUIET = [
+    "trainer=cpu",
+    "trainer.enable_progress_bar=false",
+    "data.num_workers=0",
+    "trainer.log_every_steps=1",
+    "trainer.checkpoint_every_steps=0",
+    "optim.warmup_steps=0",
+    "trainer.limit_val_batches=1",
+]
 
 
 @pytest.fixture(scope="module")
@@ -89,10 +100,27 @@ def pipeline(flan, tmp_path_factory):
     tokens = tiny_token_set(root / "tokens", train=8, val=3)
     vq_run = write_vq_run(root, tiny_vq(codebook_size=CODEBOOK), tiny_normalizer())
     common = [*QUIET, "model/lm=flan-t5-tiny", f"data.shards={tokens}", "data.batch_size=4", "optim.lr=1e-3"]
-    run(_compose("stage=pretrain", *common, f"model.lm.pretrained={folder}", "trainer.max_steps=3",
-                 "trainer.val_every_steps=3"), run_dir=root / "pretrain")  # fmt: skip
-    run(_compose("stage=instruct", *common, f"init_from={root / 'pretrain'}", f"tokenizer_ckpt={vq_run}",
-                 "trainer.max_steps=3", "trainer.val_every_steps=3"), run_dir=root / "instruct")  # fmt: skip
+    run(
+        _compose(
+            "stage=pretrain",
+            *common,
+            f"model.lm.pretrained={folder}",
+            "trainer.max_steps=3",
+            "trainer.val_every_steps=3",
+        ),
+        run_dir=root / "pretrain",
+    )
+    run(
+        _compose(
+            "stage=instruct",
+            *common,
+            f"init_from={root / 'pretrain'}",
+            f"tokenizer_ckpt={vq_run}",
+            "trainer.max_steps=3",
+            "trainer.val_every_steps=3",
+        ),
+        run_dir=root / "instruct",
+    )
     bundle = export_checkpoints(latest_checkpoint(root / "instruct" / "checkpoints"), root / "bundle")
     return root, bundle
 
@@ -120,8 +148,9 @@ def test_the_exported_model_serves_from_the_flan_start(flan, pipeline):
     assert model.spec.lm.preset == "flan-t5-tiny" and model.lm.config.is_gated_act
     assert model.lm.lm_head.weight is not model.lm.shared.weight  # still untied after training and export
     assert len(model.vocab) == len(tokenizer) + CODEBOOK + 3
-    assert model.vocab.tokenizer.convert_ids_to_tokens(list(range(len(tokenizer)))) == \
-        tokenizer.convert_ids_to_tokens(list(range(len(tokenizer))))  # fmt: skip
+    assert model.vocab.tokenizer.convert_ids_to_tokens(list(range(len(tokenizer)))) == tokenizer.convert_ids_to_tokens(
+        list(range(len(tokenizer)))
+    )
     motion = model.generate("a person walks forward", seconds=2.0, seed=0)[0]
     assert motion.issues == [] and len(motion.codes) == 10 and motion.joints.shape == (40, 22, 3)
     caption = model.caption(random_features(40))
@@ -136,9 +165,21 @@ def test_a_paper_size_stage_without_a_pretrained_folder_refuses(tmp_path):
         run(cfg, run_dir=tmp_path / "run")
     assert "\n" not in str(err.value)
     # The command says it in one line and exits with 2 (a user error, no traceback).
-    done = subprocess.run([sys.executable, "-m", "mgpt.train.app", "stage=pretrain", "recipe=paper-base", *QUIET,
-                           f"data.shards={tokens}", f"hydra.run.dir={tmp_path / 'cli'}"],
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mgpt.train.app",
+            "stage=pretrain",
+            "recipe=paper-base",
+            *QUIET,
+            f"data.shards={tokens}",
+            f"hydra.run.dir={tmp_path / 'cli'}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 2, done.stderr[-2000:]
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     assert lines[-1].startswith("mgpt-train: error: model.lm.preset=flan-t5-base starts from pretrained weights")

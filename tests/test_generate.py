@@ -164,8 +164,12 @@ def test_each_task_decodes_as_the_paper_by_default_and_as_configured():
 
 def test_a_mixed_batch_samples_motion_answers_and_decodes_text_greedily(vocab):
     generator = MotionGenerator(tiny_model(vocab, 4), vocab)  # mild logits: samples vary
-    requests = [GenerationRequest("t2m", caption="a man walks"), GenerationRequest("m2t", codes=[3, 4, 5, 6]),
-                GenerationRequest("t2m", caption="a man walks"), GenerationRequest("m2t", codes=[3, 4, 5, 6])]
+    requests = [
+        GenerationRequest("t2m", caption="a man walks"),
+        GenerationRequest("m2t", codes=[3, 4, 5, 6]),
+        GenerationRequest("t2m", caption="a man walks"),
+        GenerationRequest("m2t", codes=[3, 4, 5, 6]),
+    ]
     runs = [generator.generate(requests, DecodingConfig(max_new_tokens=8, seed=seed)) for seed in range(4)]
     for results in runs:
         assert [r.task for r in results] == ["t2m", "m2t", "t2m", "m2t"]  # request order kept
@@ -187,8 +191,11 @@ def test_range_phrasings_bound_the_answer(vocab, task):
         for template_id in template_ids(task, kind)[:4]:
             for _ in range(6):
                 low, high = sorted(int(x) for x in rng.integers(5, 80, 2))
-                bounds = {"at_most": {"max_frames": high}, "at_least": {"min_frames": low},
-                          "between": {"min_frames": low, "max_frames": max(high, low + 4)}}[kind]  # fmt: skip
+                bounds = {
+                    "at_most": {"max_frames": high},
+                    "at_least": {"min_frames": low},
+                    "between": {"min_frames": low, "max_frames": max(high, low + 4)},
+                }[kind]
                 requests.append(GenerationRequest(task, caption="a man walks", template_id=template_id, **bounds))
     results = generator.generate(requests, cfg)
     for request, result in zip(requests, results):

@@ -63,8 +63,9 @@ def test_a_pushed_bundle_loads_by_repo_id_offline(model, tmp_path, offline):
     assert url.endswith(COMMIT) and hub.created == [("someone/motiongpt-tiny", True)]
     loaded = MotionGPT.from_pretrained("someone/motiongpt-tiny", cache_dir=tmp_path / "hub", device="cpu")
     assert loaded.spec.to_dict() == model.spec.to_dict()
-    at_commit = MotionGPT.from_pretrained("someone/motiongpt-tiny", revision=COMMIT, cache_dir=tmp_path / "hub",
-                                          device="cpu")  # fmt: skip
+    at_commit = MotionGPT.from_pretrained(
+        "someone/motiongpt-tiny", revision=COMMIT, cache_dir=tmp_path / "hub", device="cpu"
+    )
     assert at_commit.vocab.codebook_size == model.vocab.codebook_size
     snapshot = tmp_path / "hub" / "models--someone--motiongpt-tiny" / "snapshots" / COMMIT
     assert ModelCard.load(snapshot / "README.md").data.library_name == "mgpt"

@@ -38,8 +38,15 @@ def _requests(copies, seed=0):
         for i in range(copies):
             codes = rng.integers(0, 24, int(rng.integers(3, 14))).tolist()
             frames = int(rng.integers(8, 41))
-            out.append(GenerationRequest(task, caption=["a man walks", "someone jumps high twice"][i % 2],
-                                         codes=codes, num_frames=frames, template_id=i))  # fmt: skip
+            out.append(
+                GenerationRequest(
+                    task,
+                    caption=["a man walks", "someone jumps high twice"][i % 2],
+                    codes=codes,
+                    num_frames=frames,
+                    template_id=i,
+                )
+            )
     return out
 
 
@@ -55,7 +62,9 @@ def test_greedy_gives_generates_tokens(vocab, preset, spiky):
     model = _model(vocab, preset, seed=1, spiky=spiky)
     requests = _requests(copies=3)
     # One mixed batch (text and motion rows together: the full output layer) ...
-    lean, reference = _both(model, vocab, requests, DecodingConfig(mode="greedy", max_new_tokens=12, max_motion_codes=9))
+    lean, reference = _both(
+        model, vocab, requests, DecodingConfig(mode="greedy", max_new_tokens=12, max_motion_codes=9)
+    )
     assert lean == reference
     # ... and batches of motion answers only (the output layer's motion rows).
     motion = [r for r in requests if r.task in ("t2m", "t2m_frames", "prediction", "inbetween", "random_motion")]
@@ -86,11 +95,17 @@ def test_decode_matches_generate_on_raw_tensors(vocab):
     model = _model(vocab, "tiny", seed=4)
     prompts = ["a man walks", "generate a motion of someone jumping high twice and then sitting down"]
     batch = vocab.tokenizer(prompts, padding=True, return_tensors="pt")
-    proc = TaskConstraintProcessor(vocab, model.config.vocab_size, torch.tensor([True, True]),
-                                   torch.tensor([1, 2]), torch.tensor([3, 8]))  # fmt: skip
+    proc = TaskConstraintProcessor(
+        vocab, model.config.vocab_size, torch.tensor([True, True]), torch.tensor([1, 2]), torch.tensor([3, 8])
+    )
     out = LeanDecoder(model).decode(batch.input_ids, batch.attention_mask, proc, max_new_tokens=11)
-    config = GenerationConfig(do_sample=False, max_new_tokens=11, pad_token_id=vocab.pad_id, eos_token_id=vocab.eos_id,
-                              decoder_start_token_id=model.config.decoder_start_token_id)  # fmt: skip
+    config = GenerationConfig(
+        do_sample=False,
+        max_new_tokens=11,
+        pad_token_id=vocab.pad_id,
+        eos_token_id=vocab.eos_id,
+        decoder_start_token_id=model.config.decoder_start_token_id,
+    )
     ref = model.generate(**batch, generation_config=config, logits_processor=LogitsProcessorList([proc]))
     assert out.tolist() == ref.tolist()
     assert out.shape[1] <= 12 and (out == vocab.eos_id).sum() == 2
@@ -103,7 +118,8 @@ def test_lean_decoder_refuses_what_it_does_not_serve(vocab):
         MotionGenerator(_model(vocab), vocab, decoder="fast")
     model = _model(vocab)
     batch = vocab.tokenizer(["a man walks"], return_tensors="pt")
-    proc = TaskConstraintProcessor(vocab, model.config.vocab_size, torch.tensor([True, False]),
-                                   torch.tensor([1, 1]), torch.tensor([3, 3]))  # fmt: skip
+    proc = TaskConstraintProcessor(
+        vocab, model.config.vocab_size, torch.tensor([True, False]), torch.tensor([1, 1]), torch.tensor([3, 3])
+    )
     with pytest.raises(LeanDecodeError, match="2 rows"):
         LeanDecoder(model).decode(batch.input_ids, batch.attention_mask, proc, 5, Sampling())

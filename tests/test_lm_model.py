@@ -32,9 +32,17 @@ def test_parameter_count_is_the_built_models(preset):
     assert model.config.is_gated_act == untied
 
 
-@pytest.mark.parametrize(("preset", "millions"), [("t5-small", 60), ("t5-base", 220), ("t5-large", 770),
-                                                   ("flan-t5-small", 77), ("flan-t5-base", 248),
-                                                   ("flan-t5-large", 783)])  # fmt: skip
+@pytest.mark.parametrize(
+    ("preset", "millions"),
+    [
+        ("t5-small", 60),
+        ("t5-base", 220),
+        ("t5-large", 770),
+        ("flan-t5-small", 77),
+        ("flan-t5-base", 248),
+        ("flan-t5-large", 783),
+    ],
+)
 def test_preset_sizes_match_the_published_ones(preset, millions):
     # The paper's 60M / 220M / 770M for T5 v1.0; Flan-T5's model cards for v1.1.
     assert abs(count_parameters(preset, T5_EMBEDDING_ROWS) / (millions * 1e6) - 1) < 0.05
@@ -101,7 +109,9 @@ def test_paper_size_presets_need_a_pretrained_folder_or_an_explicit_none(tmp_pat
     assert check_start(LMConfig(preset="flan-t5-base", pretrained="none")) == {"lm_start": "random"}
     assert check_start(LMConfig(preset="tiny")) == {"lm_start": "random"}
     assert check_start(LMConfig(preset="t5-small", pretrained=str(tmp_path))) == {
-        "lm_start": "pretrained", "folder": str(tmp_path.resolve())}  # fmt: skip
+        "lm_start": "pretrained",
+        "folder": str(tmp_path.resolve()),
+    }
     with pytest.raises(LMBuildError, match="unknown LM preset"):
         check_start(LMConfig(preset="huge"))
 

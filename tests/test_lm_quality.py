@@ -20,25 +20,31 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
+from vq_testing import QUIET, SMALL_VQ, procedural_shards
 
 import mgpt.train.app  # noqa: F401  (registers the structured base config)
 from data_pipelines.build_token_shards import main as build_token_shards_main
 from mgpt.bundle.consolidate import export_checkpoints
 from mgpt.bundle.pipeline import MotionGPT
+from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.lm.config import DecodingConfig
 from mgpt.lm.generate import GenerationRequest
 from mgpt.lm.templates import task_names, template_ids
 from mgpt.train.app import CONF_DIR
-from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.train.run import run
-from vq_testing import QUIET, SMALL_VQ, procedural_shards
 
 pytestmark = pytest.mark.slow
 
 # Six families whose captions name them with words no other of the six uses (the generator's
 # phrasings of each, see mgpt/data/procedural/captions.py).
-FAMILY_WORDS = {"walk": r"walk|stroll|hurr|steps|moves|moving", "jump": r"jump|leap|hop", "wave": r"wav",
-                "squat": r"squat", "punch": r"punch|jab", "clap": r"clap|applau"}
+FAMILY_WORDS = {
+    "walk": r"walk|stroll|hurr|steps|moves|moving",
+    "jump": r"jump|leap|hop",
+    "wave": r"wav",
+    "squat": r"squat",
+    "punch": r"punch|jab",
+    "clap": r"clap|applau",
+}
 NUM_MOTIONS = 240
 FPS = 20.0
 # The instruction stage trains the three tasks under test only: a tiny LM learns them in a few
@@ -46,8 +52,14 @@ FPS = 20.0
 TRAINED_TASKS = ("t2m", "t2m_seconds", "m2t")
 TASK_WEIGHTS = "{" + ",".join(f"{t}:{int(t in TRAINED_TASKS)}" for t in task_names()) + "}"
 QUIET_RUN = [*QUIET, "trainer.limit_val_batches=1", "trainer.log_every_steps=50"]
-LM = ["model/lm=tiny", "model.lm.text_vocab_size=300", "model.lm.dropout_rate=0.0", "data.batch_size=16",
-      "optim.lr=3e-3", "optim.warmup_steps=20"]
+LM = [
+    "model/lm=tiny",
+    "model.lm.text_vocab_size=300",
+    "model.lm.dropout_rate=0.0",
+    "data.batch_size=16",
+    "optim.lr=3e-3",
+    "optim.warmup_steps=20",
+]
 PRETRAIN_STEPS, INSTRUCT_STEPS = 100, 400
 # Greedy decoding of a barely trained LM falls into the motion every family starts with; beams keep
 # the continuations the caption makes likely.
@@ -72,8 +84,9 @@ class FamilyClassifier:
     def __init__(self, motions: list[dict], mean: np.ndarray, std: np.ndarray):
         self.mean, self.std = mean, std
         self.families = sorted({m["family"] for m in motions})
-        self.centroids = np.stack([np.mean([self._stats(m["features"]) for m in motions if m["family"] == f], 0)
-                                   for f in self.families])  # fmt: skip
+        self.centroids = np.stack(
+            [np.mean([self._stats(m["features"]) for m in motions if m["family"] == f], 0) for f in self.families]
+        )
 
     def _stats(self, features: np.ndarray) -> np.ndarray:
         return _clip_stats((features - self.mean) / self.std)
@@ -95,7 +108,9 @@ def _read_motions(raw: Path) -> list[dict]:
     for line in (raw / "procedural_meta.jsonl").read_text().splitlines():
         meta = json.loads(line)
         captions = [row.split("#")[0] for row in (raw / "texts" / f"{meta['id']}.txt").read_text().splitlines()]
-        motions.append({**meta, "features": np.load(raw / "new_joint_vecs" / f"{meta['id']}.npy"), "captions": captions})
+        motions.append(
+            {**meta, "features": np.load(raw / "new_joint_vecs" / f"{meta['id']}.npy"), "captions": captions}
+        )
     return motions
 
 
@@ -104,21 +119,63 @@ def trained(tmp_path_factory):
     """(bundle, classifier, test motions) after the whole tiny pipeline."""
     root = tmp_path_factory.mktemp("quality")
     shards = procedural_shards(root, NUM_MOTIONS, composite_fraction=0.0, families=list(FAMILY_WORDS))
-    run(_compose("stage=vqvae", f"data.shards={shards}", *SMALL_VQ, "data.batch_size=16", "optim.lr=3e-3",
-                 "optim.warmup_steps=10", "trainer.max_steps=100", "trainer.val_every_steps=100"), run_dir=root / "vq")  # fmt: skip
-    assert build_token_shards_main(["--motion-shards", str(shards), "--tokenizer", str(root / "vq"),
-                                    "--out", str(root / "tokens"), "--device", "cpu"]) == 0  # fmt: skip
+    run(
+        _compose(
+            "stage=vqvae",
+            f"data.shards={shards}",
+            *SMALL_VQ,
+            "data.batch_size=16",
+            "optim.lr=3e-3",
+            "optim.warmup_steps=10",
+            "trainer.max_steps=100",
+            "trainer.val_every_steps=100",
+        ),
+        run_dir=root / "vq",
+    )
+    assert (
+        build_token_shards_main(
+            [
+                "--motion-shards",
+                str(shards),
+                "--tokenizer",
+                str(root / "vq"),
+                "--out",
+                str(root / "tokens"),
+                "--device",
+                "cpu",
+            ]
+        )
+        == 0
+    )
     lm = [f"data.shards={root / 'tokens'}", *LM]
-    run(_compose("stage=pretrain", *lm, f"trainer.max_steps={PRETRAIN_STEPS}", f"trainer.val_every_steps={PRETRAIN_STEPS}"),
-        run_dir=root / "pretrain")  # fmt: skip
-    run(_compose("stage=instruct", *lm, f"init_from={latest_checkpoint(root / 'pretrain' / 'checkpoints')}",
-                 f"+instruct.task_weights={TASK_WEIGHTS}", f"trainer.max_steps={INSTRUCT_STEPS}",
-                 f"trainer.val_every_steps={INSTRUCT_STEPS}"), run_dir=root / "instruct")  # fmt: skip
-    bundle = export_checkpoints(latest_checkpoint(root / "instruct" / "checkpoints"), root / "bundle",
-                                vq_checkpoint=latest_checkpoint(root / "vq" / "checkpoints"))  # fmt: skip
+    run(
+        _compose(
+            "stage=pretrain", *lm, f"trainer.max_steps={PRETRAIN_STEPS}", f"trainer.val_every_steps={PRETRAIN_STEPS}"
+        ),
+        run_dir=root / "pretrain",
+    )
+    run(
+        _compose(
+            "stage=instruct",
+            *lm,
+            f"init_from={latest_checkpoint(root / 'pretrain' / 'checkpoints')}",
+            f"+instruct.task_weights={TASK_WEIGHTS}",
+            f"trainer.max_steps={INSTRUCT_STEPS}",
+            f"trainer.val_every_steps={INSTRUCT_STEPS}",
+        ),
+        run_dir=root / "instruct",
+    )
+    bundle = export_checkpoints(
+        latest_checkpoint(root / "instruct" / "checkpoints"),
+        root / "bundle",
+        vq_checkpoint=latest_checkpoint(root / "vq" / "checkpoints"),
+    )
     motions = _read_motions(root / "raw")
-    classifier = FamilyClassifier([m for m in motions if m["split"] == "train"], np.load(root / "raw" / "Mean.npy"),
-                                  np.load(root / "raw" / "Std.npy"))  # fmt: skip
+    classifier = FamilyClassifier(
+        [m for m in motions if m["split"] == "train"],
+        np.load(root / "raw" / "Mean.npy"),
+        np.load(root / "raw" / "Std.npy"),
+    )
     test = _balanced([m for m in motions if m["split"] == "test"])
     return MotionGPT.from_pretrained(bundle, device="cpu"), classifier, test
 
@@ -143,16 +200,32 @@ def _t2m_accuracy(model: MotionGPT, classifier: FamilyClassifier, test: list[dic
     requests = []
     for i, m in enumerate(test):
         task, kind = ("t2m_seconds", "exact") if i % 2 else ("t2m", None)
-        requests.append(GenerationRequest(task, caption=m["captions"][i % len(m["captions"])], num_frames=m["frames"],
-                                          fps=FPS, template_id=_template(task, kind, split, i), split=split))
+        requests.append(
+            GenerationRequest(
+                task,
+                caption=m["captions"][i % len(m["captions"])],
+                num_frames=m["frames"],
+                fps=FPS,
+                template_id=_template(task, kind, split, i),
+                split=split,
+            )
+        )
     results = model.generator.generate(requests, DECODING)
     return float(np.mean([classifier(r.features) == m["family"] for r, m in zip(results, test)]))
 
 
 def _m2t_accuracy(model: MotionGPT, test: list[dict], split: str) -> float:
-    requests = [GenerationRequest("m2t", codes=model.encode_motion(m["features"]), num_frames=m["frames"], fps=FPS,
-                                  template_id=_template("m2t", None, split, i), split=split)
-                for i, m in enumerate(test)]  # fmt: skip
+    requests = [
+        GenerationRequest(
+            "m2t",
+            codes=model.encode_motion(m["features"]),
+            num_frames=m["frames"],
+            fps=FPS,
+            template_id=_template("m2t", None, split, i),
+            split=split,
+        )
+        for i, m in enumerate(test)
+    ]
     results = model.generator.generate(requests, DECODING)
     return float(np.mean([caption_family(r.text) == m["family"] for r, m in zip(results, test)]))
 

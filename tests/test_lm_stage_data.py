@@ -10,8 +10,8 @@ from collections import Counter
 import numpy as np
 import pytest
 import torch
-
 from lm_stage_fakes import CODEBOOK, fake_token_sample, tiny_token_set, write_token_shards
+
 from mgpt.data.sampler import EpochTaggedSampler, ResumableDistributedSampler
 from mgpt.lm.config import LMConfig
 from mgpt.lm.examples import collate_with_tasks
@@ -77,7 +77,7 @@ def test_every_objective_reaches_the_loss_with_a_finite_gradient(items, vocab):
         assert counts[names.index(name)] > 0
         # Only this objective's rows: the gradient must come from its tokens alone.
         row = names.index(name)
-        single = {k: (v[row : row + 1] if torch.is_tensor(v) else v[row : row + 1]) for k, v in batch.items()}
+        single = {k: v[row : row + 1] for k, v in batch.items()}
         loss = seq2seq_loss(model, single).loss
         assert torch.isfinite(loss)
         loss.backward()
@@ -223,8 +223,9 @@ def test_warmup_then_cosine_schedule():
     assert lr_factor(54, 4, 104, 0.1) == pytest.approx(0.55)
     assert lr_factor(104, 4, 104, 0.1) == pytest.approx(0.1)
     assert lr_factor(500, 4, 104, 0.1) == pytest.approx(0.1)
-    cfg = type("Optim", (), {"lr": 1e-2, "weight_decay": 0.01, "betas": (0.9, 0.99), "warmup_steps": 2,
-                             "min_lr_ratio": 0.0})()
+    cfg = type(
+        "Optim", (), {"lr": 1e-2, "weight_decay": 0.01, "betas": (0.9, 0.99), "warmup_steps": 2, "min_lr_ratio": 0.0}
+    )()
     setup = build_optimizer_and_schedule([torch.nn.Parameter(torch.zeros(2))], cfg, max_steps=10)
     opt, sched = setup["optimizer"], setup["lr_scheduler"]["scheduler"]
     lrs = []
@@ -251,7 +252,7 @@ def test_prediction_shows_its_share_and_inbetween_masks_a_random_half(items, voc
         else:  # training masks one random span of about half the codes, something kept at each end
             masked = [j for j, c in enumerate(given) if c == -1]
             start, stop, n = masked[0], masked[-1] + 1, len(given)
-            assert masked == list(range(start, stop)) and len(rest) == len(masked) and 0 < start and stop < n
+            assert masked == list(range(start, stop)) and len(rest) == len(masked) and start > 0 and stop < n
             assert 0.4 * n - 1 <= len(rest) <= 0.6 * n + 1
             assert tuple(given[:start] + rest + given[stop:]) in views
         seen.add(ex.task)

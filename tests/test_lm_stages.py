@@ -11,11 +11,11 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
+from lm_stage_fakes import tiny_token_set
 from torch.distributed.checkpoint.format_utils import dcp_to_torch_save
 
 import mgpt.train.app  # noqa: F401  (registers the structured base config)
 from data_pipelines.build_instruction_pairs import main as build_pairs_main
-from lm_stage_fakes import tiny_token_set
 from mgpt.lm.stage_config import PRETRAIN_OBJECTIVES
 from mgpt.lm.templates import task_names
 from mgpt.lm.vocab import MotionVocab
@@ -30,11 +30,25 @@ BATCH = 8
 def _cfg(stage: str, tokens: Path, *overrides: str):
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=[
-            f"stage={stage}", "trainer=cpu", "model/lm=tiny", f"data.shards={tokens}", f"data.batch_size={BATCH}",
-            "data.num_workers=0", "trainer.log_every_steps=1", "trainer.enable_progress_bar=false",
-            "optim.warmup_steps=0", "optim.lr=3e-3", "model.lm.text_vocab_size=300", "model.lm.dropout_rate=0.0",
-            "trainer.limit_val_batches=4", *overrides])
+        cfg = compose(
+            config_name="config",
+            overrides=[
+                f"stage={stage}",
+                "trainer=cpu",
+                "model/lm=tiny",
+                f"data.shards={tokens}",
+                f"data.batch_size={BATCH}",
+                "data.num_workers=0",
+                "trainer.log_every_steps=1",
+                "trainer.enable_progress_bar=false",
+                "optim.warmup_steps=0",
+                "optim.lr=3e-3",
+                "model.lm.text_vocab_size=300",
+                "model.lm.dropout_rate=0.0",
+                "trainer.limit_val_batches=4",
+                *overrides,
+            ],
+        )
     GlobalHydra.instance().clear()
     return cfg
 
@@ -76,8 +90,13 @@ def test_pretrain_loss_is_finite_decreasing_and_reported_per_objective(pretraine
 
 
 def test_pretrain_resumes_with_the_rebuilt_vocabulary(tokens, pretrained, tmp_path):
-    cfg = _cfg("pretrain", tokens, "trainer.max_steps=16", "trainer.val_every_steps=100",
-               f"resume={pretrained / 'checkpoints' / 'step-00000014'}")
+    cfg = _cfg(
+        "pretrain",
+        tokens,
+        "trainer.max_steps=16",
+        "trainer.val_every_steps=100",
+        f"resume={pretrained / 'checkpoints' / 'step-00000014'}",
+    )
     summary = run(cfg, run_dir=tmp_path)
     assert summary["steps"] == 16 and math.isfinite(summary["metrics"]["train/loss"])
 
@@ -119,8 +138,15 @@ def test_instruct_from_pair_shards_restricted_to_one_task(tokens, pretrained, tm
     tars = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*.tar"))
     assert tars and all((tmp_path / "a" / t).read_bytes() == (tmp_path / "b" / t).read_bytes() for t in tars)
     ckpt = pretrained / "checkpoints" / "step-00000014"
-    cfg = _cfg("instruct", tokens, f"init_from={ckpt}", f"instruct.pairs={tmp_path / 'a'}", "data.tasks=[t2m]",
-               "trainer.max_steps=3", "trainer.val_every_steps=3")
+    cfg = _cfg(
+        "instruct",
+        tokens,
+        f"init_from={ckpt}",
+        f"instruct.pairs={tmp_path / 'a'}",
+        "data.tasks=[t2m]",
+        "trainer.max_steps=3",
+        "trainer.val_every_steps=3",
+    )
     run(cfg, run_dir=tmp_path / "run")
     rows = _metrics(tmp_path / "run")
     per_task = {k for r in rows for k in r if k.startswith("train/loss_")}

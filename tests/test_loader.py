@@ -157,7 +157,9 @@ def test_normalisation_uses_the_shard_sets_train_statistics(even_shards):
     normed = next(iter(make_loader(root, "train", **kw)))
     assert plain["ids"] == normed["ids"]
     mask = normed["mask"]
-    expected = (plain["features"] - torch.from_numpy(normalizer.mean).float()) / torch.from_numpy(normalizer.std).float()
+    expected = (plain["features"] - torch.from_numpy(normalizer.mean).float()) / torch.from_numpy(
+        normalizer.std
+    ).float()
     assert torch.allclose(normed["features"][mask], expected[mask], atol=1e-5)
     assert not torch.allclose(normed["features"][mask], plain["features"][mask])
 
@@ -186,8 +188,9 @@ def test_random_access_view_resumes_exactly_with_a_stateful_loader(even_shards):
     view = ShardIndexDataset(ShardSet(root), "train", ExampleSpec(window=8), seed=4)
 
     def loader():
-        return StatefulDataLoader(view, batch_size=4, shuffle=True, collate_fn=view.collate_fn(),
-                                  generator=torch.Generator().manual_seed(9))
+        return StatefulDataLoader(
+            view, batch_size=4, shuffle=True, collate_fn=view.collate_fn(), generator=torch.Generator().manual_seed(9)
+        )
 
     first = loader()
     it = iter(first)

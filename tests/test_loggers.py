@@ -14,15 +14,21 @@ import yaml
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.errors import ConfigCompositionException
+from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards
+from wandb_records import run_config, wait_until_complete
 
 from mgpt.train.app import CONF_DIR
 from mgpt.train.loggers import TENSORBOARD_MISSING, build_loggers
 from mgpt.train.run import run
-from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards
-from wandb_records import run_config, wait_until_complete
 
-TINY_RUN = [*SMALL_VQ, "data.batch_size=8", "trainer.max_steps=2", "trainer.val_every_steps=2",
-            "trainer.log_every_steps=1", "trainer.limit_val_batches=1"]
+TINY_RUN = [
+    *SMALL_VQ,
+    "data.batch_size=8",
+    "trainer.max_steps=2",
+    "trainer.val_every_steps=2",
+    "trainer.log_every_steps=1",
+    "trainer.limit_val_batches=1",
+]
 
 
 @pytest.fixture(autouse=True)
@@ -98,9 +104,14 @@ def test_logger_groups_compose(group):
     assert _compose(f"logger={group}").logger.kind == group
 
 
-@pytest.mark.parametrize("override,valid", [("trainer.strategy=dpp", "single, ddp, fsdp, ddp_spawn"),
-                                            ("logger.kind=wandbb", "csv, tensorboard, wandb"),
-                                            ("trainer.accelerator=gpuu", "auto, cpu, gpu")])  # fmt: skip
+@pytest.mark.parametrize(
+    "override,valid",
+    [
+        ("trainer.strategy=dpp", "single, ddp, fsdp, ddp_spawn"),
+        ("logger.kind=wandbb", "csv, tensorboard, wandb"),
+        ("trainer.accelerator=gpuu", "auto, cpu, gpu"),
+    ],
+)
 def test_a_misspelled_choice_fails_at_composition_listing_the_valid_values(override, valid):
     with pytest.raises(ConfigCompositionException) as err:
         _compose(override)

@@ -12,8 +12,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from mgpt.progress import PlainProgress, clock, progress
 from vq_testing import SMALL_VQ, procedural_shards
+
+from mgpt.progress import PlainProgress, clock, progress
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -28,11 +29,29 @@ def test_a_run_logged_to_a_file_has_each_line_once_and_no_escape_codes(tmp_path)
     log = tmp_path / "train.log"
     env = {**os.environ, "MGPT_PROGRESS_EVERY_S": "0", "OMP_NUM_THREADS": "1"}
     with open(log, "w") as out:  # stdout and stderr a file, as under SLURM or `> log 2>&1`
-        done = subprocess.run([sys.executable, "-m", "mgpt.train.app", "stage=vqvae", f"data.shards={shards}",
-                               *SMALL_VQ, "data.batch_size=8", "data.num_workers=0", "trainer=cpu",
-                               "trainer.max_steps=4", "trainer.val_every_steps=2", "trainer.log_every_steps=2",
-                               "trainer.checkpoint_every_steps=0", f"hydra.run.dir={tmp_path / 'run'}"],
-                              stdout=out, stderr=subprocess.STDOUT, cwd=tmp_path, env=env, timeout=180)  # fmt: skip
+        done = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "mgpt.train.app",
+                "stage=vqvae",
+                f"data.shards={shards}",
+                *SMALL_VQ,
+                "data.batch_size=8",
+                "data.num_workers=0",
+                "trainer=cpu",
+                "trainer.max_steps=4",
+                "trainer.val_every_steps=2",
+                "trainer.log_every_steps=2",
+                "trainer.checkpoint_every_steps=0",
+                f"hydra.run.dir={tmp_path / 'run'}",
+            ],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            cwd=tmp_path,
+            env=env,
+            timeout=180,
+        )
     text = log.read_text()
     assert done.returncode == 0, text[-3000:]
     assert "\x1b" not in text and "\r" not in text
@@ -42,10 +61,16 @@ def test_a_run_logged_to_a_file_has_each_line_once_and_no_escape_codes(tmp_path)
     steps = [int(m) for m in re.findall(r"^train: (\d+)/4 \(", text, flags=re.M)]
     assert steps and steps == sorted(steps) and steps[-1] == 4
     assert re.search(r"^validation at step 2: 1/1 \(100%\)", text, flags=re.M)
-    block = text[text.index("mgpt-train run:"):]
-    for row in ("stage: vqvae", "model: VQVAETask, ", "data: ", "devices: 1 cpu device(s) x 1 node(s) = world size 1",
-                "batch: data.batch_size=8 (global) -> global batch 8 = 8 per device x 1 device(s) x 1 accumulation",
-                "precision: 32-true", f"run folder: {tmp_path / 'run'}"):  # fmt: skip
+    block = text[text.index("mgpt-train run:") :]
+    for row in (
+        "stage: vqvae",
+        "model: VQVAETask, ",
+        "data: ",
+        "devices: 1 cpu device(s) x 1 node(s) = world size 1",
+        "batch: data.batch_size=8 (global) -> global batch 8 = 8 per device x 1 device(s) x 1 accumulation",
+        "precision: 32-true",
+        f"run folder: {tmp_path / 'run'}",
+    ):
         assert f"\n  {row}" in block, row
     # The job's own log file (Hydra's) holds the same lines once too.
     assert _repeated_lines((tmp_path / "run" / "app.log").read_text()) == []
@@ -81,9 +106,17 @@ def test_the_terminal_bar_counts_optimizer_steps_of_max_steps(capsys):
     from mgpt.train.progress import StepProgressBar
 
     # BoringModel's epoch is 64 batches; 2 accumulated batches per step: 6 steps take 12 batches.
-    trainer = L.Trainer(max_steps=6, max_epochs=-1, accumulate_grad_batches=2, callbacks=[StepProgressBar()],
-                        logger=False, enable_checkpointing=False, enable_model_summary=False, accelerator="cpu",
-                        limit_val_batches=0)  # fmt: skip
+    trainer = L.Trainer(
+        max_steps=6,
+        max_epochs=-1,
+        accumulate_grad_batches=2,
+        callbacks=[StepProgressBar()],
+        logger=False,
+        enable_checkpointing=False,
+        enable_model_summary=False,
+        accelerator="cpu",
+        limit_val_batches=0,
+    )
     trainer.fit(BoringModel())
     shown = capsys.readouterr().out.replace("\r", "\n")
     assert "train steps: 100%" in shown and "6/6" in shown

@@ -75,9 +75,7 @@ def test_canonical_clip_is_on_floor_at_origin_facing_z(shared_data):
     forward = np.cross([0.0, 1.0, 0.0], across)
     np.testing.assert_allclose(forward / np.linalg.norm(forward), [0.0, 0.0, 1.0], atol=1e-9)
     # A rigidly moved clip gives the same features.
-    np.testing.assert_allclose(
-        joints_to_features(turned), joints_to_features(joints.astype(np.float64)), atol=1e-6
-    )
+    np.testing.assert_allclose(joints_to_features(turned), joints_to_features(joints.astype(np.float64)), atol=1e-6)
 
 
 @pytest.mark.parametrize("clip_id", CLIPS)

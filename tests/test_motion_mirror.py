@@ -58,17 +58,13 @@ def test_mirror_features_on_real_clip(shared_data):
     feats = np.load(root / "new_joint_vecs" / "012314.npy", allow_pickle=False).astype(np.float64)
     skel = get_skeleton("humanml3d")
     mirrored = mirror_features(feats, skel)
-    np.testing.assert_allclose(
-        features_to_joints(mirrored), mirror_joints(features_to_joints(feats)), atol=1e-10
-    )
+    np.testing.assert_allclose(features_to_joints(mirrored), mirror_joints(features_to_joints(feats)), atol=1e-10)
     np.testing.assert_array_equal(mirror_features(mirrored), feats)
     joints = np.load(root / "new_joints" / "012314.npy", allow_pickle=False)
     sym = _symmetric("humanml3d")
     symmetric_clip = retarget(joints, sym)
     direct = joints_to_features(mirror_joints(symmetric_clip, sym), sym)
-    np.testing.assert_allclose(
-        mirror_features(joints_to_features(symmetric_clip, sym), sym), direct, atol=1e-8
-    )
+    np.testing.assert_allclose(mirror_features(joints_to_features(symmetric_clip, sym), sym), direct, atol=1e-8)
 
 
 def test_mirror_features_torch_matches_numpy():

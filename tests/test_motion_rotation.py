@@ -76,9 +76,7 @@ def test_cont6d_round_trips_and_orthonormalises():
     np.testing.assert_allclose(cont6d_to_matrix(d6), m, atol=1e-12)
     _same_rotation(cont6d_to_quat(d6), q)
     noisy = cont6d_to_matrix(d6 * 3.0 + RNG.normal(scale=0.1, size=d6.shape))
-    np.testing.assert_allclose(
-        noisy @ np.swapaxes(noisy, -1, -2), np.broadcast_to(np.eye(3), noisy.shape), atol=1e-12
-    )
+    np.testing.assert_allclose(noisy @ np.swapaxes(noisy, -1, -2), np.broadcast_to(np.eye(3), noisy.shape), atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(noisy), 1.0, atol=1e-12)
     np.testing.assert_allclose(matrix_to_cont6d(m), d6)
 
@@ -100,9 +98,7 @@ def test_quat_about_y_and_axis_angle_agree():
     q = quat_about_y(angles)
     np.testing.assert_allclose(q, quat_from_axis_angle(np.tile([0.0, 2.0, 0.0], (20, 1)), angles), atol=1e-12)
     v = np.array([1.0, 0.0, 0.0])
-    np.testing.assert_allclose(
-        qrot(q, v), np.stack([np.cos(angles), 0 * angles, -np.sin(angles)], -1), atol=1e-12
-    )
+    np.testing.assert_allclose(qrot(q, v), np.stack([np.cos(angles), 0 * angles, -np.sin(angles)], -1), atol=1e-12)
 
 
 def test_qfix_makes_sequence_continuous_without_changing_rotations():

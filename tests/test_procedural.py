@@ -143,7 +143,9 @@ def test_texts_parse_with_well_formed_pos_tags(built):
 
 
 def test_lemmas_and_tags_follow_the_dataset_style():
-    plans = [plan_motion(i, ProceduralConfig(num_motions=40, families=["walk"], composite_fraction=0.0)) for i in range(40)]
+    plans = [
+        plan_motion(i, ProceduralConfig(num_motions=40, families=["walk"], composite_fraction=0.0)) for i in range(40)
+    ]
     pairs = {(w.strip(",."), t) for p in plans for c in p.captions for w, t in zip(c.text.split(), c.tokens)}
     assert ("walks", "walk/VERB") in pairs and ("walking", "walk/VERB") in pairs
     assert ("is", "is/AUX") in pairs and ("a", "a/DET") in pairs
@@ -177,7 +179,10 @@ def test_every_family_in_200_motions_and_composites_present():
     for p in composites:
         second = p.segments[1].family
         joined = [c.text for c in p.captions if c.whole]
-        assert all(any(w in t.split() for w in ("then", "before", "after", "afterwards")) for t in joined), (second, joined)
+        assert all(any(w in t.split() for w in ("then", "before", "after", "afterwards")) for t in joined), (
+            second,
+            joined,
+        )
 
 
 @pytest.mark.parametrize("family", FAMILY_NAMES)
@@ -280,8 +285,14 @@ def test_families_are_separable_by_a_nearest_centroid(offsets):
 
 
 def test_bad_settings_raise_readable_errors(tmp_path):
-    for bad in (dict(num_motions=0), dict(families=["fly"]), dict(min_frames=10), dict(split_fractions=(0.5, 0.5, 0.5)),
-                dict(composite_fraction=1.5), dict(max_captions=1, min_captions=3)):
+    for bad in (
+        dict(num_motions=0),
+        dict(families=["fly"]),
+        dict(min_frames=10),
+        dict(split_fractions=(0.5, 0.5, 0.5)),
+        dict(composite_fraction=1.5),
+        dict(max_captions=1, min_captions=3),
+    ):
         with pytest.raises(ProceduralConfigError):
             ProceduralConfig(**bad).validate()
     (tmp_path / "stuff.txt").write_text("keep me")
@@ -315,9 +326,15 @@ def test_in_memory_records_match_the_files(built):
 
 def test_verb_inflection_and_template_errors():
     forms = {v: (inflect(v, "3s"), inflect(v, "ing")) for v in ("run", "wave", "punch", "do", "clap", "hurry", "bow")}
-    assert forms == {"run": ("runs", "running"), "wave": ("waves", "waving"), "punch": ("punches", "punching"),
-                     "do": ("does", "doing"), "clap": ("claps", "clapping"), "hurry": ("hurries", "hurrying"),
-                     "bow": ("bows", "bowing")}
+    assert forms == {
+        "run": ("runs", "running"),
+        "wave": ("waves", "waving"),
+        "punch": ("punches", "punching"),
+        "do": ("does", "doing"),
+        "clap": ("claps", "clapping"),
+        "hurry": ("hurries", "hurrying"),
+        "bow": ("bows", "bowing"),
+    }
     tokens = realise("{kick} with/ADP {poss} {side}/ADJ legs/NOUN=leg", "3s", {"poss": "his/DET", "side": "left"})
     assert [t.text for t in tokens] == ["kicks", "with", "his", "left", "legs"]
     assert [t.tagged() for t in tokens] == ["kick/VERB", "with/ADP", "his/DET", "left/ADJ", "leg/NOUN"]

@@ -11,12 +11,12 @@ import torch
 from bundle_testing import tiny_vq
 from eval_fakes import procedural_shards, random_evaluator
 
-from mgpt.evaluator.embedding import Embedder
 from mgpt.eval.generators import GroundTruthGenerator, NoiseGenerator
 from mgpt.eval.protocol import REAL_ROW, ProtocolConfig, interval, run_protocol, summarize
 from mgpt.eval.protocol_data import ProtocolInputError, completion_window, draw_samples, load_split
 from mgpt.eval.reconstruction import Reconstructor
 from mgpt.eval.tables import TABLE2_COLUMNS, render_report, table2, table8
+from mgpt.evaluator.embedding import Embedder
 
 SMALL = dict(group_size=16, diversity_pairs=20, mm_captions=8, mm_generations=6, mm_pairs=4, show_progress=False)
 
@@ -53,8 +53,11 @@ def setup(tmp_path_factory):
 def report(setup):
     _, evaluator, entries = setup
     cfg = ProtocolConfig(replications=2, tasks=["t2m", "m2t", "prediction", "inbetween"], **SMALL)
-    generators = {"GT": GroundTruthGenerator(), "Jitter": JitteredTruth(evaluator.normalizer),
-                  "Noise": NoiseGenerator(evaluator.normalizer, seed=3)}
+    generators = {
+        "GT": GroundTruthGenerator(),
+        "Jitter": JitteredTruth(evaluator.normalizer),
+        "Noise": NoiseGenerator(evaluator.normalizer, seed=3),
+    }
     return run_protocol(cfg, Embedder(evaluator), entries, generators=generators)
 
 
@@ -65,7 +68,9 @@ def test_interval_is_mean_and_196_std_over_sqrt_n():
     assert out["ci95"] == pytest.approx(1.96 * math.sqrt(3.5) / 2.0)
     assert out["n"] == 4
     summary = summarize([{"a": 1.0, "b": None}, {"a": 3.0, "b": None}])
-    assert summary["a"]["mean"] == pytest.approx(2.0) and summary["a"]["ci95"] == pytest.approx(1.96 * 1.0 / math.sqrt(2))
+    assert summary["a"]["mean"] == pytest.approx(2.0) and summary["a"]["ci95"] == pytest.approx(
+        1.96 * 1.0 / math.sqrt(2)
+    )
     assert summary["b"] is None
 
 
@@ -122,15 +127,19 @@ def test_length_option_reaches_the_generator(setup):
             return super().t2m(captions, lengths)
 
     for protocol, mode in (("length", "gt"), ("length", "predicted"), ("paper", "gt")):
-        cfg = ProtocolConfig(replications=1, tasks=["t2m"], protocol=protocol, length=mode,
-                             **{**SMALL, "mm_captions": 0})
+        cfg = ProtocolConfig(
+            replications=1, tasks=["t2m"], protocol=protocol, length=mode, **{**SMALL, "mm_captions": 0}
+        )
         run_protocol(cfg, Embedder(evaluator), entries, generators={"Rec": Recorder(evaluator.normalizer)})
     samples = draw_samples(entries, 0, 0)
     assert seen[0] == [s.num_frames for s in samples]
     assert seen[1] is None and seen[2] is None  # predicted, and the paper's caption-only prompt
     with pytest.raises(ProtocolInputError, match="length protocol"):
-        run_protocol(ProtocolConfig(tasks=["t2m"], protocol="paper", length="predicted", show_progress=False),
-                     Embedder(evaluator), entries)
+        run_protocol(
+            ProtocolConfig(tasks=["t2m"], protocol="paper", length="predicted", show_progress=False),
+            Embedder(evaluator),
+            entries,
+        )
     with pytest.raises(ProtocolInputError, match="protocol must be"):
         run_protocol(ProtocolConfig(tasks=["t2m"], protocol="easy", show_progress=False), Embedder(evaluator), entries)
 
@@ -148,8 +157,11 @@ def test_completion_windows_use_the_official_frame_arithmetic():
 def test_too_small_split_is_a_clear_error(setup):
     _, evaluator, entries = setup
     with pytest.raises(ProtocolInputError, match="Diversity"):
-        run_protocol(ProtocolConfig(replications=1, tasks=["t2m"], diversity_pairs=10_000, show_progress=False),
-                     Embedder(evaluator), entries)
+        run_protocol(
+            ProtocolConfig(replications=1, tasks=["t2m"], diversity_pairs=10_000, show_progress=False),
+            Embedder(evaluator),
+            entries,
+        )
     with pytest.raises(ProtocolInputError, match="unknown"):
         run_protocol(ProtocolConfig(tasks=["dance"], show_progress=False), Embedder(evaluator), entries)
 
@@ -207,7 +219,9 @@ def test_bertscore_with_a_local_model(setup, monkeypatch):
     _, evaluator, entries = setup
     cfg = ProtocolConfig(replications=1, tasks=["m2t"], **SMALL)
     gens = {"GT": GroundTruthGenerator(), "Noise": NoiseGenerator(evaluator.normalizer)}
-    results = run_protocol(cfg, Embedder(evaluator), entries, generators=gens, bertscore=BERTScore(model_dir))["results"]
+    results = run_protocol(cfg, Embedder(evaluator), entries, generators=gens, bertscore=BERTScore(model_dir))[
+        "results"
+    ]
     assert results["m2t"]["GT"]["bertscore_raw"]["mean"] == pytest.approx(100.0, abs=1e-3)
     assert results["m2t"]["Noise"]["bertscore_raw"]["mean"] < 90.0
     assert results["m2t"][REAL_ROW]["bertscore_tokens"] is None
@@ -219,17 +233,25 @@ def test_bertscore_with_a_local_model(setup, monkeypatch):
 # ground-truth lengths), printed by the code before named protocols existed (commit 36adedd).
 # Under protocol="length" the same settings must give the same numbers.
 LENGTH_PROTOCOL_BEFORE = {
-    "Jitter": {"r_precision_top1": [0.09375, 0.125], "r_precision_top2": [0.15625, 0.125],
-               "r_precision_top3": [0.1875, 0.21875], "mm_dist": [2.0838170051574707, 2.080291271209717],
-               "fid": [2.0142071662121452e-05, 2.3672026145504788e-05],
-               "diversity": [0.1119246631860733, 0.10847025364637375],
-               "multimodality": [0.010916111059486866, 0.020129093900322914]},
-    "Noise": {"r_precision_top1": [0.0625, 0.0625], "r_precision_top2": [0.125, 0.125],
-              "r_precision_top3": [0.21875, 0.1875], "mm_dist": [2.094196319580078, 2.0797770023345947],
-              "fid": [0.007164971902966499, 0.005404571536928415],
-              "diversity": [0.13094761967658997, 0.10552072525024414],
-              "multimodality": [0.10147799551486969, 0.13642753660678864]},
-}  # fmt: skip
+    "Jitter": {
+        "r_precision_top1": [0.09375, 0.125],
+        "r_precision_top2": [0.15625, 0.125],
+        "r_precision_top3": [0.1875, 0.21875],
+        "mm_dist": [2.0838170051574707, 2.080291271209717],
+        "fid": [2.0142071662121452e-05, 2.3672026145504788e-05],
+        "diversity": [0.1119246631860733, 0.10847025364637375],
+        "multimodality": [0.010916111059486866, 0.020129093900322914],
+    },
+    "Noise": {
+        "r_precision_top1": [0.0625, 0.0625],
+        "r_precision_top2": [0.125, 0.125],
+        "r_precision_top3": [0.21875, 0.1875],
+        "mm_dist": [2.094196319580078, 2.0797770023345947],
+        "fid": [0.007164971902966499, 0.005404571536928415],
+        "diversity": [0.13094761967658997, 0.10552072525024414],
+        "multimodality": [0.10147799551486969, 0.13642753660678864],
+    },
+}
 
 
 def test_length_protocol_reproduces_the_numbers_from_before(setup):
@@ -313,7 +335,12 @@ def test_paper_protocol_prompts_without_length_and_samples(setup, monkeypatch):
     prediction = [(r, d) for requests, d in calls for r in requests if r.task == "prediction"]
     assert prediction and all(r.num_frames == 0 and d.mode == "sample" for r, d in prediction)
     assert report["protocol"]["protocol"] == "paper"
-    assert report["protocol"]["decoding"]["M"]["t2m"] == {"mode": "sample", "temperature": 1.0, "top_k": 50, "top_p": 1.0}
+    assert report["protocol"]["decoding"]["M"]["t2m"] == {
+        "mode": "sample",
+        "temperature": 1.0,
+        "top_k": 50,
+        "top_p": 1.0,
+    }
     assert report["protocol"]["decoding"]["M"]["m2t"] == {"mode": "greedy", "max_new_tokens": 39}
 
 

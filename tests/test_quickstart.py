@@ -32,8 +32,9 @@ SMOKE = {
 def test_quickstart_pipeline_writes_its_report_and_the_bundle_serves(tmp_path, capsys):
     env = {k: v for k, v in os.environ.items() if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE")}
     env.update(SMOKE, OUT=str(tmp_path / "qs"), PATH=f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}")
-    proc = subprocess.run(["bash", "launch/quickstart.sh"], cwd=REPO, env=env, capture_output=True, text=True,
-                          timeout=540)
+    proc = subprocess.run(
+        ["bash", "launch/quickstart.sh"], cwd=REPO, env=env, capture_output=True, text=True, timeout=540
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     report = (tmp_path / "qs" / "report" / "README.md").read_text()
     assert "## Table 2" in report and "| Real |" in report and "## Table 8" in report
@@ -47,7 +48,17 @@ def test_quickstart_pipeline_writes_its_report_and_the_bundle_serves(tmp_path, c
     # The verb in this process: the script above already ran the `mgpt` console script (`mgpt export`),
     # and one more process start would only load torch and transformers again.
     wave = tmp_path / "wave.gif"
-    code = mgpt_main(["generate", "a person waves the right hand", "--seconds", "2",
-                      "--model", str(tmp_path / "qs" / "bundle"), "-o", str(wave)])
+    code = mgpt_main(
+        [
+            "generate",
+            "a person waves the right hand",
+            "--seconds",
+            "2",
+            "--model",
+            str(tmp_path / "qs" / "bundle"),
+            "-o",
+            str(wave),
+        ]
+    )
     assert code == 0, capsys.readouterr().err[-2000:]
     assert Image.open(wave).n_frames == 40  # 2 s at 20 fps

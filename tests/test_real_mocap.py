@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 from PIL import Image
-
 from shard_fakes import read_samples
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,11 +33,20 @@ def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
         if path.stem.split("_")[1] in ACTIONS:
             shutil.copy(path, bvh / "data" / path.name)
     env = {k: v for k, v in os.environ.items() if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE")}
-    env.update(SIZE="smoke", PROGRESS="false", OUT=str(tmp_path / "rm"), SPLIT_RATIOS="0.6,0.1,0.3",
-               VQ_STEPS="10", PRETRAIN_STEPS="10", INSTRUCT_STEPS="10", EVALUATOR_STEPS="10",
-               PATH=f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}")
-    proc = subprocess.run(["bash", "launch/real_mocap.sh", str(bvh)], cwd=REPO, env=env, capture_output=True,
-                          text=True, timeout=580)
+    env.update(
+        SIZE="smoke",
+        PROGRESS="false",
+        OUT=str(tmp_path / "rm"),
+        SPLIT_RATIOS="0.6,0.1,0.3",
+        VQ_STEPS="10",
+        PRETRAIN_STEPS="10",
+        INSTRUCT_STEPS="10",
+        EVALUATOR_STEPS="10",
+        PATH=f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}",
+    )
+    proc = subprocess.run(
+        ["bash", "launch/real_mocap.sh", str(bvh)], cwd=REPO, env=env, capture_output=True, text=True, timeout=580
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     out = tmp_path / "rm"
     manifest = json.loads((out / "shards" / "manifest.json").read_text())

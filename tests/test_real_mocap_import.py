@@ -56,8 +56,13 @@ def test_window_spans_rule():
 
 def test_cut_windows_retimes_captions():
     feats = np.zeros((400, 263), np.float32)
-    rec = MotionRecord(id="take", source="x", fps=20.0, features=feats,
-                       captions=[Caption("a person walks."), Caption("a person waves.", start=9.0, end=11.0)])
+    rec = MotionRecord(
+        id="take",
+        source="x",
+        fps=20.0,
+        features=feats,
+        captions=[Caption("a person walks."), Caption("a person waves.", start=9.0, end=11.0)],
+    )
     windows = cut_windows(rec, WindowRule(window_seconds=10.0))
     assert [w.id for w in windows] == ["take@0", "take@200"]
     assert [w.meta["parent"] for w in windows] == ["take", "take"]
@@ -97,13 +102,29 @@ def test_long_bvh_take_is_windowed_by_default(tmp_path, capsys):
 def test_short_remainder_is_dropped_and_counted_and_windowing_can_be_turned_off(tmp_path):
     folder, rig = _bvh_folder(tmp_path, {"long": 700})
     out = tmp_path / "shards"
-    assert build_main(["--source", f"bvh:{folder}", "--option", f"rig={rig}", "--out", str(out),
-                       "--min-frames", "100"]) == 0
+    assert (
+        build_main(["--source", f"bvh:{folder}", "--option", f"rig={rig}", "--out", str(out), "--min-frames", "100"])
+        == 0
+    )
     assert sorted(read_samples(out)) == ["long@0", "long@192"]
     assert json.loads((out / "manifest.json").read_text())["windows"]["remainder_frames_dropped"] == 82
     off = tmp_path / "off"
-    assert build_main(["--source", f"bvh:{folder}", "--option", f"rig={rig}", "--out", str(off),
-                       "--no-window", "--max-bad-fraction", "1"]) == 2  # the one take is too_long: nothing to write
+    assert (
+        build_main(
+            [
+                "--source",
+                f"bvh:{folder}",
+                "--option",
+                f"rig={rig}",
+                "--out",
+                str(off),
+                "--no-window",
+                "--max-bad-fraction",
+                "1",
+            ]
+        )
+        == 2
+    )  # the one take is too_long: nothing to write
     lines = [json.loads(x) for x in (off / "quarantine.jsonl").read_text().splitlines()]
     assert [(x["id"], x["reason"]) for x in lines] == [("long", "too_long")]
 
@@ -134,17 +155,41 @@ def _labelled_set(root: Path, cfg: Path, contents: list[str], takes: dict[str, t
 def test_two_sources_with_their_own_label_folders_make_one_set(tmp_path):
     rig = _identity_rig(tmp_path / "smpl22.json")
     # The same label index means different actions in the two sets; set b keeps its labels elsewhere.
-    _labelled_set(tmp_path / "a", tmp_path / "a" / "cfg", ["a_walk", "a_bow"],
-                  {"a_walk_happy_001": (0, 120), "a_bow_happy_001": (1, 90), "a_walk_happy_002": (0, 400)})
+    _labelled_set(
+        tmp_path / "a",
+        tmp_path / "a" / "cfg",
+        ["a_walk", "a_bow"],
+        {"a_walk_happy_001": (0, 120), "a_bow_happy_001": (1, 90), "a_walk_happy_002": (0, 400)},
+    )
     _labelled_set(tmp_path / "b", tmp_path / "labels_b", ["b_bow", "b_walk"], {"b_bow_happy_001": (0, 100)})
     out = tmp_path / "shards"
-    assert build_main(["--option", f"rig={rig}", "--out", str(out),
-                       "--source", f"bvh:{tmp_path / 'a'}",
-                       "--source", f"bvh:{tmp_path / 'b'}", "--option", f"cfg_dir={tmp_path / 'labels_b'}",
-                       "--option", "name=set_b"]) == 0
+    assert (
+        build_main(
+            [
+                "--option",
+                f"rig={rig}",
+                "--out",
+                str(out),
+                "--source",
+                f"bvh:{tmp_path / 'a'}",
+                "--source",
+                f"bvh:{tmp_path / 'b'}",
+                "--option",
+                f"cfg_dir={tmp_path / 'labels_b'}",
+                "--option",
+                "name=set_b",
+            ]
+        )
+        == 0
+    )
     samples = read_samples(out)
-    assert sorted(samples) == ["a/data/a_bow_happy_001", "a/data/a_walk_happy_001", "a/data/a_walk_happy_002@0",
-                               "a/data/a_walk_happy_002@192", "set_b/data/b_bow_happy_001"]
+    assert sorted(samples) == [
+        "a/data/a_bow_happy_001",
+        "a/data/a_walk_happy_001",
+        "a/data/a_walk_happy_002@0",
+        "a/data/a_walk_happy_002@192",
+        "set_b/data/b_bow_happy_001",
+    ]
     assert samples["set_b/data/b_bow_happy_001"]["captions"][0]["text"] == "a person bows happily."
     assert samples["a/data/a_walk_happy_001"]["captions"][0]["text"] == "a person walks happily."
     assert samples["a/data/a_walk_happy_002@192"]["meta"]["parent"] == "a/data/a_walk_happy_002"
@@ -162,7 +207,16 @@ def test_two_sources_with_their_own_label_folders_make_one_set(tmp_path):
 def test_clashing_source_names_are_refused(tmp_path, capsys):
     rig = _identity_rig(tmp_path / "smpl22.json")
     folder, _ = _bvh_folder(tmp_path, {"x": 90})
-    args = ["--option", f"rig={rig}", "--out", str(tmp_path / "s"), "--source", f"bvh:{folder}", "--source", f"bvh:{folder}"]
+    args = [
+        "--option",
+        f"rig={rig}",
+        "--out",
+        str(tmp_path / "s"),
+        "--source",
+        f"bvh:{folder}",
+        "--source",
+        f"bvh:{folder}",
+    ]
     assert build_main(args) == 2
     assert "distinct name" in capsys.readouterr().err
 
@@ -195,7 +249,9 @@ def test_groups_never_straddle_splits():
     for i in ids:
         by_group.setdefault(rule.group_of(i), set()).add(rule.split_of(i))
     assert len(by_group) == 60 and all(len(s) == 1 for s in by_group.values())
-    assert rule.group_of("data/dataset-2_raise-up-left-hand_active_003@192") == "data/dataset-2_raise-up-left-hand_active"
+    assert (
+        rule.group_of("data/dataset-2_raise-up-left-hand_active_003@192") == "data/dataset-2_raise-up-left-hand_active"
+    )
     # The default group is the take: its windows stay together.
     default = SplitRule(ratios=(0.5, 0.25, 0.25))
     assert len({default.split_of(f"take7@{s}") for s in range(0, 2000, 192)}) == 1
@@ -240,8 +296,21 @@ def test_a_ratio_split_left_empty_is_named(tmp_path, capsys):
     # One take is one group: it lands in one split, the other two ratio splits stay empty.
     folder, rig = _bvh_folder(tmp_path, {"take0": 100})
     out = tmp_path / "one"
-    assert build_main(["--source", f"bvh:{folder}", "--option", f"rig={rig}", "--out", str(out),
-                       "--split-ratios", "0.5,0.25,0.25"]) == 0  # fmt: skip
+    assert (
+        build_main(
+            [
+                "--source",
+                f"bvh:{folder}",
+                "--option",
+                f"rig={rig}",
+                "--out",
+                str(out),
+                "--split-ratios",
+                "0.5,0.25,0.25",
+            ]
+        )
+        == 0
+    )
     written = set(json.loads((out / "manifest.json").read_text())["splits"])
     err = capsys.readouterr().err
     assert len(written) == 1

@@ -55,12 +55,20 @@ def test_the_recipe_values_are_the_lm_stages_defaults_and_the_command_line_wins(
 
 
 def test_cfg_job_shows_table_14():
-    done = subprocess.run([sys.executable, "-m", "mgpt.train.app", "recipe=paper-base", "--cfg", "job"],
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "mgpt.train.app", "recipe=paper-base", "--cfg", "job"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     cfg = yaml.safe_load(done.stdout)
-    assert cfg["recipe"] == {"name": "paper-base", "batch_size": 16, "pretrain": {"max_steps": 300000, "lr": 0.0002},
-                             "instruct": {"max_steps": 300000, "lr": 0.0001}}  # fmt: skip
+    assert cfg["recipe"] == {
+        "name": "paper-base",
+        "batch_size": 16,
+        "pretrain": {"max_steps": 300000, "lr": 0.0002},
+        "instruct": {"max_steps": 300000, "lr": 0.0001},
+    }
     assert cfg["model"]["lm"]["preset"] == "flan-t5-base" and cfg["model"]["vq"]["preset"] == "base"
 
 
@@ -70,6 +78,8 @@ def test_a_per_device_batch_grows_with_the_gpus_and_says_so():
     assert (eight.global_batch, eight.micro_batch, eight.accumulate) == (128, 16, 1)
     capped = resolve_batching(16, 64, max_micro_batch=8, per_device=True)
     assert (capped.global_batch, capped.micro_batch, capped.accumulate) == (1024, 8, 2)
-    assert capped.describe(16, True) == ("batch: data.batch_size=16 (per device) -> global batch 1024 = 8 per device "
-                                         "x 64 device(s) x 2 accumulation step(s)")  # fmt: skip
+    assert capped.describe(16, True) == (
+        "batch: data.batch_size=16 (per device) -> global batch 1024 = 8 per device "
+        "x 64 device(s) x 2 accumulation step(s)"
+    )
     assert resolve_batching(256, 8).global_batch == 256  # the default: a global batch

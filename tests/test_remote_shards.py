@@ -17,15 +17,15 @@ from types import SimpleNamespace
 import lightning as L
 import pytest
 import torch
+from vq_testing import SMALL_VQ
 
 from data_pipelines.build_motion_shards import main as build_motion_shards_main
 from mgpt.data.integrity import ShardSetError
 from mgpt.data.loader import ShardSet, make_loader
+from mgpt.data.motion_batch import ExampleSpec
 from mgpt.data.procedural import ProceduralConfig, build_folder
 from mgpt.data.random_access import ShardIndexDataset
-from mgpt.data.motion_batch import ExampleSpec
 from mgpt.data.remote import RemoteShardError, member_url
-from vq_testing import SMALL_VQ
 
 TESTS = Path(__file__).resolve().parent
 
@@ -60,8 +60,18 @@ def motion_shards(tmp_path_factory) -> Path:
     # 22 procedural motions, 3 shards per split: uneven train shards (7, 8, 8 motions).
     root = tmp_path_factory.mktemp("motions")
     build_folder(ProceduralConfig(num_motions=22), root / "raw")
-    args = ["--kind", "humanml3d", "--source", str(root / "raw"), "--out", str(root / "shards"),
-            "--option", 'split=["train","val","test"]', "--shards-per-split", "3"]
+    args = [
+        "--kind",
+        "humanml3d",
+        "--source",
+        str(root / "raw"),
+        "--out",
+        str(root / "shards"),
+        "--option",
+        'split=["train","val","test"]',
+        "--shards-per-split",
+        "3",
+    ]
     assert build_motion_shards_main(args) == 0
     return root / "shards"
 
@@ -73,7 +83,9 @@ def _pipe(shards: Path) -> str:
 def test_a_url_shard_set_reads_like_the_folder(motion_shards):
     remote, local = ShardSet(_pipe(motion_shards)), ShardSet(motion_shards)
     assert remote.remote and remote.manifest == local.manifest
-    assert [e.url for e in remote.shards("train")][0] == f"cat {motion_shards}/train/shard-000000.tar".join(["pipe:", ""])
+    assert next(e.url for e in remote.shards("train")) == f"cat {motion_shards}/train/shard-000000.tar".join(
+        ["pipe:", ""]
+    )
     assert torch.equal(torch.from_numpy(remote.normalizer().mean), torch.from_numpy(local.normalizer().mean))
     batches = [b["ids"] for b in make_loader(remote, "train", batch_size=4, window=16, seed=3)]
     assert batches == [b["ids"] for b in make_loader(local, "train", batch_size=4, window=16, seed=3)]
@@ -82,8 +94,11 @@ def test_a_url_shard_set_reads_like_the_folder(motion_shards):
     # The map-style view reads each shard of a URL whole: the same items in the same order.
     held, indexed = ShardIndexDataset(remote, "train", ExampleSpec()), ShardIndexDataset(local, "train", ExampleSpec())
     assert len(held) == len(indexed) == 23
-    assert all({k: bytes(v) for k, v in held.raw(i).items() if k != "__key__"}
-               == {k: bytes(v) for k, v in indexed.raw(i).items() if k != "__key__"} for i in range(len(held)))
+    assert all(
+        {k: bytes(v) for k, v in held.raw(i).items() if k != "__key__"}
+        == {k: bytes(v) for k, v in indexed.raw(i).items() if k != "__key__"}
+        for i in range(len(held))
+    )
 
 
 def test_a_resumed_stream_continues_with_the_next_batch(motion_shards):
@@ -111,15 +126,33 @@ def test_the_tokenizer_trains_from_pipe_urls_with_equal_batches_on_2_ranks(motio
     counts = tmp_path / "counts"
     callback = f"callbacks=[{{_target_:test_remote_shards.BatchCounter,folder:'{counts}'}}]"
     env = {k: v for k, v in os.environ.items() if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE")}
-    env.update(OMP_NUM_THREADS="1", WANDB_MODE="disabled", PYTHONPATH=os.pathsep.join([str(TESTS), env.get("PYTHONPATH", "")]))
+    env.update(
+        OMP_NUM_THREADS="1", WANDB_MODE="disabled", PYTHONPATH=os.pathsep.join([str(TESTS), env.get("PYTHONPATH", "")])
+    )
     run_dir = tmp_path / "run"
     # 16 samples per rank and epoch (the larger two of the shards 7, 8, 8), 8 batches of 2: 10
     # steps cross an epoch boundary.
-    args = [sys.executable, "-m", "mgpt.train.app", "stage=vqvae", *SMALL_VQ, f"data.shards='{_pipe(motion_shards)}'",
-            "data.batch_size=4", "data.num_workers=0", "data.val_split=test", "trainer=ddp", "trainer.accelerator=cpu",
-            "trainer.devices=2", "trainer.max_steps=10", "trainer.val_every_steps=5", "trainer.log_every_steps=5",
-            "trainer.checkpoint_every_steps=0", "trainer.enable_progress_bar=false", callback,
-            f"hydra.run.dir={run_dir}"]  # fmt: skip
+    args = [
+        sys.executable,
+        "-m",
+        "mgpt.train.app",
+        "stage=vqvae",
+        *SMALL_VQ,
+        f"data.shards='{_pipe(motion_shards)}'",
+        "data.batch_size=4",
+        "data.num_workers=0",
+        "data.val_split=test",
+        "trainer=ddp",
+        "trainer.accelerator=cpu",
+        "trainer.devices=2",
+        "trainer.max_steps=10",
+        "trainer.val_every_steps=5",
+        "trainer.log_every_steps=5",
+        "trainer.checkpoint_every_steps=0",
+        "trainer.enable_progress_bar=false",
+        callback,
+        f"hydra.run.dir={run_dir}",
+    ]
     done = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, (done.stdout + done.stderr)[-4000:]
     ranks = [json.loads((counts / f"rank-{r}.json").read_text())["sizes"] for r in (0, 1)]
@@ -135,18 +168,30 @@ def test_a_run_resumes_exactly(motion_shards, tmp_path, remote):
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    from mgpt.vq.checkpoint import load_tokenizer
     from mgpt.train.app import CONF_DIR
     from mgpt.train.run import run
+    from mgpt.vq.checkpoint import load_tokenizer
 
     def cfg(steps: int, *extra: str):
         GlobalHydra.instance().clear()
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-            return compose(config_name="config", overrides=[
-                "stage=vqvae", *SMALL_VQ, f"data.shards='{_pipe(motion_shards) if remote else motion_shards}'", "data.batch_size=2",
-                "data.num_workers=0", "data.val_split=test", "trainer.enable_progress_bar=false",
-                f"trainer.max_steps={steps}", "trainer.val_every_steps=100", "trainer.checkpoint_every_steps=5",
-                "optim.warmup_steps=1", *extra])  # fmt: skip
+            return compose(
+                config_name="config",
+                overrides=[
+                    "stage=vqvae",
+                    *SMALL_VQ,
+                    f"data.shards='{_pipe(motion_shards) if remote else motion_shards}'",
+                    "data.batch_size=2",
+                    "data.num_workers=0",
+                    "data.val_split=test",
+                    "trainer.enable_progress_bar=false",
+                    f"trainer.max_steps={steps}",
+                    "trainer.val_every_steps=100",
+                    "trainer.checkpoint_every_steps=5",
+                    "optim.warmup_steps=1",
+                    *extra,
+                ],
+            )
 
     run(cfg(9), tmp_path / "straight")
     run(cfg(9, "callbacks=[{_target_:test_remote_shards.StopAt,step:5}]"), tmp_path / "stopped")
@@ -177,8 +222,14 @@ def test_the_lm_stage_trains_from_token_shard_urls(tmp_path):
 def _evaluator_cfg(shards: str | Path, *extra: str):
     from test_evaluator_stage import _cfg
 
-    return _cfg(shards, "data.batch_size=4", "data.val_split=test", "trainer.val_every_steps=100",
-                "trainer.checkpoint_every_steps=2", *extra)  # fmt: skip
+    return _cfg(
+        shards,
+        "data.batch_size=4",
+        "data.val_split=test",
+        "trainer.val_every_steps=100",
+        "trainer.checkpoint_every_steps=2",
+        *extra,
+    )
 
 
 def _evaluator_weights(run_dir: Path) -> dict[str, torch.Tensor]:
@@ -202,8 +253,10 @@ def test_the_evaluator_stage_trains_and_resumes_from_motion_shard_urls(motion_sh
     folder = _evaluator_weights(tmp_path / "folder")
     assert all(torch.equal(straight[k], folder[k]) for k in straight)
 
-    run(_evaluator_cfg(url, "trainer.max_steps=4", "callbacks=[{_target_:test_remote_shards.StopAt,step:2}]"),
-        run_dir=tmp_path / "stopped")  # fmt: skip
+    run(
+        _evaluator_cfg(url, "trainer.max_steps=4", "callbacks=[{_target_:test_remote_shards.StopAt,step:2}]"),
+        run_dir=tmp_path / "stopped",
+    )
     summary = run(_evaluator_cfg(url, "trainer.max_steps=4", "resume=auto"), run_dir=tmp_path / "stopped")
     assert summary["resumed_from"].endswith("step-00000002")
     resumed = _evaluator_weights(tmp_path / "stopped")

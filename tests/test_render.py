@@ -7,12 +7,12 @@ import shutil
 import numpy as np
 import pytest
 from matplotlib.colors import to_rgb
+from motion_synthetic import synthetic_clip
 from PIL import Image
 
 import mgpt.render.video as video
 from mgpt.motion.skeleton import get_skeleton
 from mgpt.render import RenderError, RenderStyle, render_filmstrip, render_gif, render_video
-from motion_synthetic import synthetic_clip
 
 SMPL = get_skeleton("humanml3d")
 STYLE = RenderStyle()
@@ -122,8 +122,7 @@ def test_real_clip(shared_data, tmp_path):
 
 def test_filmstrip_size_scales_with_frames_and_rows(tmp_path):
     one = render_filmstrip(_clip(10), tmp_path / "one.png", num_frames=3, captions=["walks"])
-    two = render_filmstrip([_clip(10), _clip(5, 1)], tmp_path / "two.png", num_frames=6,
-                           given_masks=[[(0, 2)], None])  # fmt: skip
+    two = render_filmstrip([_clip(10), _clip(5, 1)], tmp_path / "two.png", num_frames=6, given_masks=[[(0, 2)], None])
     with Image.open(one) as a, Image.open(two) as b:
         assert a.size == (round(3 * 1.5 * STYLE.dpi), round((1.9 + 0.35) * STYLE.dpi))
         assert b.size == (2 * a.size[0], 2 * a.size[1])

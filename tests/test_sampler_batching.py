@@ -36,7 +36,7 @@ def test_resume_on_another_world_size_continues_the_global_stream():
     for rank in range(2):
         s = ResumableDistributedSampler(n, rank, 2, seed=5)
         s.load_state_dict({"consumed": consumed, "seed": 5, "num_samples": n})
-        assert _take(s, 10) == stream[consumed + rank: consumed + rank + 20: 2]
+        assert _take(s, 10) == stream[consumed + rank : consumed + rank + 20 : 2]
 
 
 def test_state_from_other_dataset_is_refused():

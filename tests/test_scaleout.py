@@ -16,13 +16,13 @@ from pathlib import Path
 
 import pytest
 import torch
+from lm_stage_fakes import tiny_token_set
 from torch.distributed.checkpoint.format_utils import dcp_to_torch_save
+from vq_testing import SMALL_VQ
 
 from data_pipelines.build_motion_shards import main as build_motion_shards_main
-from lm_stage_fakes import tiny_token_set
-from mgpt.data.procedural import ProceduralConfig, build_folder
 from mgpt.checkpoint.folders import is_complete, latest_checkpoint, list_checkpoints
-from vq_testing import SMALL_VQ
+from mgpt.data.procedural import ProceduralConfig, build_folder
 
 REPO = Path(__file__).resolve().parents[1]
 RUN_TIMEOUT = 150  # a hang (a rank waiting in a collective) fails the test instead of stalling CI
@@ -48,8 +48,11 @@ def _free_port() -> int:
 def _env(**extra: str) -> dict[str, str]:
     # Launcher variables of an outer run would make the child join the wrong process group (or,
     # under SLURM, requeue the CI job on SIGUSR1).
-    env = {k: v for k, v in os.environ.items() if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE")
-           and not k.startswith(("SLURM_", "SUBMITIT_"))}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE") and not k.startswith(("SLURM_", "SUBMITIT_"))
+    }
     env.update(OMP_NUM_THREADS="1", WANDB_MODE="disabled", MASTER_PORT=str(_free_port()), **extra)
     return env
 
@@ -58,8 +61,14 @@ def _start(run_dir: Path, overrides: list[str], env: dict[str, str] | None = Non
     # Output to a file (a pipe nobody reads while the test waits could fill and stall the run). A
     # session of its own: SIGKILL to the group reaches rank 1, which Lightning starts as a child.
     with open(_log(run_dir), "a") as log:  # the child keeps its own copy of the file descriptor
-        return subprocess.Popen([*_train_cli(), *overrides, f"hydra.run.dir={run_dir}"], cwd=run_dir.parent,
-                                env=env or _env(), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        return subprocess.Popen(
+            [*_train_cli(), *overrides, f"hydra.run.dir={run_dir}"],
+            cwd=run_dir.parent,
+            env=env or _env(),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
 
 def _log(run_dir: Path) -> Path:
@@ -98,8 +107,18 @@ def _assert_run_folder(run_dir: Path, *in_command: str) -> None:
 def motion_shards(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("motions")
     build_folder(ProceduralConfig(num_motions=22), root / "raw")
-    args = ["--kind", "humanml3d", "--source", str(root / "raw"), "--out", str(root / "shards"),
-            "--option", 'split=["train","val","test"]', "--shards-per-split", "3"]
+    args = [
+        "--kind",
+        "humanml3d",
+        "--source",
+        str(root / "raw"),
+        "--out",
+        str(root / "shards"),
+        "--option",
+        'split=["train","val","test"]',
+        "--shards-per-split",
+        "3",
+    ]
     assert build_motion_shards_main(args) == 0
     return root / "shards"
 
@@ -109,8 +128,17 @@ def vq_reference(motion_shards, tmp_path_factory) -> Path:
     """The uninterrupted 2-rank run: 8 steps, a checkpoint every 2."""
     run_dir = tmp_path_factory.mktemp("vq") / "reference"
     run_dir.mkdir()
-    summary = _train(run_dir, [*VQ_RUN, *DDP2, f"data.shards={motion_shards}", "trainer.max_steps=8",
-                               "trainer.val_every_steps=4", "trainer.checkpoint_every_steps=2"])
+    summary = _train(
+        run_dir,
+        [
+            *VQ_RUN,
+            *DDP2,
+            f"data.shards={motion_shards}",
+            "trainer.max_steps=8",
+            "trainer.val_every_steps=4",
+            "trainer.checkpoint_every_steps=2",
+        ],
+    )
     assert summary["steps"] == 8
     return run_dir
 
@@ -119,8 +147,16 @@ def test_sigkill_then_resume_auto_is_bitwise_exact_on_two_ranks(motion_shards, v
     run_dir = tmp_path / "killed"
     run_dir.mkdir()
     # Two loader workers here, none in the reference: the data stream must not depend on them.
-    overrides = [*VQ_RUN, *DDP2, f"data.shards={motion_shards}", "trainer.max_steps=8",
-                 "trainer.val_every_steps=4", "trainer.checkpoint_every_steps=2", "resume=auto", "data.num_workers=2"]
+    overrides = [
+        *VQ_RUN,
+        *DDP2,
+        f"data.shards={motion_shards}",
+        "trainer.max_steps=8",
+        "trainer.val_every_steps=4",
+        "trainer.checkpoint_every_steps=2",
+        "resume=auto",
+        "data.num_workers=2",
+    ]
     proc = _start(run_dir, overrides)
     deadline = time.monotonic() + RUN_TIMEOUT
     while not is_complete(run_dir / "checkpoints" / "step-00000002"):
@@ -153,15 +189,26 @@ def test_uneven_shards_and_validation_shares_do_not_hang(motion_shards, vq_refer
     assert metrics["steps"] == 8 and metrics["metrics"]["val/mpjpe"] > 0
     # checkpoints every 2 steps, keep-last-3
     assert [p.name for p in list_checkpoints(vq_reference / "checkpoints")] == [
-        "step-00000004", "step-00000006", "step-00000008"]
+        "step-00000004",
+        "step-00000006",
+        "step-00000008",
+    ]
     _assert_run_folder(vq_reference)
 
 
 def test_two_rank_lm_checkpoint_resumes_on_one_rank(tmp_path):
     tokens = tiny_token_set(tmp_path / "tokens", train=8, val=3)
-    lm = ["stage=pretrain", "model/lm=tiny", f"data.shards={tokens}", "data.batch_size=4", *QUIET,
-          "optim.warmup_steps=0", "model.lm.text_vocab_size=300", "trainer.val_every_steps=100",
-          "trainer.limit_val_batches=2"]
+    lm = [
+        "stage=pretrain",
+        "model/lm=tiny",
+        f"data.shards={tokens}",
+        "data.batch_size=4",
+        *QUIET,
+        "optim.warmup_steps=0",
+        "model.lm.text_vocab_size=300",
+        "trainer.val_every_steps=100",
+        "trainer.limit_val_batches=2",
+    ]
     two = tmp_path / "two_ranks"
     two.mkdir()
     assert _train(two, [*lm, *DDP2, "trainer.max_steps=2"])["steps"] == 2
@@ -181,11 +228,24 @@ def test_two_rank_lm_checkpoint_resumes_on_one_rank(tmp_path):
 
 def test_local_launcher_multirun_produces_two_runs_and_the_report(motion_shards, tmp_path):
     sweep = tmp_path / "sweep"
-    overrides = [*VQ_RUN, f"data.shards={motion_shards}", "model.vq.codebook_size=16,32", "trainer.max_steps=2",
-                 "trainer.val_every_steps=2", "trainer.checkpoint_every_steps=0", "hydra/launcher=local",
-                 f"hydra.sweep.dir={sweep}"]
-    done = subprocess.run([*_train_cli(), "--multirun", *overrides], cwd=tmp_path, env=_env(), capture_output=True,
-                          text=True, timeout=RUN_TIMEOUT)
+    overrides = [
+        *VQ_RUN,
+        f"data.shards={motion_shards}",
+        "model.vq.codebook_size=16,32",
+        "trainer.max_steps=2",
+        "trainer.val_every_steps=2",
+        "trainer.checkpoint_every_steps=0",
+        "hydra/launcher=local",
+        f"hydra.sweep.dir={sweep}",
+    ]
+    done = subprocess.run(
+        [*_train_cli(), "--multirun", *overrides],
+        cwd=tmp_path,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=RUN_TIMEOUT,
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     runs = sorted(p for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
     assert [p.name for p in runs] == ["0", "1"]
@@ -193,8 +253,13 @@ def test_local_launcher_multirun_produces_two_runs_and_the_report(motion_shards,
     for run_dir, k in zip(runs, (16, 32), strict=True):
         # The job's own command (submitit's argv is `_submit.py <folder>`), with its value of K.
         _assert_run_folder(run_dir, f"model.vq.codebook_size={k}", f"hydra.run.dir={run_dir}")
-    report = subprocess.run([sys.executable, "-m", "data_pipelines.sweep_report", str(sweep)], cwd=REPO,
-                            capture_output=True, text=True, timeout=60)
+    report = subprocess.run(
+        [sys.executable, "-m", "data_pipelines.sweep_report", str(sweep)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert report.returncode == 0, report.stderr
     markdown = (sweep / "sweep_report.md").read_text()
     assert "| 0 | model.vq.codebook_size=16 | 16 |" in markdown
@@ -204,16 +269,33 @@ def test_local_launcher_multirun_produces_two_runs_and_the_report(motion_shards,
 @pytest.mark.parametrize("nodes", [1, 8])
 def test_sbatch_dry_run_renders_a_valid_script(nodes, tmp_path):
     overrides = ["stage=pretrain", "recipe=paper-base", "model.lm.pretrained=/models/flan-t5-base"]
-    done = subprocess.run([sys.executable, str(REPO / "launch" / "submit.py"), "--nodes", str(nodes), "--time",
-                           "12:00:00", "--run-dir", "runs/big run", "--dry-run", "--", *overrides],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=30)
+    done = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "launch" / "submit.py"),
+            "--nodes",
+            str(nodes),
+            "--time",
+            "12:00:00",
+            "--run-dir",
+            "runs/big run",
+            "--dry-run",
+            "--",
+            *overrides,
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert done.returncode == 0, done.stderr
     script = tmp_path / "job.sbatch"
     script.write_text(done.stdout)
     assert subprocess.run(["bash", "-n", str(script)], capture_output=True).returncode == 0
     lines = done.stdout.splitlines()
-    sbatch = dict(line[len("#SBATCH "):].split("=", 1) for line in lines
-                  if line.startswith("#SBATCH --") and "=" in line)
+    sbatch = dict(
+        line[len("#SBATCH ") :].split("=", 1) for line in lines if line.startswith("#SBATCH --") and "=" in line
+    )
     assert sbatch["--nodes"] == str(nodes) and sbatch["--ntasks-per-node"] == "8" and sbatch["--gpus-per-node"] == "8"
     assert sbatch["--time"] == "12:00:00" and sbatch["--signal"] == "USR1@120" and "#SBATCH --requeue" in lines
     (srun,) = [line for line in lines if line.startswith("srun ")]
@@ -228,8 +310,14 @@ def test_sigusr1_saves_exits_cleanly_and_resume_auto_continues_and_wandb_falls_b
     logs to W&B without an API key or ~/.netrc: it falls back to offline, promptly."""
     run_dir = tmp_path / "preempted"
     run_dir.mkdir()
-    overrides = [*VQ_RUN, "trainer=cpu", f"data.shards={motion_shards}", "trainer.val_every_steps=1000",
-                 "trainer.checkpoint_every_steps=0", "resume=auto"]
+    overrides = [
+        *VQ_RUN,
+        "trainer=cpu",
+        f"data.shards={motion_shards}",
+        "trainer.val_every_steps=1000",
+        "trainer.checkpoint_every_steps=0",
+        "resume=auto",
+    ]
     proc = _start(run_dir, [*overrides, "trainer.max_steps=400"])
     deadline = time.monotonic() + RUN_TIMEOUT
     # The pictures of the step-1 validation: training runs, so the preemption handler is installed.

@@ -71,14 +71,19 @@ def test_a_flipped_byte_is_named_by_every_reader(shards, capsys):
 def test_training_stops_before_the_first_step(shards):
     _flip_feature_byte(shards, shard=0)
     with pytest.raises(ShardSetError, match=r"shard-000000\.tar is damaged"):
-        tokenizer_datamodule(DataConfig(shards=str(shards), window=8, val_split="train", batch_size=4), ShardSet(shards))
+        tokenizer_datamodule(
+            DataConfig(shards=str(shards), window=8, val_split="train", batch_size=4), ShardSet(shards)
+        )
 
 
 def test_a_missing_shard_is_named_when_the_set_opens(shards, capsys):
     (shards / _entry(shards, 0)["path"]).unlink()
     (shards / _entry(shards, 1)["index"]).unlink()
-    with pytest.raises(ShardSetError, match=r"2 file\(s\) the manifest lists are missing: train/shard-000000\.tar, "
-                                            r"train/shard-000001\.index\.json"):
+    with pytest.raises(
+        ShardSetError,
+        match=r"2 file\(s\) the manifest lists are missing: train/shard-000000\.tar, "
+        r"train/shard-000001\.index\.json",
+    ):
         ShardSet(shards)
     assert mgpt_main(["verify", str(shards)]) == 2
     err = capsys.readouterr().err
@@ -122,9 +127,14 @@ def test_the_sample_count_is_checked_with_and_without_an_index(shards, with_inde
         ShardIndexDataset(ShardSet(shards), "train", ExampleSpec())
 
 
-@pytest.mark.parametrize("text, message", [('{"kind": "motion_shards", "spl', "not valid JSON"),
-                                           ("[1, 2]", "does not hold a JSON object"),
-                                           ('{"kind": "motion_shards", "schema_version": 1}', "no 'splits' object")])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('{"kind": "motion_shards", "spl', "not valid JSON"),
+        ("[1, 2]", "does not hold a JSON object"),
+        ('{"kind": "motion_shards", "schema_version": 1}', "no 'splits' object"),
+    ],
+)
 def test_an_unusable_manifest_is_one_clear_line(shards, text, message, capsys):
     (shards / "manifest.json").write_text(text)
     with pytest.raises(ShardSetError, match=message):
@@ -146,8 +156,9 @@ def test_token_and_pair_shards_are_checked_on_read(tmp_path):
     items = load_token_split(tiny_token_set(tmp_path / "source"), "train")
     tokens = tiny_token_set(tmp_path / "tok")
     pairs_root = tmp_path / "pairs"
-    write_pair_shards({"train": build_pairs(items, 32, seed=0, draws_per_motion=2)}, pairs_root, seed=0,
-                      shards_per_split=2)
+    write_pair_shards(
+        {"train": build_pairs(items, 32, seed=0, draws_per_motion=2)}, pairs_root, seed=0, shards_per_split=2
+    )
     for root, load in ((tokens, load_token_split), (pairs_root, load_pair_split)):
         path = root / _entry(root, 1)["path"]
         data = bytearray(path.read_bytes())

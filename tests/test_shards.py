@@ -59,8 +59,11 @@ def test_npy_codec_matches_numpy_and_refuses_pickle():
 
 def test_token_sample_round_trip():
     meta = TokenMeta(id="000001", source="fake", fps=20.0, skeleton="humanml3d", num_frames=40, split="train")
-    sample = TokenSample(meta=meta, codes=np.array([3, 511, 0, 7, 9, 2, 1, 4, 8, 6], dtype=np.int64),
-                         captions=[Caption("a person waves")])
+    sample = TokenSample(
+        meta=meta,
+        codes=np.array([3, 511, 0, 7, 9, 2, 1, 4, 8, 6], dtype=np.int64),
+        captions=[Caption("a person waves")],
+    )
     back = decode_token_sample(encode_token_sample(sample))
     assert back.codes.dtype == np.int16 and back.codes.tolist() == sample.codes.tolist()
     assert back.meta == meta and back.captions[0].text == "a person waves"
@@ -161,8 +164,14 @@ def test_shard_rule_gives_whole_shards_per_slot():
 
 def test_mirror_adds_missing_copies_only(tmp_path):
     base = fake_record(1, 20)
-    existing_twin = MotionRecord(id="M000002", source="fake", fps=20.0, features=np.zeros((20, DIM), np.float32),
-                                 captions=[Caption("given twin")], split="train")
+    existing_twin = MotionRecord(
+        id="M000002",
+        source="fake",
+        fps=20.0,
+        features=np.zeros((20, DIM), np.float32),
+        captions=[Caption("given twin")],
+        split="train",
+    )
     records = [base, fake_record(2, 20), existing_twin]
     manifest = build(tmp_path / "s", records, mirror=True)
     back = read_split(tmp_path / "s", "train")
@@ -198,8 +207,19 @@ def test_quarantine_covers_every_reason(tmp_path):
     assert all(set(e) >= {"id", "reason", "source", "detail"} for e in lines)
     by_reason = Counter(e["reason"] for e in lines)
     expected = Counter(reader_reasons)
-    expected.update(["non_finite", "too_short", "too_long", "bad_shape", "bad_shape", "bad_shape",
-                     "empty_caption", "missing_text", "duplicate_id"])
+    expected.update(
+        [
+            "non_finite",
+            "too_short",
+            "too_long",
+            "bad_shape",
+            "bad_shape",
+            "bad_shape",
+            "empty_caption",
+            "missing_text",
+            "duplicate_id",
+        ]
+    )
     assert by_reason == expected
     assert manifest["counts"]["total"]["quarantined"] == {r: expected[r] for r in REJECT_REASONS}
     assert {e["id"] for e in lines if e["reason"] == "bad_shape"} == {"r_bad_shape", "wrongdim", "rank3", "kitrec"}

@@ -53,8 +53,9 @@ def test_real_folder_with_official_splits(shared_data):
     root = shared_data / "humanml3d_mini"
     splits = root / "official_splits"
     listed = sum(len((splits / f"{name}.txt").read_text().split()) for name in ("train", "val", "test"))
-    items = list(open_source("humanml3d", path=str(root), split=["train", "val", "test"], splits_dir=str(splits),
-                             read="both"))
+    items = list(
+        open_source("humanml3d", path=str(root), split=["train", "val", "test"], splits_dir=str(splits), read="both")
+    )
     records = [r for r in items if isinstance(r, MotionRecord)]
     rejected = [r for r in items if isinstance(r, Rejected)]
     assert len(items) == listed  # nothing dropped: every listed id is a record or a rejection
@@ -114,15 +115,39 @@ def test_every_reject_reason(folder):
     _add(folder, "pickled")
     np.save(folder / "new_joint_vecs" / "pickled.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
     _add(folder, "badjoints", joints=np.zeros((116, 21, 3), np.float32))
-    (folder / "all.txt").write_text("\n".join(["good", "nan", "wide", "short", "notext", "emptytext", "latin",
-                                                "truncated", "pickled", "badjoints", "absent"]) + "\n")
+    (folder / "all.txt").write_text(
+        "\n".join(
+            [
+                "good",
+                "nan",
+                "wide",
+                "short",
+                "notext",
+                "emptytext",
+                "latin",
+                "truncated",
+                "pickled",
+                "badjoints",
+                "absent",
+            ]
+        )
+        + "\n"
+    )
     items = _by_id(open_source("humanml3d", path=str(folder), split="all", read="both", min_frames=40))
     reasons = {k: (v.reason if isinstance(v, Rejected) else "ok") for k, v in items.items()}
     assert reasons == {
-        "good": "ok", "nan": "non_finite", "wide": "bad_shape", "short": "too_short", "notext": "missing_text",
-        "emptytext": "empty_caption", "latin": "bad_encoding", "truncated": "unreadable", "pickled": "unreadable",
-        "badjoints": "bad_shape", "absent": "missing_motion",
-    }  # fmt: skip
+        "good": "ok",
+        "nan": "non_finite",
+        "wide": "bad_shape",
+        "short": "too_short",
+        "notext": "missing_text",
+        "emptytext": "empty_caption",
+        "latin": "bad_encoding",
+        "truncated": "unreadable",
+        "pickled": "unreadable",
+        "badjoints": "bad_shape",
+        "absent": "missing_motion",
+    }
     assert items["good"].split == "all"
     too_long = list(open_source("humanml3d", path=str(folder), ids=["good"], max_frames=100))
     assert [(r.id, r.reason) for r in too_long] == [("good", "too_long")]

@@ -57,8 +57,15 @@ def kit_setup(shared_data, tmp_path):
 
 def test_kitml_json_reads_real_annotations(shared_data, kit_setup):
     annotations, joints_dir, splits = kit_setup
-    items = list(open_source("kitml_json", path=str(shared_data / "kitml" / "annotations.json"),
-                             joints_dir=str(joints_dir), split="mini", splits_dir=str(splits)))
+    items = list(
+        open_source(
+            "kitml_json",
+            path=str(shared_data / "kitml" / "annotations.json"),
+            joints_dir=str(joints_dir),
+            split="mini",
+            splits_dir=str(splits),
+        )
+    )
     assert [r.id for r in items] == ["00001", "00002", "00003", "00004", "99999"]
     records = {r.id: r for r in items if isinstance(r, MotionRecord)}
     assert set(records) == {"00001", "00002", "00003"}
@@ -79,14 +86,20 @@ def test_kitml_json_subclips_and_empty(tmp_path):
     for name in ("a", "b"):
         np.save(joints_dir / f"{name}.npy", _walking_clip("humanml3d", 100, 20.0))
     ann = {
-        "a": {"path": "x/a", "duration": 5.0, "annotations": [
-            {"seg_id": "a_0", "text": "walks ahead", "start": 0.0, "end": 5.0},
-            {"seg_id": "a_1", "text": "keeps walking", "start": 2.0, "end": 4.0}]},
+        "a": {
+            "path": "x/a",
+            "duration": 5.0,
+            "annotations": [
+                {"seg_id": "a_0", "text": "walks ahead", "start": 0.0, "end": 5.0},
+                {"seg_id": "a_1", "text": "keeps walking", "start": 2.0, "end": 4.0},
+            ],
+        },
         "b": {"path": "x/b", "duration": 5.0, "annotations": []},
-    }  # fmt: skip
+    }
     (tmp_path / "ann.json").write_text(json.dumps(ann))
-    items = list(open_source("kitml_json", path=str(tmp_path / "ann.json"), joints_dir=str(joints_dir),
-                             skeleton="humanml3d"))
+    items = list(
+        open_source("kitml_json", path=str(tmp_path / "ann.json"), joints_dir=str(joints_dir), skeleton="humanml3d")
+    )
     outcome = [(r.id, getattr(r, "reason", "ok")) for r in items]
     assert outcome == [("a", "ok"), ("a#40_80", "ok"), ("b", "empty_caption")]
     whole, sub = items[:2]
@@ -130,8 +143,9 @@ def test_joint_arrays_units_and_up_axis(tmp_path):
     np.save(tmp_path / "m" / "clip.npy", clip)
     np.save(tmp_path / "cm" / "clip.npy", z_up * 100.0)
     ref = next(iter(open_source("joints", path=str(tmp_path / "m"), fps=20.0, keep_joints=True)))
-    got = next(iter(open_source("joints", path=str(tmp_path / "cm"), fps=20.0, up_axis="z", units="auto",
-                                keep_joints=True)))
+    got = next(
+        iter(open_source("joints", path=str(tmp_path / "cm"), fps=20.0, up_axis="z", units="auto", keep_joints=True))
+    )
     np.testing.assert_allclose(got.features, ref.features, atol=1e-4)
     wrong_axis = next(iter(open_source("joints", path=str(tmp_path / "cm"), fps=20.0, units="cm", keep_joints=True)))
     assert np.abs(wrong_axis.joints - ref.joints).max() > 0.1
@@ -148,13 +162,27 @@ def test_joint_arrays_caption_mappings_and_rejections(tmp_path):
     np.savez(tmp_path / "shape_only.npz", betas=np.zeros(16))
     np.save(tmp_path / "short.npy", clip[:1])
     (tmp_path / "broken.npy").write_bytes(b"\x93NUMPY garbage")
-    (tmp_path / "caps.csv").write_text("id,text,start,end\nsub/a,a person walks,,\nsub/a,then keeps going,1.0,2.0\n"
-                                      "nan,a person walks,,\nshort,a person walks,,\n")
-    items = {r.id: r for r in open_source("joints", path=str(tmp_path), fps=20.0, captions=str(tmp_path / "caps.csv"),
-                                         require_captions=True)}
+    (tmp_path / "caps.csv").write_text(
+        "id,text,start,end\nsub/a,a person walks,,\nsub/a,then keeps going,1.0,2.0\n"
+        "nan,a person walks,,\nshort,a person walks,,\n"
+    )
+    items = {
+        r.id: r
+        for r in open_source(
+            "joints", path=str(tmp_path), fps=20.0, captions=str(tmp_path / "caps.csv"), require_captions=True
+        )
+    }
     reasons = {k: getattr(v, "reason", "ok") for k, v in items.items()}
-    assert reasons == {"sub/a": "ok", "sub/a#20_40": "ok", "b": "missing_text", "nan": "non_finite",
-                       "flat": "bad_shape", "shape_only": "no_pose_data", "short": "too_short", "broken": "unreadable"}
+    assert reasons == {
+        "sub/a": "ok",
+        "sub/a#20_40": "ok",
+        "b": "missing_text",
+        "nan": "non_finite",
+        "flat": "bad_shape",
+        "shape_only": "no_pose_data",
+        "short": "too_short",
+        "broken": "unreadable",
+    }
     assert [c.text for c in items["sub/a"].captions] == ["a person walks"]
     (tmp_path / "caps.json").write_text(json.dumps({"b": ["a person strides#a/DET person/NOUN#0#0"], "sub/a": "walks"}))
     json_caps = str(tmp_path / "caps.json")

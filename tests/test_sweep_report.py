@@ -10,9 +10,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from vq_testing import QUIET, SMALL_VQ, procedural_shards
 
 from data_pipelines.sweep_report import main as sweep_report_main
-from vq_testing import QUIET, SMALL_VQ, procedural_shards
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -25,18 +25,33 @@ def _train_cli() -> list[str]:
 def test_multirun_over_codebook_sizes_produces_the_report(tmp_path):
     shards = procedural_shards(tmp_path, num_motions=24)
     sweep = tmp_path / "sweep"
-    overrides = ["stage=vqvae", *[o for o in SMALL_VQ if "codebook_size" not in o], "model.vq.codebook_size=16,32",
-                 f"data.shards={shards}", "data.batch_size=4", "trainer.max_steps=3", "trainer.val_every_steps=3",
-                 "trainer.log_every_steps=1", *QUIET, f"hydra.sweep.dir={sweep}"]
+    overrides = [
+        "stage=vqvae",
+        *[o for o in SMALL_VQ if "codebook_size" not in o],
+        "model.vq.codebook_size=16,32",
+        f"data.shards={shards}",
+        "data.batch_size=4",
+        "trainer.max_steps=3",
+        "trainer.val_every_steps=3",
+        "trainer.log_every_steps=1",
+        *QUIET,
+        f"hydra.sweep.dir={sweep}",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}
-    done = subprocess.run([*_train_cli(), "--multirun", *overrides], cwd=tmp_path, env=env, capture_output=True,
-                          text=True, timeout=300)
+    done = subprocess.run(
+        [*_train_cli(), "--multirun", *overrides], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     runs = sorted(p for p in sweep.iterdir() if p.is_dir())
     assert [p.name for p in runs] == ["0", "1"]  # one folder per K (hydra.sweep.subdir = job number)
 
-    report = subprocess.run([sys.executable, "-m", "data_pipelines.sweep_report", str(sweep)], cwd=REPO,
-                            capture_output=True, text=True, timeout=120)
+    report = subprocess.run(
+        [sys.executable, "-m", "data_pipelines.sweep_report", str(sweep)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert report.returncode == 0, report.stderr
     with open(sweep / "sweep_report.csv") as f:
         rows = list(csv.DictReader(f))
@@ -62,8 +77,11 @@ def _fake_run(folder: Path, k: int, metrics: dict | None, quantizer: str | None 
 
 
 def test_unfinished_runs_are_listed_and_an_empty_folder_is_an_error(tmp_path, capsys):
-    _fake_run(tmp_path / "0", 512, {"val/mpjpe": 50.0, "val/pa_mpjpe": 40.0, "val/accl": 7.0,
-                                    "val/perplexity": 300.0, "val/used_codes": 480.0})
+    _fake_run(
+        tmp_path / "0",
+        512,
+        {"val/mpjpe": 50.0, "val/pa_mpjpe": 40.0, "val/accl": 7.0, "val/perplexity": 300.0, "val/used_codes": 480.0},
+    )
     _fake_run(tmp_path / "1", 256, None)
     _fake_run(tmp_path / "2", 1024, {"val/mpjpe": 60.0})
     (tmp_path / "0" / "checkpoints" / "step-1").mkdir(parents=True)
@@ -84,8 +102,9 @@ def test_unfinished_runs_are_listed_and_an_empty_folder_is_an_error(tmp_path, ca
 
 def test_quantizer_kinds_are_a_column_and_sort_within_each_vocabulary(tmp_path):
     metrics = {"val/mpjpe": 0.0, "val/pa_mpjpe": 1.0, "val/accl": 1.0, "val/perplexity": 9.0, "val/used_codes": 9.0}
-    for i, (k, kind, mpjpe) in enumerate([(1024, "rvq", 70.0), (512, "fsq", 55.0), (512, "ema", 60.0),
-                                          (1000, "fsq", 65.0)]):
+    for i, (k, kind, mpjpe) in enumerate(
+        [(1024, "rvq", 70.0), (512, "fsq", 55.0), (512, "ema", 60.0), (1000, "fsq", 65.0)]
+    ):
         _fake_run(tmp_path / str(i), k, {**metrics, "val/mpjpe": mpjpe}, kind)
     assert sweep_report_main([str(tmp_path)]) == 0
     with open(tmp_path / "sweep_report.csv") as f:
@@ -102,8 +121,9 @@ def test_whole_split_code_usage_and_the_eval_fid_are_read_from_each_run(tmp_path
     (tmp_path / "0" / "code_usage.json").write_text(json.dumps({"split": "train", "used_codes": 512}))
     (tmp_path / "1" / "eval").mkdir()
     fid = {"mean": 0.0461, "ci95": 0.0, "n": 1, "values": [0.0461]}
-    (tmp_path / "1" / "eval" / "metrics.json").write_text(json.dumps(
-        {"results": {"reconstruction": {"Real": {"fid": {"mean": 0.0}}, "MotionGPT": {"fid": fid}}}}))
+    (tmp_path / "1" / "eval" / "metrics.json").write_text(
+        json.dumps({"results": {"reconstruction": {"Real": {"fid": {"mean": 0.0}}, "MotionGPT": {"fid": fid}}}})
+    )
     assert sweep_report_main([str(tmp_path)]) == 0
     with open(tmp_path / "sweep_report.csv") as f:
         rows = {r["quantizer"]: (r["split_used_codes"], r["fid"]) for r in csv.DictReader(f)}
@@ -117,17 +137,26 @@ def test_whole_split_code_usage_and_the_eval_fid_are_read_from_each_run(tmp_path
 
 def test_code_usage_counts_every_code_of_the_split(tmp_path):
     import numpy as np
+    from vq_testing import compose_vqvae
 
     from data_pipelines.sweep_code_usage import main as code_usage_main
     from data_pipelines.sweep_code_usage import split_features
-    from mgpt.vq.checkpoint import load_tokenizer
     from mgpt.train.run import run
-    from vq_testing import compose_vqvae
+    from mgpt.vq.checkpoint import load_tokenizer
 
     shards = procedural_shards(tmp_path, num_motions=24)
     small = [o for o in SMALL_VQ if "codebook_size" not in o]
-    cfg = compose_vqvae(shards, [*small, "model/codes=fsq-512", "data.batch_size=4", "trainer.max_steps=2",
-                                 "trainer.val_every_steps=2", "trainer.checkpoint_every_steps=2"])  # fmt: skip
+    cfg = compose_vqvae(
+        shards,
+        [
+            *small,
+            "model/codes=fsq-512",
+            "data.batch_size=4",
+            "trainer.max_steps=2",
+            "trainer.val_every_steps=2",
+            "trainer.checkpoint_every_steps=2",
+        ],
+    )
     run(cfg, tmp_path / "sweep" / "0")
     _fake_run(tmp_path / "sweep" / "1", 512, None)  # no checkpoint: skipped
     assert code_usage_main([str(tmp_path / "sweep"), "--shards", str(shards)]) == 0

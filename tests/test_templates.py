@@ -27,8 +27,21 @@ from mgpt.lm.vocab import MASKED_CODE
 # frames / seconds variants differ only in the unit of the answer (motion-to-length,
 # caption-to-length, length-to-caption) merged, as the paper's task table shows them.
 PROTOCOL = {
-    "t2m", "t2m_frames", "t2m_seconds", "frames2m", "seconds2m", "random_m", "m2t", "m2t_frames", "m2t_seconds",
-    "m2length", "caption2length", "length2caption", "random_caption", "prediction", "inbetween",
+    "t2m",
+    "t2m_frames",
+    "t2m_seconds",
+    "frames2m",
+    "seconds2m",
+    "random_m",
+    "m2t",
+    "m2t_frames",
+    "m2t_seconds",
+    "m2length",
+    "caption2length",
+    "length2caption",
+    "random_caption",
+    "prediction",
+    "inbetween",
 }
 # Tasks whose prompt states the motion's length, by unit: the frames and seconds versions of one
 # task share a near-duplicate check (a phrasing with the unit swapped is not a new phrasing).
@@ -80,23 +93,29 @@ def test_no_two_phrasings_of_a_task_are_near_duplicates():
     assert not [form for form, tasks in owners.items() if len(tasks) > 1]
 
 
-@pytest.mark.parametrize(("a", "b"), [
-    ("Make a motion of: {caption}", "create a Movement of {caption}!"),  # punctuation, case, synonyms
-    ("Describe this motion: {motion}", "Please describe the motion {motion}"),  # filler word, article
-    ("Make a motion of: {caption}", "Make a motion from: {caption}"),  # one word substituted
-    ("Make a motion of: {caption}", "Make a short motion of: {caption}"),  # one word inserted
-    ("A clip of {frames} frames: {caption}", "A clip of {seconds} seconds: {caption}"),  # only the unit
-    ("Lasting no more than {max_frames} frames: {caption}", "Lasting up to {max_seconds} seconds: {caption}"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("a", "b"),
+    [
+        ("Make a motion of: {caption}", "create a Movement of {caption}!"),  # punctuation, case, synonyms
+        ("Describe this motion: {motion}", "Please describe the motion {motion}"),  # filler word, article
+        ("Make a motion of: {caption}", "Make a motion from: {caption}"),  # one word substituted
+        ("Make a motion of: {caption}", "Make a short motion of: {caption}"),  # one word inserted
+        ("A clip of {frames} frames: {caption}", "A clip of {seconds} seconds: {caption}"),  # only the unit
+        ("Lasting no more than {max_frames} frames: {caption}", "Lasting up to {max_seconds} seconds: {caption}"),
+    ],
+)
 def test_the_near_duplicate_rule_catches_punctuation_synonyms_and_one_word(a, b):
     assert near_duplicates([a, b]) == [(0, 1)]
 
 
-@pytest.mark.parametrize(("a", "b"), [
-    ("Make a motion of: {caption}", "Show the body doing this, pose after pose: {caption}"),
-    ("Lasting at most {max_frames} frames: {caption}", "Lasting at least {min_frames} frames: {caption}"),
-    ("Describe this motion: {motion}", "Which everyday action is the skeleton doing? {motion}"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("a", "b"),
+    [
+        ("Make a motion of: {caption}", "Show the body doing this, pose after pose: {caption}"),
+        ("Lasting at most {max_frames} frames: {caption}", "Lasting at least {min_frames} frames: {caption}"),
+        ("Describe this motion: {motion}", "Which everyday action is the skeleton doing? {motion}"),
+    ],
+)
 def test_the_near_duplicate_rule_keeps_different_phrasings_apart(a, b):
     assert near_duplicates([a, b]) == []
 
@@ -189,12 +208,12 @@ def test_inbetween_training_masks_a_random_span_of_about_half():
         shown, target = split_for_task("inbetween", list(range(n)), cfg, rng)
         masked = [i for i, c in enumerate(shown) if c == MASKED_CODE]
         assert masked == list(range(masked[0], masked[-1] + 1))  # one span
-        assert 0 < masked[0] and masked[-1] < n - 1  # something kept at each end
+        assert masked[0] > 0 and masked[-1] < n - 1  # something kept at each end
         assert target == list(range(masked[0], masked[-1] + 1))
         fractions.append(len(masked) / n)
         starts.add(masked[0] / n)
     assert abs(np.mean(fractions) - 0.5) < 0.02
-    assert 0.4 - 0.05 <= min(fractions) and max(fractions) <= 0.6 + 0.05
+    assert min(fractions) >= 0.4 - 0.05 and max(fractions) <= 0.6 + 0.05
     assert min(starts) < 0.1 and max(starts) > 0.4  # the span moves
 
 

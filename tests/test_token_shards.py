@@ -13,6 +13,7 @@ import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
+from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards
 
 from data_pipelines.build_token_shards import build_token_shards
 from data_pipelines.build_token_shards import main as build_token_shards_main
@@ -22,17 +23,25 @@ from mgpt.data.tario import iter_samples, open_shard
 from mgpt.data.token_shards import TokenShardError, TokenShardSet
 from mgpt.hashing import folder_sha256
 from mgpt.stages.token_data import load_token_split
-from mgpt.vq.checkpoint import TokenizerLoadError, load_tokenizer, resolve_checkpoint
 from mgpt.train.run import run
-from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards
+from mgpt.vq.checkpoint import TokenizerLoadError, load_tokenizer, resolve_checkpoint
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("tokens")
     shards = procedural_shards(root, num_motions=24, mirror=True)
-    cfg = compose_vqvae(shards, [*SMALL_VQ, "data.batch_size=8", "trainer.max_steps=4", "trainer.val_every_steps=4",
-                                 "trainer.log_every_steps=2", "optim.warmup_steps=1"])
+    cfg = compose_vqvae(
+        shards,
+        [
+            *SMALL_VQ,
+            "data.batch_size=8",
+            "trainer.max_steps=4",
+            "trainer.val_every_steps=4",
+            "trainer.log_every_steps=2",
+            "optim.warmup_steps=1",
+        ],
+    )
     run(cfg, root / "run")
     return shards, root / "run"
 
@@ -48,8 +57,9 @@ def _motions(shards) -> dict[str, object]:
 
 
 def _build(shards, run_dir, out, *extra) -> int:
-    return build_token_shards_main(["--motion-shards", str(shards), "--tokenizer", str(run_dir), "--out", str(out),
-                                    "--batch-size", "5", *extra])
+    return build_token_shards_main(
+        ["--motion-shards", str(shards), "--tokenizer", str(run_dir), "--out", str(out), "--batch-size", "5", *extra]
+    )
 
 
 def test_every_motion_is_tokenised_and_reads_back(trained, tmp_path):
@@ -135,8 +145,13 @@ def test_two_ranks_write_the_same_shards_as_one_process(trained, tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     # fork: the ranks inherit the imported modules instead of importing torch again.
-    mp.start_processes(_rank_worker, args=(2, port, str(shards), str(run_dir), str(tmp_path / "two")), nprocs=2,
-                       join=True, start_method="fork")
+    mp.start_processes(
+        _rank_worker,
+        args=(2, port, str(shards), str(run_dir), str(tmp_path / "two")),
+        nprocs=2,
+        join=True,
+        start_method="fork",
+    )
     one, two = tmp_path / "one", tmp_path / "two"
     files = sorted(p.relative_to(one) for p in one.rglob("*") if p.is_file())
     assert files == sorted(p.relative_to(two) for p in two.rglob("*") if p.is_file())

@@ -207,9 +207,7 @@ def test_losses_ignore_padded_frames_and_follow_the_weights():
 
 
 def test_yaml_merged_into_the_structured_config_builds_the_model():
-    merged = OmegaConf.merge(
-        OmegaConf.structured(VQConfig), OmegaConf.load(REPO / "mgpt/conf/model/vq/tiny.yaml")
-    )
+    merged = OmegaConf.merge(OmegaConf.structured(VQConfig), OmegaConf.load(REPO / "mgpt/conf/model/vq/tiny.yaml"))
     model = MotionVQVAE(merged)
     assert model.cfg == vq_config_from_preset("tiny")
 

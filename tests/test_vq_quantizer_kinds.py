@@ -29,8 +29,9 @@ KIND_SETTINGS = {
 
 
 def _tiny(kind: str, **overrides) -> MotionVQVAE:
-    cfg = vq_config_from_preset("tiny", width=32, depth=1, code_dim=16, feature_dim=263,
-                                **{**KIND_SETTINGS[kind], **overrides})  # fmt: skip
+    cfg = vq_config_from_preset(
+        "tiny", width=32, depth=1, code_dim=16, feature_dim=263, **{**KIND_SETTINGS[kind], **overrides}
+    )
     return MotionVQVAE(cfg)
 
 
@@ -193,8 +194,11 @@ def test_resume_restores_every_layer_and_continues_identically(kind, tmp_path):
         assert torch.equal(value, resumed.state_dict()[key]), key
     if kind == "rvq":
         assert {k for k in model.state_dict() if k.startswith("quantizer.layers.1.")} >= {
-            "quantizer.layers.1.codebook", "quantizer.layers.1.ema_cluster_size", "quantizer.layers.1.ema_embed_sum",
-            "quantizer.layers.1.initialised"}
+            "quantizer.layers.1.codebook",
+            "quantizer.layers.1.ema_cluster_size",
+            "quantizer.layers.1.ema_embed_sum",
+            "quantizer.layers.1.initialised",
+        }
     for m in (model, resumed):
         torch.manual_seed(11)  # the dropout and reset draws
         _train_steps(m, 2, seed=5)
@@ -241,8 +245,7 @@ def _ddp_worker(rank: int, world_size: int, port: int, steps: int, out_dir: str)
 
 @pytest.mark.timeout(120)
 def test_ddp_two_ranks_keep_every_residual_layer_identical(tmp_path):
-    mp.start_processes(_ddp_worker, args=(2, _free_port(), 6, str(tmp_path)), nprocs=2, join=True,
-                       start_method="fork")  # fmt: skip
+    mp.start_processes(_ddp_worker, args=(2, _free_port(), 6, str(tmp_path)), nprocs=2, join=True, start_method="fork")
     rank0, rank1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in range(2))
     assert rank0["resets"].item() > 0
     for layer in range(2):

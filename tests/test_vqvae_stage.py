@@ -9,19 +9,19 @@ import math
 import numpy as np
 import pytest
 import torch
+from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards, val_curve
 
 from data_pipelines.build_motion_shards import main as build_motion_shards_main
+from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.data.config import DataConfig
 from mgpt.data.loader import ShardSet
 from mgpt.data.schema import decode_motion_sample
-from mgpt.motion.normalizer import Normalizer
-from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.eval.metrics import CodeUsage
+from mgpt.motion.normalizer import Normalizer
 from mgpt.stages.vqvae_data import tokenizer_datamodule
 from mgpt.stages.vqvae_eval import ReconstructionMetrics
-from mgpt.vq.checkpoint import TOKENIZER_FILE, load_tokenizer
 from mgpt.train.run import run
-from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards, val_curve
+from mgpt.vq.checkpoint import TOKENIZER_FILE, load_tokenizer
 
 VAL_KEYS = ("val/mpjpe", "val/pa_mpjpe", "val/accl", "val/perplexity", "val/used_codes")
 
@@ -32,9 +32,18 @@ def shards(tmp_path_factory):
 
 
 def test_tiny_tokenizer_halves_its_reconstruction_error(shards, tmp_path):
-    cfg = compose_vqvae(shards, [*SMALL_VQ, "data.batch_size=16", "trainer.max_steps=300",
-                                 "trainer.val_every_steps=100", "trainer.log_every_steps=50", "optim.lr=2e-3",
-                                 "optim.warmup_steps=20"])
+    cfg = compose_vqvae(
+        shards,
+        [
+            *SMALL_VQ,
+            "data.batch_size=16",
+            "trainer.max_steps=300",
+            "trainer.val_every_steps=100",
+            "trainer.log_every_steps=50",
+            "optim.lr=2e-3",
+            "optim.warmup_steps=20",
+        ],
+    )
     summary = run(cfg, tmp_path)
     curve = val_curve(tmp_path)
     # The first validation follows the first optimizer step (logged as step 0, Lightning's count).
@@ -59,8 +68,17 @@ def test_trains_on_a_humanml3d_layout_folder(shared_data, tmp_path):
     out = tmp_path / "shards"
     args = ["--kind", "humanml3d", "--source", str(shared_data / "humanml3d_mini"), "--out", str(out), "--mirror"]
     assert build_motion_shards_main(args) == 0
-    cfg = compose_vqvae(out, [*SMALL_VQ, "data.batch_size=4", "data.val_split=train", "trainer.max_steps=6",
-                              "trainer.val_every_steps=3", "trainer.log_every_steps=3"])
+    cfg = compose_vqvae(
+        out,
+        [
+            *SMALL_VQ,
+            "data.batch_size=4",
+            "data.val_split=train",
+            "trainer.max_steps=6",
+            "trainer.val_every_steps=3",
+            "trainer.log_every_steps=3",
+        ],
+    )
     assert cfg.data.window == 64
     dm = tokenizer_datamodule(cfg.data, ShardSet(out))
     batch = next(iter(dm.train_dataloader()))
@@ -73,8 +91,9 @@ def test_trains_on_a_humanml3d_layout_folder(shared_data, tmp_path):
 
 def test_windows_depend_only_on_seed_index_and_epoch_and_resume_exactly(shards):
     def datamodule(seed):
-        return tokenizer_datamodule(DataConfig(shards=str(shards), window=16, batch_size=4, num_workers=0, seed=seed),
-                                    ShardSet(shards))
+        return tokenizer_datamodule(
+            DataConfig(shards=str(shards), window=16, batch_size=4, num_workers=0, seed=seed), ShardSet(shards)
+        )
 
     dm = datamodule(5)
     train = dm.train_set
@@ -83,8 +102,10 @@ def test_windows_depend_only_on_seed_index_and_epoch_and_resume_exactly(shards):
     draws = {train[(long_one, epoch)]["features"].tobytes() for epoch in range(6)}
     assert len(draws) > 1  # a new pass draws new windows
     other_seed = datamodule(6)
-    assert any(not np.array_equal(train[(long_one, e)]["features"], other_seed.train_set[(long_one, e)]["features"])
-               for e in range(6))
+    assert any(
+        not np.array_equal(train[(long_one, e)]["features"], other_seed.train_set[(long_one, e)]["features"])
+        for e in range(6)
+    )
 
     loader = dm.train_dataloader()
     stream = iter(loader)
@@ -100,8 +121,9 @@ def test_windows_depend_only_on_seed_index_and_epoch_and_resume_exactly(shards):
 
 def test_validation_sees_whole_motions_once(shards):
     shard_set = ShardSet(shards)
-    dm = tokenizer_datamodule(DataConfig(shards=str(shards), window=16, batch_size=3, num_workers=0, max_frames=196),
-                              shard_set)
+    dm = tokenizer_datamodule(
+        DataConfig(shards=str(shards), window=16, batch_size=3, num_workers=0, max_frames=196), shard_set
+    )
     batches = list(dm.val_dataloader())
     frames = {i: n for b in batches for i, n in zip(b["ids"], b["lengths"].tolist(), strict=True)}
     manifest = shard_set.manifest["splits"]["val"]
@@ -136,8 +158,14 @@ def test_reconstruction_metrics_ignore_padding_and_count_codes():
 
 def test_resume_continues_exactly_with_the_codebook_state(shards, tmp_path):
     """Weights, EMA codebook, optimizer, schedule and data position all come back on resume."""
-    common = [*SMALL_VQ, "data.batch_size=4", "trainer.max_steps=8", "trainer.val_every_steps=8",
-              "trainer.log_every_steps=4", "optim.warmup_steps=2"]
+    common = [
+        *SMALL_VQ,
+        "data.batch_size=4",
+        "trainer.max_steps=8",
+        "trainer.val_every_steps=8",
+        "trainer.log_every_steps=4",
+        "optim.warmup_steps=2",
+    ]
     straight = tmp_path / "straight"
     run(compose_vqvae(shards, [*common, "trainer.checkpoint_every_steps=4"]), straight)
     middle = straight / "checkpoints" / "step-00000004"

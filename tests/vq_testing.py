@@ -13,8 +13,13 @@ from mgpt.data.procedural import ProceduralConfig, build_folder
 from mgpt.train.app import CONF_DIR
 
 # Smaller than the tiny preset (one residual block, 32 channels): a few hundred CPU steps learn.
-SMALL_VQ = ["model/vq=tiny", "model.vq.width=32", "model.vq.depth=1", "model.vq.code_dim=32",
-            "model.vq.codebook_size=64"]
+SMALL_VQ = [
+    "model/vq=tiny",
+    "model.vq.width=32",
+    "model.vq.depth=1",
+    "model.vq.code_dim=32",
+    "model.vq.codebook_size=64",
+]
 QUIET = ["trainer.enable_progress_bar=false", "data.num_workers=0", "trainer.checkpoint_every_steps=0"]
 
 
@@ -22,8 +27,16 @@ def procedural_shards(root: Path, num_motions: int, mirror: bool = False, **proc
     """Procedural motions (HumanML3D layout, in root/raw; `procedural` sets other ProceduralConfig
     fields) -> motion shards with train/val/test splits."""
     build_folder(ProceduralConfig(num_motions=num_motions, **procedural), root / "raw")
-    args = ["--kind", "humanml3d", "--source", str(root / "raw"), "--out", str(root / "shards"),
-            "--option", 'split=["train","val","test"]']
+    args = [
+        "--kind",
+        "humanml3d",
+        "--source",
+        str(root / "raw"),
+        "--out",
+        str(root / "shards"),
+        "--option",
+        'split=["train","val","test"]',
+    ]
     assert build_motion_shards_main(args + (["--mirror"] if mirror else [])) == 0
     return root / "shards"
 

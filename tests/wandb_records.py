@@ -27,8 +27,8 @@ def _payloads(data: bytes):
         if left_in_block < CHUNK_HEADER:  # block trailer padding
             pos += left_in_block
             continue
-        _, length, kind = struct.unpack("<IHB", data[pos:pos + CHUNK_HEADER])
-        chunk = data[pos + CHUNK_HEADER:pos + CHUNK_HEADER + length]
+        _, length, kind = struct.unpack("<IHB", data[pos : pos + CHUNK_HEADER])
+        chunk = data[pos + CHUNK_HEADER : pos + CHUNK_HEADER + length]
         pos += CHUNK_HEADER + length
         if kind == FULL:
             yield chunk

@@ -14,11 +14,11 @@ import lightning as L
 import torch
 from torch.utils.data import Dataset, default_collate
 
+from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.data.config import DataConfig
 from mgpt.data.datamodule import StageDataModule
 from mgpt.data.sampler import split_key
 from mgpt.train.callbacks import DataPosition, PeriodicCheckpoint, StepSeeding
-from mgpt.checkpoint.folders import latest_checkpoint
 from mgpt.train.environment import build_strategy
 
 
@@ -56,8 +56,13 @@ def main() -> None:
     torch.set_num_threads(1)
     L.seed_everything(0)
     trainer = L.Trainer(
-        accelerator="cpu", devices=args.devices, strategy=build_strategy(args.strategy, "cpu", ["Linear"]),
-        max_steps=args.steps, logger=False, enable_progress_bar=False, enable_checkpointing=False,
+        accelerator="cpu",
+        devices=args.devices,
+        strategy=build_strategy(args.strategy, "cpu", ["Linear"]),
+        max_steps=args.steps,
+        logger=False,
+        enable_progress_bar=False,
+        enable_checkpointing=False,
         use_distributed_sampler=False,
         callbacks=[DataPosition(), StepSeeding(0), PeriodicCheckpoint(args.out / "ckpt", 4, keep_last=2)],
     )
