@@ -4,6 +4,7 @@ count with or without an index; `mgpt verify` and `python -m data_pipelines.veri
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -40,7 +41,7 @@ def _entry(root: Path, shard: int = 1) -> dict:
 def _flip_feature_byte(root: Path, shard: int = 1) -> tuple[Path, str]:
     """Flip one byte inside the float data of the first sample of a shard: the tar stays valid."""
     entry = _entry(root, shard)
-    key, members = json.loads((root / entry["index"]).read_text())[0]
+    key, members = json.loads((root / entry["index"]).read_text())[0][:2]
     offset, size = members["features.npy"]
     path = root / entry["path"]
     data = bytearray(path.read_bytes())
@@ -55,9 +56,12 @@ def test_a_flipped_byte_is_named_by_every_reader(shards, capsys):
         damaged = next(decode_motion_sample(m) for m in iter_samples(f) if m["__key__"] == key)
     original = next(r for r in fake_records(24, frames_of=lambda i: 20) if damaged.id == r.id)
     assert not np.array_equal(damaged.features, original.features)
-    ShardSet(shards)  # the size is unchanged: opening passes, the first read does not
-    with pytest.raises(ShardSetError, match=r"train/shard-000001\.tar is damaged: its SHA-256"):
-        ShardIndexDataset(ShardSet(shards), "train", ExampleSpec())
+    ShardSet(shards)  # the size is unchanged: opening passes, reading the damaged sample does not
+    view = ShardIndexDataset(ShardSet(shards), "train", ExampleSpec())
+    damaged_item = view.starts[1]  # the first sample of shard 1
+    assert view[damaged_item - 1]["id"] != key  # an intact sample of the same set still reads
+    with pytest.raises(ShardSetError, match=r"train/shard-000001\.tar is damaged: the SHA-256 of sample"):
+        view[damaged_item]
     loader = make_loader(shards, "train", batch_size=4, rank=0, world_size=1, shuffle=False)
     with pytest.raises(ShardSetError, match=r"shard-000001\.tar is damaged"):
         list(loader)
@@ -68,17 +72,42 @@ def test_a_flipped_byte_is_named_by_every_reader(shards, capsys):
     assert "shard-000001.tar" in capsys.readouterr().err
 
 
-def test_training_stops_before_the_first_step(shards):
-    _flip_feature_byte(shards, shard=0)
-    with pytest.raises(ShardSetError, match=r"shard-000000\.tar is damaged"):
-        tokenizer_datamodule(DataConfig(shards=str(shards), window=8, val_split="train", batch_size=4), ShardSet(shards))
+def test_training_never_sees_a_damaged_sample(shards):
+    """The stage's loader opens without hashing the shards (the first batch does not wait for the
+    whole set) and stops, with the shard named, at the batch that would hold the damaged sample."""
+    _, key = _flip_feature_byte(shards, shard=0)
+    data = DataConfig(shards=str(shards), window=8, val_split="train", batch_size=4)
+    seen: list[str] = []
+    with pytest.raises(ShardSetError, match=r"shard-000000\.tar is damaged: the SHA-256 of sample"):
+        for batch in tokenizer_datamodule(data, ShardSet(shards)).train_dataloader():
+            seen += batch["ids"]
+    assert key not in seen and len(seen) % 4 == 0
+
+
+def test_an_index_without_sample_digests_falls_back_to_the_whole_shard(shards):
+    """Shard sets written before indexes held per-sample digests: the first read of a shard hashes it whole."""
+    manifest = json.loads((shards / "manifest.json").read_text())
+    for entry in manifest["splits"]["train"]["shards"]:
+        rows = [row[:2] for row in json.loads((shards / entry["index"]).read_text())]
+        fresh = json.dumps(rows).encode()
+        (shards / entry["index"]).write_bytes(fresh)
+        entry.update(index_sha256=hashlib.sha256(fresh).hexdigest(), index_bytes=len(fresh))
+    (shards / "manifest.json").write_text(json.dumps(manifest))
+    _flip_feature_byte(shards, shard=1)
+    view = ShardIndexDataset(ShardSet(shards), "train", ExampleSpec())
+    assert view[0]["features"].shape == (20, 263)  # shard 0 is intact
+    with pytest.raises(ShardSetError, match=r"train/shard-000001\.tar is damaged: its SHA-256"):
+        view[view.starts[1] + 3]  # any sample of the damaged shard: the whole shard is checked
 
 
 def test_a_missing_shard_is_named_when_the_set_opens(shards, capsys):
     (shards / _entry(shards, 0)["path"]).unlink()
     (shards / _entry(shards, 1)["index"]).unlink()
-    with pytest.raises(ShardSetError, match=r"2 file\(s\) the manifest lists are missing: train/shard-000000\.tar, "
-                                            r"train/shard-000001\.index\.json"):
+    with pytest.raises(
+        ShardSetError,
+        match=r"2 file\(s\) the manifest lists are missing: train/shard-000000\.tar, "
+        r"train/shard-000001\.index\.json",
+    ):
         ShardSet(shards)
     assert mgpt_main(["verify", str(shards)]) == 2
     err = capsys.readouterr().err
@@ -122,9 +151,14 @@ def test_the_sample_count_is_checked_with_and_without_an_index(shards, with_inde
         ShardIndexDataset(ShardSet(shards), "train", ExampleSpec())
 
 
-@pytest.mark.parametrize("text, message", [('{"kind": "motion_shards", "spl', "not valid JSON"),
-                                           ("[1, 2]", "does not hold a JSON object"),
-                                           ('{"kind": "motion_shards", "schema_version": 1}', "no 'splits' object")])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('{"kind": "motion_shards", "spl', "not valid JSON"),
+        ("[1, 2]", "does not hold a JSON object"),
+        ('{"kind": "motion_shards", "schema_version": 1}', "no 'splits' object"),
+    ],
+)
 def test_an_unusable_manifest_is_one_clear_line(shards, text, message, capsys):
     (shards / "manifest.json").write_text(text)
     with pytest.raises(ShardSetError, match=message):
@@ -146,8 +180,9 @@ def test_token_and_pair_shards_are_checked_on_read(tmp_path):
     items = load_token_split(tiny_token_set(tmp_path / "source"), "train")
     tokens = tiny_token_set(tmp_path / "tok")
     pairs_root = tmp_path / "pairs"
-    write_pair_shards({"train": build_pairs(items, 32, seed=0, draws_per_motion=2)}, pairs_root, seed=0,
-                      shards_per_split=2)
+    write_pair_shards(
+        {"train": build_pairs(items, 32, seed=0, draws_per_motion=2)}, pairs_root, seed=0, shards_per_split=2
+    )
     for root, load in ((tokens, load_token_split), (pairs_root, load_pair_split)):
         path = root / _entry(root, 1)["path"]
         data = bytearray(path.read_bytes())

@@ -6,6 +6,10 @@
 - On first read (`verify_once`): a shard's (and its index's) SHA-256 is compared with the
   manifest, once per file per process. Readers hash bytes they hold anyway (the memory-mapped
   shard, the index text), so the check costs one pass over data already in the page cache.
+- Per sample (`verify_sample`), for the random-access reader: the index (itself checked against
+  the manifest) records each sample's SHA-256, and a sample's bytes are compared with it when
+  they are read, before they are decoded. Nothing is hashed up front, so the first batch does not
+  wait for the whole set to be hashed, and a damaged sample is still refused before it is used.
 - The sample count of every shard is compared with the manifest by every reader, indexed or not.
 - `verify_shard_set`: all of the above for every file, hashed afresh (`mgpt verify`,
   `python -m data_pipelines.verify`).
@@ -137,6 +141,17 @@ def verify_once(
             "rebuild the shard set)"
         )
     _VERIFIED.add(key)
+
+
+def verify_sample(
+    path: str | Path, key: str, data: bytes | memoryview, sha256: str, error: type[ValueError] = ShardSetError
+) -> None:
+    """Compare one sample's bytes (its members' span in the shard) with the SHA-256 its index records."""
+    if hashlib.sha256(data).hexdigest() != sha256:
+        raise error(
+            f"{path} is damaged: the SHA-256 of sample {key!r} differs from the one in its index (restore the "
+            "file or rebuild the shard set)"
+        )
 
 
 def read_verified(path: str | Path, sha256: str | None, error: type[ValueError] = ShardSetError) -> bytes:

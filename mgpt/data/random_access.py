@@ -6,9 +6,12 @@ binary search over cumulative shard sizes and read with one ranged read (a sampl
 contiguous in the tar). The example for item i in epoch e is cut with a generator seeded by
 (seed, e, i), so a resumed run reproduces it regardless of worker count or world size.
 
-Opening the view checks every shard of the split against the manifest (SHA-256 and sample
-count), in the process that builds it, before training starts; loader workers forked from it
-inherit that and do not hash again.
+Opening the view checks every index against the manifest (SHA-256 and sample count); the shards
+themselves were checked for presence and size when the shard set opened. A sample's bytes are
+checked when it is read, against the SHA-256 its index records (mgpt.data.integrity), so the first
+batch waits for 64 samples to be hashed, not the whole set, and a damaged sample is refused before
+it is decoded. An index written without per-sample digests (or none, for a shard without an index)
+falls back to hashing the whole shard on its first read, once per process.
 
 A shard set given as a URL (mgpt.data.remote) cannot be read by ranges, so each shard of the split
 is read whole through webdataset's gopen when the view opens (`read_shard_samples`: checked
@@ -31,11 +34,11 @@ from typing import Any
 import numpy as np
 from torch.utils.data import Dataset
 
-from mgpt.data.integrity import check_count, read_index, verify_once
+from mgpt.data.integrity import check_count, read_index, verify_once, verify_sample
 from mgpt.data.loader import ShardSet
 from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats, make_example
 from mgpt.data.schema import decode_motion_sample
-from mgpt.data.tario import index_samples, read_range, read_shard_samples
+from mgpt.data.tario import index_samples, read_range, read_shard_samples, sample_span
 
 
 class ShardIndexDataset(Dataset):
@@ -59,7 +62,6 @@ class ShardIndexDataset(Dataset):
                 )
                 sizes.append(len(samples))
                 continue
-            verify_once(entry.url, entry.sha256)
             if entry.index_url:
                 rows = read_index(entry.index_url, entry.samples, entry.index_sha256)
             else:
@@ -89,11 +91,14 @@ class ShardIndexDataset(Dataset):
         shard = bisect.bisect_right(self.starts, i) - 1
         if self.held is not None:
             return dict(self.held[shard][i - self.starts[shard]])
-        verify_once(self.urls[shard], self.sha256[shard])  # a set lookup, unless a spawned worker reads it first
-        key, members = self.index[shard][i - self.starts[shard]]
-        first = min(off for off, _ in members.values())
-        last = max(off + size for off, size in members.values())
+        row = self.index[shard][i - self.starts[shard]]
+        key, members = row[0], row[1]
+        first, last = sample_span(members)
         blob = memoryview(read_range(self.urls[shard], first, last - first))
+        if len(row) > 2:
+            verify_sample(self.urls[shard], key, blob, row[2])
+        else:
+            verify_once(self.urls[shard], self.sha256[shard])  # hashed once per process, then a set lookup
         out: dict[str, Any] = {"__key__": key}
         for name, (off, size) in members.items():
             out[name] = blob[off - first : off - first + size]

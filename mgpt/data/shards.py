@@ -377,9 +377,9 @@ def _write_split(out: Path, split: str, staging: _Staging, opts: ShardBuildOptio
 
 def file_entry(root: Path, rel: str) -> dict[str, Any]:
     """A written shard's manifest fields besides its sample count: its size and SHA-256, and
-    those of the random-access index written next to it here."""
+    those of the random-access index written next to it here (which holds each sample's SHA-256)."""
     index_rel = rel[: -len(".tar")] + ".index.json"
-    index_bytes = json.dumps(index_samples(root / rel), separators=(",", ":")).encode()
+    index_bytes = json.dumps(index_samples(root / rel, digests=True), separators=(",", ":")).encode()
     (root / index_rel).write_bytes(index_bytes)
     return {
         "sha256": sha256_file(root / rel),

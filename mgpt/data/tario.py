@@ -60,15 +60,29 @@ def member_offsets(path: str | Path) -> list[tuple[str, int, int]]:
         return [(m.name, m.offset_data, m.size) for m in tar.getmembers() if m.isfile()]
 
 
-def index_samples(path: str | Path) -> list[list[Any]]:
-    """[[key, {member: [data offset, size]}], ...] in file order: the random-access index."""
+def index_samples(path: str | Path, digests: bool = False) -> list[list[Any]]:
+    """[[key, {member: [data offset, size]}], ...] in file order: the random-access index.
+
+    digests=True appends to each row the SHA-256 of the sample's bytes (`sample_span`), so a
+    random-access reader can check the one sample it reads instead of hashing the whole shard
+    before its first read."""
     rows: list[list[Any]] = []
     for name, offset, size in member_offsets(path):
         key, member = split_member_name(name)
         if not rows or rows[-1][0] != key:
             rows.append([key, {}])
         rows[-1][1][member] = [offset, size]
+    if digests:
+        data = Path(path).read_bytes()
+        for row in rows:
+            first, last = sample_span(row[1])
+            row.append(hashlib.sha256(data[first:last]).hexdigest())
     return rows
+
+
+def sample_span(members: dict[str, list[int]]) -> tuple[int, int]:
+    """[first, last) byte range of a sample's members in its shard (they are contiguous)."""
+    return min(off for off, _ in members.values()), max(off + size for off, size in members.values())
 
 
 def _parse_octal(field: bytes) -> int:
@@ -297,7 +311,7 @@ def iter_shard(
         if samples is not None:
             check_count(url, count, samples)
         return
-    for key, members in index[offset::stride]:
+    for key, members, *_ in index[offset::stride]:
         sample: dict[str, Any] = {"__key__": key}
         for name, (start, size) in members.items():
             if start + size > len(mapped):
