@@ -38,6 +38,13 @@ def _example(sample_id: str, features: np.ndarray) -> dict[str, Any]:
     return {"id": sample_id, "features": features, "caption": "", "tokens": [], "repeat": False}
 
 
+def window_start(seed: int, epoch: int, index: int, starts: int) -> int:
+    """The first frame of draw (seed, epoch, index)'s window, one of `starts`: one word of the
+    SeedSequence of the three, not a Generator built from it (building one per item took a
+    quarter of the window loader's time). The modulo bias is below starts / 2**64."""
+    return int(np.random.SeedSequence([seed, epoch, index]).generate_state(1, np.uint64)[0] % np.uint64(starts))
+
+
 class WindowDataset(Dataset):
     """Random windows of `window` frames, un-normalised float32 views; keyed by `(index, epoch)`
     or a bare index. A motion shorter than the window comes whole (the batch mask marks its
@@ -54,7 +61,7 @@ class WindowDataset(Dataset):
         sample = decode_motion_sample(self.shards.raw(index), captions=False)
         feats = sample.features
         if feats.shape[0] > self.window:
-            start = int(np.random.default_rng([self.seed, epoch, index]).integers(0, feats.shape[0] - self.window + 1))
+            start = window_start(self.seed, epoch, index, feats.shape[0] - self.window + 1)
             feats = feats[start : start + self.window]
         return _example(sample.meta.id, feats)
 
