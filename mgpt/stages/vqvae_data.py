@@ -106,6 +106,10 @@ def tokenizer_datamodule(cfg: DataConfig, shard_set: ShardSet) -> StageDataModul
             num_workers=cfg.num_workers,
             pin_memory=cfg.pin_memory,
         )
+        val_view = _index(shard_set, cfg.val_split)
     else:
-        train = WindowDataset(_index(shard_set, cfg.train_split), cfg.window, cfg.seed)
-    return StageDataModule(cfg, train, WholeMotionDataset(_index(shard_set, cfg.val_split), cfg.max_frames), collate)
+        train_view = _index(shard_set, cfg.train_split)
+        train = WindowDataset(train_view, cfg.window, cfg.seed)
+        # One view serves both when validation reads the training split: its indexes are read once.
+        val_view = train_view if cfg.val_split == cfg.train_split else _index(shard_set, cfg.val_split)
+    return StageDataModule(cfg, train, WholeMotionDataset(val_view, cfg.max_frames), collate)
