@@ -1,7 +1,7 @@
 """Map-style view of the same motion shards, for samplers that save their position (exact resume).
 
 The shard writer stores, next to each tar, an index of member offsets
-(``shard-XXXXXX.index.json``: ``[[key, {member: [offset, size]}], ...]``). Item i is found by a
+(``shard-XXXXXX.index.json``: ``[[key, {member: [offset, size]}, sample_sha256], ...]``). Item i is found by a
 binary search over cumulative shard sizes and read with one ranged read (a sample's members are
 contiguous in the tar). The example for item i in epoch e is cut with a generator seeded by
 (seed, e, i), so a resumed run reproduces it regardless of worker count or world size.
@@ -49,7 +49,7 @@ class ShardIndexDataset(Dataset):
         self.normalizer = shard_set.normalizer() if normalize else None
         self.urls: list[str] = []
         self.sha256: list[str | None] = []
-        self.index: list[list[Any]] = []  # per shard: [[key, {member: [offset, size]}], ...]
+        self.index: list[list[Any]] = []  # per shard: [[key, {member: [offset, size]}, sha256?], ...]
         self.held: list[list[dict[str, Any]]] | None = [] if shard_set.remote else None  # a URL's samples, per shard
         sizes: list[int] = []
         for entry in shard_set.shards(split):

@@ -7,7 +7,7 @@ Layout of the output folder::
     <out>/quarantine.jsonl         one line per rejected input: {id, reason, source, detail, split};
                                    malformed caption lines of kept motions too ("scope": "caption")
     <out>/<split>/shard-000000.tar            samples as in mgpt/data/schema.py
-    <out>/<split>/shard-000000.index.json     member offsets, for random access (map-style view)
+    <out>/<split>/shard-000000.index.json     member offsets and each sample's SHA-256, for random access (map-style view)
 
 The build is locked, staged beside <out> and moved into place when complete (mgpt/data/build_output.py):
 two builds of one folder never mix, and a killed build leaves the old set or none. Counts add up:
