@@ -99,7 +99,7 @@ def grammar_ms_per_step(model, vocab: MotionVocab, batch: int, device: str) -> f
     codes = torch.full((batch,), 40, dtype=torch.long)
     motion = torch.ones(batch, dtype=torch.bool)
     proc = TaskConstraintProcessor(vocab, model.config.vocab_size, motion, codes // 2, codes)
-    proc._to(torch.device(device))
+    proc.move_to(torch.device(device))
     _, table = LeanDecoder(model)._output_rows(proc, proc.is_motion)
     counts = RowCounts.empty(batch, device)
     scores = torch.randn(batch, table.shape[1], device=device)
