@@ -111,6 +111,9 @@ class LeanDecoder:
             k = attn.k(encoder_out).view(batch, -1, heads, d_kv).permute(0, 2, 3, 1).contiguous()
             v = attn.v(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2).contiguous()
             cross_kv.append((k, v))
+        # Each block's self-attention q, k and v weights as one matrix: one product per step for
+        # the three (fewer operations per token; the bytes read are the same).
+        qkv = [torch.cat([a.q.weight, a.k.weight, a.v.weight]) for a in (b.layer[0].SelfAttention for b in blocks)]
         self_k = torch.empty(len(blocks), batch, heads, d_kv, max_new_tokens, dtype=dtype, device=device)
         self_v = torch.empty(len(blocks), batch, heads, max_new_tokens, d_kv, dtype=dtype, device=device)
         position_bias = blocks[0].layer[0].SelfAttention.compute_bias(max_new_tokens, max_new_tokens, device=device)
@@ -124,7 +127,7 @@ class LeanDecoder:
         counts = RowCounts.empty(batch, device)
         steps = 0
         for t in range(max_new_tokens):
-            hidden = self._step(out[:, t], t, self_k, self_v, cross_kv, cross_mask, position_bias)
+            hidden = self._step(out[:, t], t, qkv, self_k, self_v, cross_kv, cross_mask, position_bias)
             logits = (hidden @ weight.T).float()
             state = constraint.state_of(counts, motion, min_c, max_c, t)
             scores = logits.masked_fill_(~table[state], float("-inf"))
@@ -161,6 +164,7 @@ class LeanDecoder:
         self,
         tokens: torch.Tensor,
         t: int,
+        qkv: list[torch.Tensor],
         self_k: torch.Tensor,
         self_v: torch.Tensor,
         cross_kv: list[tuple[torch.Tensor, torch.Tensor]],
@@ -177,23 +181,33 @@ class LeanDecoder:
         for i, block in enumerate(model.decoder.block):
             self_layer, cross_layer, ff_layer = block.layer
             attn = self_layer.SelfAttention
-            x = self_layer.layer_norm(hidden)
-            q = attn.q(x).view(shape).transpose(1, 2)
-            self_k[i, :, :, :, t] = attn.k(x).view(batch, cfg.num_heads, cfg.d_kv)
-            self_v[i, :, :, t] = attn.v(x).view(batch, cfg.num_heads, cfg.d_kv)
+            x = _rms_norm(hidden, self_layer.layer_norm)
+            q, k, v = F.linear(x[:, 0], qkv[i]).view(batch, 3, cfg.num_heads, cfg.d_kv).unbind(1)
+            q = q[:, :, None]
+            self_k[i, :, :, :, t] = k
+            self_v[i, :, :, t] = v
             a = _attend(q, self_k[i, :, :, :, : t + 1], self_v[i, :, :, : t + 1], bias)
             hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
             attn = cross_layer.EncDecAttention
-            x = cross_layer.layer_norm(hidden)
+            x = _rms_norm(hidden, cross_layer.layer_norm)
             q = attn.q(x).view(shape).transpose(1, 2)
             k, v = cross_kv[i]
             a = _attend(q, k, v, cross_mask)
             hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
-            hidden = ff_layer(hidden)
-        hidden = model.decoder.final_layer_norm(hidden)[:, 0]
+            hidden = hidden + ff_layer.DenseReluDense(_rms_norm(hidden, ff_layer.layer_norm))  # dropout: eval
+        hidden = _rms_norm(hidden, model.decoder.final_layer_norm)[:, 0]
         if cfg.scale_decoder_outputs:
             hidden = hidden * (cfg.d_model**-0.5)
         return hidden
+
+
+def _rms_norm(x: torch.Tensor, norm: torch.nn.Module) -> torch.Tensor:
+    """T5's layer norm (T5LayerNorm) as torch's one fused rms_norm operation in float32 (five
+    operations fewer per norm, four norms per block and token); other dtypes go through the module,
+    which rounds where the fused operation would not."""
+    if x.dtype == torch.float32 and norm.weight.dtype == torch.float32:
+        return F.rms_norm(x, (x.shape[-1],), norm.weight, norm.variance_epsilon)
+    return norm(x)
 
 
 def _attend(q: torch.Tensor, k_t: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
