@@ -75,6 +75,7 @@ class LeanDecoder:
         if not isinstance(model, T5ForConditionalGeneration):
             raise LeanDecodeError(f"the lean decoder serves T5ForConditionalGeneration, got {type(model).__name__}")
         self.model = model
+        self._qkv: tuple[tuple[tuple[int, int], ...], list[torch.Tensor]] | None = None
 
     @torch.no_grad()
     def decode(
@@ -111,9 +112,7 @@ class LeanDecoder:
             k = attn.k(encoder_out).view(batch, -1, heads, d_kv).permute(0, 2, 3, 1).contiguous()
             v = attn.v(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2).contiguous()
             cross_kv.append((k, v))
-        # Each block's self-attention q, k and v weights as one matrix: one product per step for
-        # the three (fewer operations per token; the bytes read are the same).
-        qkv = [torch.cat([a.q.weight, a.k.weight, a.v.weight]) for a in (b.layer[0].SelfAttention for b in blocks)]
+        qkv = self._fused_qkv(blocks)
         self_k = torch.empty(len(blocks), batch, heads, d_kv, max_new_tokens, dtype=dtype, device=device)
         self_v = torch.empty(len(blocks), batch, heads, max_new_tokens, d_kv, dtype=dtype, device=device)
         position_bias = blocks[0].layer[0].SelfAttention.compute_bias(max_new_tokens, max_new_tokens, device=device)
@@ -145,6 +144,18 @@ class LeanDecoder:
             if bool(counts.finished.all()):
                 break
         return out[:, : 1 + steps]
+
+    def _fused_qkv(self, blocks: torch.nn.ModuleList) -> list[torch.Tensor]:
+        """Each block's self-attention q, k and v weights as one matrix, so a step makes one product
+        for the three (fewer operations per token; the bytes read are the same). Kept while the
+        weights are the same tensors at the same version (an optimizer step or a load bumps it),
+        since concatenating them costs a few steps' time."""
+        attns = [b.layer[0].SelfAttention for b in blocks]
+        weights = [w for a in attns for w in (a.q.weight, a.k.weight, a.v.weight)]
+        key = tuple((w.data_ptr(), w._version) for w in weights)
+        if self._qkv is None or self._qkv[0] != key:
+            self._qkv = (key, [torch.cat(weights[i : i + 3]) for i in range(0, len(weights), 3)])
+        return self._qkv[1]
 
     def _output_rows(
         self, constraint: TaskConstraintProcessor, motion: torch.Tensor
