@@ -55,9 +55,7 @@ def test_greedy_gives_generates_tokens(vocab, preset, spiky):
     model = _model(vocab, preset, seed=1, spiky=spiky)
     requests = _requests(copies=3)
     # One mixed batch (text and motion rows together: the full output layer) ...
-    lean, reference = _both(
-        model, vocab, requests, DecodingConfig(mode="greedy", max_new_tokens=12, max_motion_codes=9)
-    )
+    lean, reference = _both(model, vocab, requests, DecodingConfig(mode="greedy", max_new_tokens=12, max_motion_codes=9))
     assert lean == reference
     # ... and batches of motion answers only (the output layer's motion rows).
     motion = [r for r in requests if r.task in ("t2m", "t2m_frames", "prediction", "inbetween", "random_motion")]
@@ -109,19 +107,3 @@ def test_lean_decoder_refuses_what_it_does_not_serve(vocab):
                                    torch.tensor([1, 1]), torch.tensor([3, 3]))  # fmt: skip
     with pytest.raises(LeanDecodeError, match="2 rows"):
         LeanDecoder(model).decode(batch.input_ids, batch.attention_mask, proc, 5, Sampling())
-
-
-def test_the_kept_fused_weights_follow_weights_changed_in_place(vocab):
-    """One generator decodes, its model's self-attention weights change in place (as an optimizer
-    step or a checkpoint load changes them), and the next answers are the changed model's."""
-    model = _model(vocab, "tiny", seed=4)
-    requests = [r for r in _requests(copies=2, seed=5) if r.task in ("t2m", "m2t")]
-    cfg = DecodingConfig(mode="greedy", max_new_tokens=12, max_motion_codes=9)
-    lean = MotionGenerator(model, vocab, decoder="lean")
-    before = [r.token_ids for r in lean.generate(requests, cfg)]
-    with torch.no_grad():
-        for block in model.decoder.block:
-            block.layer[0].SelfAttention.v.weight.mul_(-3.0)
-    after = [r.token_ids for r in lean.generate(requests, cfg)]
-    reference = [r.token_ids for r in MotionGenerator(model, vocab, decoder="generate").generate(requests, cfg)]
-    assert after == reference and after != before

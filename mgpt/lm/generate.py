@@ -224,9 +224,7 @@ class MotionGenerator:
             sampling = None
             if decoding.mode == "sample":
                 sampling = Sampling(decoding.temperature, decoding.top_k, decoding.top_p)
-            if getattr(self, "_lean", None) is None or self._lean.model is not self.model:
-                self._lean = LeanDecoder(self.model)  # one per model: it keeps the fused weights
-            out = self._lean.decode(input_ids, attention_mask, processor, budget, sampling)
+            out = LeanDecoder(self.model).decode(input_ids, attention_mask, processor, budget, sampling)
         else:
             out = self.model.generate(
                 input_ids=input_ids,

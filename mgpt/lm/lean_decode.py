@@ -75,7 +75,6 @@ class LeanDecoder:
         if not isinstance(model, T5ForConditionalGeneration):
             raise LeanDecodeError(f"the lean decoder serves T5ForConditionalGeneration, got {type(model).__name__}")
         self.model = model
-        self._qkv: tuple[tuple[tuple[int, int], ...], list[torch.Tensor]] | None = None
 
     @torch.no_grad()
     def decode(
@@ -112,7 +111,6 @@ class LeanDecoder:
             k = attn.k(encoder_out).view(batch, -1, heads, d_kv).permute(0, 2, 3, 1).contiguous()
             v = attn.v(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2).contiguous()
             cross_kv.append((k, v))
-        qkv = self._fused_qkv(blocks)
         self_k = torch.empty(len(blocks), batch, heads, d_kv, max_new_tokens, dtype=dtype, device=device)
         self_v = torch.empty(len(blocks), batch, heads, max_new_tokens, d_kv, dtype=dtype, device=device)
         position_bias = blocks[0].layer[0].SelfAttention.compute_bias(max_new_tokens, max_new_tokens, device=device)
@@ -126,7 +124,7 @@ class LeanDecoder:
         counts = RowCounts.empty(batch, device)
         steps = 0
         for t in range(max_new_tokens):
-            hidden = self._step(out[:, t], t, qkv, self_k, self_v, cross_kv, cross_mask, position_bias)
+            hidden = self._step(out[:, t], t, self_k, self_v, cross_kv, cross_mask, position_bias)
             logits = (hidden @ weight.T).float()
             state = constraint.state_of(counts, motion, min_c, max_c, t)
             scores = logits.masked_fill_(~table[state], float("-inf"))
@@ -144,18 +142,6 @@ class LeanDecoder:
             if bool(counts.finished.all()):
                 break
         return out[:, : 1 + steps]
-
-    def _fused_qkv(self, blocks: torch.nn.ModuleList) -> list[torch.Tensor]:
-        """Each block's self-attention q, k and v weights as one matrix, so a step makes one product
-        for the three (fewer operations per token; the bytes read are the same). Kept while the
-        weights are the same tensors at the same version (an optimizer step or a load bumps it),
-        since concatenating them costs a few steps' time."""
-        attns = [b.layer[0].SelfAttention for b in blocks]
-        weights = [w for a in attns for w in (a.q.weight, a.k.weight, a.v.weight)]
-        key = tuple((w.data_ptr(), w._version) for w in weights)
-        if self._qkv is None or self._qkv[0] != key:
-            self._qkv = (key, [torch.cat(weights[i : i + 3]) for i in range(0, len(weights), 3)])
-        return self._qkv[1]
 
     def _output_rows(
         self, constraint: TaskConstraintProcessor, motion: torch.Tensor
@@ -175,7 +161,6 @@ class LeanDecoder:
         self,
         tokens: torch.Tensor,
         t: int,
-        qkv: list[torch.Tensor],
         self_k: torch.Tensor,
         self_v: torch.Tensor,
         cross_kv: list[tuple[torch.Tensor, torch.Tensor]],
@@ -192,33 +177,23 @@ class LeanDecoder:
         for i, block in enumerate(model.decoder.block):
             self_layer, cross_layer, ff_layer = block.layer
             attn = self_layer.SelfAttention
-            x = _rms_norm(hidden, self_layer.layer_norm)
-            q, k, v = F.linear(x[:, 0], qkv[i]).view(batch, 3, cfg.num_heads, cfg.d_kv).unbind(1)
-            q = q[:, :, None]
-            self_k[i, :, :, :, t] = k
-            self_v[i, :, :, t] = v
+            x = self_layer.layer_norm(hidden)
+            q = attn.q(x).view(shape).transpose(1, 2)
+            self_k[i, :, :, :, t] = attn.k(x).view(batch, cfg.num_heads, cfg.d_kv)
+            self_v[i, :, :, t] = attn.v(x).view(batch, cfg.num_heads, cfg.d_kv)
             a = _attend(q, self_k[i, :, :, :, : t + 1], self_v[i, :, :, : t + 1], bias)
             hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
             attn = cross_layer.EncDecAttention
-            x = _rms_norm(hidden, cross_layer.layer_norm)
+            x = cross_layer.layer_norm(hidden)
             q = attn.q(x).view(shape).transpose(1, 2)
             k, v = cross_kv[i]
             a = _attend(q, k, v, cross_mask)
             hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
-            hidden = hidden + ff_layer.DenseReluDense(_rms_norm(hidden, ff_layer.layer_norm))  # dropout: eval
-        hidden = _rms_norm(hidden, model.decoder.final_layer_norm)[:, 0]
+            hidden = ff_layer(hidden)
+        hidden = model.decoder.final_layer_norm(hidden)[:, 0]
         if cfg.scale_decoder_outputs:
             hidden = hidden * (cfg.d_model**-0.5)
         return hidden
-
-
-def _rms_norm(x: torch.Tensor, norm: torch.nn.Module) -> torch.Tensor:
-    """T5's layer norm (T5LayerNorm) as torch's one fused rms_norm operation in float32 (five
-    operations fewer per norm, four norms per block and token); other dtypes go through the module,
-    which rounds where the fused operation would not."""
-    if x.dtype == torch.float32 and norm.weight.dtype == torch.float32:
-        return F.rms_norm(x, (x.shape[-1],), norm.weight, norm.variance_epsilon)
-    return norm(x)
 
 
 def _attend(q: torch.Tensor, k_t: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
