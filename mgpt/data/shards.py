@@ -7,7 +7,7 @@ Layout of the output folder::
     <out>/quarantine.jsonl         one line per rejected input: {id, reason, source, detail, split};
                                    malformed caption lines of kept motions too ("scope": "caption")
     <out>/<split>/shard-000000.tar            samples as in mgpt/data/schema.py
-    <out>/<split>/shard-000000.index.json     member offsets, for random access (map-style view)
+    <out>/<split>/shard-000000.index.json     member offsets and each sample's SHA-256, for random access (map-style view)
 
 The build is locked, staged beside <out> and moved into place when complete (mgpt/data/build_output.py):
 two builds of one folder never mix, and a killed build leaves the old set or none. Counts add up:
@@ -377,9 +377,9 @@ def _write_split(out: Path, split: str, staging: _Staging, opts: ShardBuildOptio
 
 def file_entry(root: Path, rel: str) -> dict[str, Any]:
     """A written shard's manifest fields besides its sample count: its size and SHA-256, and
-    those of the random-access index written next to it here."""
+    those of the random-access index written next to it here (which holds each sample's SHA-256)."""
     index_rel = rel[: -len(".tar")] + ".index.json"
-    index_bytes = json.dumps(index_samples(root / rel), separators=(",", ":")).encode()
+    index_bytes = json.dumps(index_samples(root / rel, digests=True), separators=(",", ":")).encode()
     (root / index_rel).write_bytes(index_bytes)
     return {
         "sha256": sha256_file(root / rel),
