@@ -15,6 +15,7 @@ from typing import Any
 
 import lightning as L
 import torch
+from lightning.pytorch.utilities import rank_zero_warn
 
 from mgpt.checkpoint.dcp import prune
 from mgpt.checkpoint.folders import step_dir_name
@@ -45,6 +46,17 @@ class DataPosition(L.Callback):
             sampler.advance(samples_in_batch(batch) * trainer.world_size)
         elif hasattr(trainer.train_dataloader, "advance"):  # a streaming ShardLoader counts batches
             trainer.train_dataloader.advance(1)
+
+    def on_load_checkpoint(self, trainer, pl_module, checkpoint: dict[str, Any]) -> None:
+        # Lightning files the DataModule's state under its class name and skips it silently when
+        # that key is missing (a checkpoint from before the DataModule was renamed, or from a run
+        # stopped before its first batch): say that the data starts again from the beginning.
+        datamodule = getattr(trainer, "datamodule", None)
+        if datamodule is not None and type(datamodule).__qualname__ not in checkpoint:
+            rank_zero_warn(
+                f"the checkpoint holds no data position for {type(datamodule).__qualname__}; "
+                "the training data starts again from its first batch (weights, optimizer and step resume)"
+            )
 
 
 def samples_in_batch(batch: Any) -> int:
