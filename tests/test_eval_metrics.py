@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import math
-import socket
 
 import numpy as np
 import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
+from dist_testing import free_port
 
 from mgpt.eval.metrics import (
     MPJPE,
@@ -419,12 +419,6 @@ def _ddp_worker(rank: int, world: int, port: int, share: str, queue) -> None:
         dist.destroy_process_group()
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.parametrize("share", ["interleaved", "first"])
 def test_two_rank_ddp_matches_one_process(share: str) -> None:
     """share="first": rank 1 has no rows at all (only empty updates) and the gathered values are still
@@ -434,7 +428,7 @@ def test_two_rank_ddp_matches_one_process(share: str) -> None:
     # on a busy 2-core machine); gloo works the same either way.
     ctx = mp.get_context("fork")
     queue = ctx.SimpleQueue()
-    mp.start_processes(_ddp_worker, args=(2, _free_port(), share, queue), nprocs=2, join=True, start_method="fork")
+    mp.start_processes(_ddp_worker, args=(2, free_port(), share, queue), nprocs=2, join=True, start_method="fork")
     results = dict(queue.get() for _ in range(2))
     for rank in (0, 1):
         for name, value in single.items():

@@ -17,13 +17,11 @@ from types import SimpleNamespace
 import lightning as L
 import pytest
 import torch
-from vq_testing import SMALL_VQ
+from vq_testing import SMALL_VQ, procedural_shards
 
-from data_pipelines.build_motion_shards import main as build_motion_shards_main
 from mgpt.data.integrity import ShardSetError
 from mgpt.data.loader import ShardSet, make_loader
 from mgpt.data.motion_batch import ExampleSpec
-from mgpt.data.procedural import ProceduralConfig, build_folder
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.remote import RemoteShardError, member_url
 
@@ -58,22 +56,7 @@ class StopAt(L.Callback):
 @pytest.fixture(scope="module")
 def motion_shards(tmp_path_factory) -> Path:
     # 22 procedural motions, 3 shards per split: uneven train shards (7, 8, 8 motions).
-    root = tmp_path_factory.mktemp("motions")
-    build_folder(ProceduralConfig(num_motions=22), root / "raw")
-    args = [
-        "--kind",
-        "humanml3d",
-        "--source",
-        str(root / "raw"),
-        "--out",
-        str(root / "shards"),
-        "--option",
-        'split=["train","val","test"]',
-        "--shards-per-split",
-        "3",
-    ]
-    assert build_motion_shards_main(args) == 0
-    return root / "shards"
+    return procedural_shards(tmp_path_factory.mktemp("motions"), 22, shards_per_split=3)
 
 
 def _pipe(shards: Path) -> str:

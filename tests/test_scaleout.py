@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -16,13 +15,12 @@ from pathlib import Path
 
 import pytest
 import torch
+from dist_testing import free_port
 from lm_stage_fakes import tiny_token_set
 from torch.distributed.checkpoint.format_utils import dcp_to_torch_save
-from vq_testing import SMALL_VQ
+from vq_testing import SMALL_VQ, procedural_shards
 
-from data_pipelines.build_motion_shards import main as build_motion_shards_main
 from mgpt.checkpoint.folders import is_complete, latest_checkpoint, list_checkpoints
-from mgpt.data.procedural import ProceduralConfig, build_folder
 
 REPO = Path(__file__).resolve().parents[1]
 RUN_TIMEOUT = 150  # a hang (a rank waiting in a collective) fails the test instead of stalling CI
@@ -39,12 +37,6 @@ def _train_cli() -> list[str]:
     return [str(script)] if script.is_file() else [sys.executable, "-m", "mgpt.train.app"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _env(**extra: str) -> dict[str, str]:
     # Launcher variables of an outer run would make the child join the wrong process group (or,
     # under SLURM, requeue the CI job on SIGUSR1).
@@ -53,7 +45,7 @@ def _env(**extra: str) -> dict[str, str]:
         for k, v in os.environ.items()
         if k not in ("MASTER_PORT", "LOCAL_RANK", "RANK", "WORLD_SIZE") and not k.startswith(("SLURM_", "SUBMITIT_"))
     }
-    env.update(OMP_NUM_THREADS="1", WANDB_MODE="disabled", MASTER_PORT=str(_free_port()), **extra)
+    env.update(OMP_NUM_THREADS="1", WANDB_MODE="disabled", MASTER_PORT=str(free_port()), **extra)
     return env
 
 
@@ -105,22 +97,7 @@ def _assert_run_folder(run_dir: Path, *in_command: str) -> None:
 
 @pytest.fixture(scope="module")
 def motion_shards(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("motions")
-    build_folder(ProceduralConfig(num_motions=22), root / "raw")
-    args = [
-        "--kind",
-        "humanml3d",
-        "--source",
-        str(root / "raw"),
-        "--out",
-        str(root / "shards"),
-        "--option",
-        'split=["train","val","test"]',
-        "--shards-per-split",
-        "3",
-    ]
-    assert build_motion_shards_main(args) == 0
-    return root / "shards"
+    return procedural_shards(tmp_path_factory.mktemp("motions"), 22, shards_per_split=3)
 
 
 @pytest.fixture(scope="module")

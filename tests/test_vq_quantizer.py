@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import os
-import socket
 
 import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
+from dist_testing import free_port
 
 from mgpt.vq.config import vq_config_from_preset
 from mgpt.vq.errors import VQConfigError, VQInputError
@@ -133,12 +133,6 @@ def test_bad_arguments_raise_readable_errors():
 # --- 2-rank DDP on CPU (gloo) -------------------------------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def _ddp_worker(rank: int, world_size: int, port: int, steps: int, out_dir: str) -> None:
     os.environ["MASTER_ADDR"] = "127.0.0.1"
     os.environ["MASTER_PORT"] = str(port)
@@ -176,7 +170,7 @@ def test_ddp_two_ranks_keep_bitwise_identical_codebooks(tmp_path):
     # importing it again (over 10 s each on a loaded 2-core machine).
     mp.start_processes(
         _ddp_worker,
-        args=(2, _free_port(), 4, str(tmp_path)),
+        args=(2, free_port(), 4, str(tmp_path)),
         nprocs=2,
         join=True,
         start_method="fork",

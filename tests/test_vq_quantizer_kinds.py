@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import math
 import os
-import socket
 
 import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
+from dist_testing import free_port
 
 from mgpt.conf import preset_names, preset_values
 from mgpt.vq.config import vq_config_from_preset
@@ -209,12 +209,6 @@ def test_resume_restores_every_layer_and_continues_identically(kind, tmp_path):
 # --- 2-rank DDP on CPU (gloo): the residual layers stay bitwise identical -------------------
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def _ddp_worker(rank: int, world_size: int, port: int, steps: int, out_dir: str) -> None:
     os.environ["MASTER_ADDR"] = "127.0.0.1"
     os.environ["MASTER_PORT"] = str(port)
@@ -245,7 +239,7 @@ def _ddp_worker(rank: int, world_size: int, port: int, steps: int, out_dir: str)
 
 @pytest.mark.timeout(120)
 def test_ddp_two_ranks_keep_every_residual_layer_identical(tmp_path):
-    mp.start_processes(_ddp_worker, args=(2, _free_port(), 6, str(tmp_path)), nprocs=2, join=True, start_method="fork")
+    mp.start_processes(_ddp_worker, args=(2, free_port(), 6, str(tmp_path)), nprocs=2, join=True, start_method="fork")
     rank0, rank1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in range(2))
     assert rank0["resets"].item() > 0
     for layer in range(2):

@@ -23,9 +23,11 @@ SMALL_VQ = [
 QUIET = ["trainer.enable_progress_bar=false", "data.num_workers=0", "trainer.checkpoint_every_steps=0"]
 
 
-def procedural_shards(root: Path, num_motions: int, mirror: bool = False, **procedural: Any) -> Path:
+def procedural_shards(
+    root: Path, num_motions: int, mirror: bool = False, shards_per_split: int | None = None, **procedural: Any
+) -> Path:
     """Procedural motions (HumanML3D layout, in root/raw; `procedural` sets other ProceduralConfig
-    fields) -> motion shards with train/val/test splits."""
+    fields) -> motion shards with train/val/test splits (`shards_per_split` shards each if given)."""
     build_folder(ProceduralConfig(num_motions=num_motions, **procedural), root / "raw")
     args = [
         "--kind",
@@ -37,7 +39,11 @@ def procedural_shards(root: Path, num_motions: int, mirror: bool = False, **proc
         "--option",
         'split=["train","val","test"]',
     ]
-    assert build_motion_shards_main(args + (["--mirror"] if mirror else [])) == 0
+    if mirror:
+        args.append("--mirror")
+    if shards_per_split is not None:
+        args += ["--shards-per-split", str(shards_per_split)]
+    assert build_motion_shards_main(args) == 0
     return root / "shards"
 
 

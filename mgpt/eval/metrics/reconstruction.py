@@ -5,13 +5,12 @@ from __future__ import annotations
 import torch
 
 from mgpt.eval.metrics.completion import RunningMean, frame_errors, valid_lengths
-
-# KIT-ML joints are stored in millimetres, HumanML3D joints in metres.
-MM_PER_UNIT = {"kit": 1.0}
+from mgpt.motion.skeleton import METRES_PER_UNIT, get_skeleton
 
 
 def joints_scale_to_mm(skeleton: str) -> float:
-    return MM_PER_UNIT.get(skeleton, 1000.0)
+    """Millimetres per joint unit of `skeleton` (KIT-ML stores millimetres, HumanML3D metres)."""
+    return 1000.0 * METRES_PER_UNIT[get_skeleton(skeleton).units]
 
 
 def procrustes_align(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
