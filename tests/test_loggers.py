@@ -4,6 +4,7 @@ entries are instantiated and run."""
 
 from __future__ import annotations
 
+import csv
 import json
 import sys
 from pathlib import Path
@@ -125,3 +126,37 @@ def test_tensorboard_missing_is_one_line(tmp_path, monkeypatch):
     with pytest.raises(ValueError) as err:
         build_loggers(["tensorboard"], tmp_path, None, None, "run")
     assert str(err.value) == TENSORBOARD_MISSING and "\n" not in str(err.value)
+
+
+def _csv_rows(run_dir: Path) -> list[dict[str, str]]:
+    with open(run_dir / "logs" / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_a_resumed_run_keeps_its_csv_history_and_logs_each_step_once(shards, tmp_path):
+    """Lightning's CSV logger deletes metrics.csv when its folder exists; a preempted run resumed in
+    its own folder must keep the rows before the checkpoint and not repeat the retrained steps."""
+    common = [*TINY_RUN, "trainer.max_steps=6", "trainer.val_every_steps=6", "trainer.checkpoint_every_steps=3"]
+    straight, preempted = tmp_path / "straight", tmp_path / "preempted"
+    run(compose_vqvae(shards, common), straight)
+    # A preemption after step 5: the run folder holds the step-3 checkpoint and rows up to step 4.
+    run(compose_vqvae(shards, [*common, "trainer.max_steps=5"]), preempted)
+    before = _csv_rows(preempted)
+    assert max(int(r["step"]) for r in before) == 4
+    run(compose_vqvae(shards, [*common, "resume=auto"]), preempted)
+
+    def train_steps(rows):
+        return [int(r["step"]) for r in rows if r.get("train/loss")]
+
+    rows = _csv_rows(preempted)
+    assert train_steps(rows) == train_steps(_csv_rows(straight)) == sorted(set(train_steps(rows)))
+    assert [r for r in rows if int(r["step"]) <= 3] == [r for r in before if int(r["step"]) <= 3]
+
+
+def test_a_fresh_run_in_a_used_folder_starts_its_csv_over(tmp_path):
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "logs" / "metrics.csv").write_text("step,old\n7,1.0\n")
+    (logger,) = build_loggers(["csv"], tmp_path, None, None, "run")
+    logger.log_metrics({"new": 2.0}, step=0)
+    logger.save()
+    assert _csv_rows(tmp_path) == [{"new": "2.0", "step": "0"}]

@@ -29,6 +29,12 @@ def step_dir_name(step: int) -> str:
     return f"step-{step:08d}"
 
 
+def checkpoint_step(path: Path) -> int | None:
+    """The training step a checkpoint folder was written at, from its name (None for another name)."""
+    match = _STEP_DIR.match(Path(path).name)
+    return int(match.group(1)) if match else None
+
+
 def is_complete(path: Path) -> bool:
     return path.is_dir() and (path / COMPLETE_MARKER).is_file()
 
@@ -37,8 +43,8 @@ def list_checkpoints(folder: Path) -> list[Path]:
     """Complete checkpoints in `folder`, oldest first."""
     if not folder.is_dir():
         return []
-    found = [p for p in folder.iterdir() if _STEP_DIR.match(p.name) and is_complete(p)]
-    return sorted(found, key=lambda p: int(_STEP_DIR.match(p.name).group(1)))
+    found = [p for p in folder.iterdir() if checkpoint_step(p) is not None and is_complete(p)]
+    return sorted(found, key=checkpoint_step)
 
 
 def latest_checkpoint(folder: Path) -> Path | None:

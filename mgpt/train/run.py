@@ -64,7 +64,9 @@ def user_callbacks(entries: list) -> list[L.Callback]:
     return built
 
 
-def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCheckpoint, Batching]:
+def build_trainer(
+    cfg: DictConfig, run_dir: Path, resume_from: Path | None = None
+) -> tuple[L.Trainer, PeriodicCheckpoint, Batching]:
     t = cfg.trainer
     accelerator = accelerator_name(str(t.accelerator))
     devices = devices_from_env(t.devices, accelerator)
@@ -101,7 +103,13 @@ def build_trainer(cfg: DictConfig, run_dir: Path) -> tuple[L.Trainer, PeriodicCh
         plugins.append(SLURMEnvironment(auto_requeue=False))
     lg = cfg.logger
     loggers = build_loggers(
-        [lg.kind, *lg.also], run_dir, lg.project, lg.group or sweep_name(), run_dir.name, entity=lg.entity
+        [lg.kind, *lg.also],
+        run_dir,
+        lg.project,
+        lg.group or sweep_name(),
+        run_dir.name,
+        entity=lg.entity,
+        resumed_from=resume_from,
     )
     log_hyperparameters(loggers, run_hyperparameters(cfg, batching, git_revision()))
     trainer = L.Trainer(
@@ -146,8 +154,8 @@ def prepare_run(cfg: DictConfig, run_dir: Path | None = None) -> PreparedRun:
     """Everything before training; the errors raised here are the config's and the data's."""
     run_dir = run_dir or current_run_dir()
     L.seed_everything(cfg.seed, workers=True)
-    trainer, _, batching = build_trainer(cfg, run_dir)
     resume_from = resolve_resume(cfg.resume, run_dir / "checkpoints")
+    trainer, _, batching = build_trainer(cfg, run_dir, resume_from)
     if trainer.is_global_zero:
         write_run_info(
             run_dir, cfg, {"resumed_from": str(resume_from) if resume_from else None, "batching": asdict(batching)}
