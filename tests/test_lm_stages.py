@@ -103,7 +103,14 @@ def test_pretrain_resumes_with_the_rebuilt_vocabulary(tokens, pretrained, tmp_pa
 
 def test_instruct_starts_from_the_pretrained_checkpoint(tokens, pretrained, tmp_path):
     ckpt = pretrained / "checkpoints" / "step-00000014"
-    cfg = _cfg("instruct", tokens, f"init_from={ckpt}", "trainer.max_steps=6", "trainer.val_every_steps=6")
+    cfg = _cfg(
+        "instruct",
+        tokens,
+        f"init_from={ckpt}",
+        "trainer.max_steps=6",
+        "trainer.val_every_steps=6",
+        "trainer.log_every_steps=3",
+    )
     module, _ = instruct.build(cfg)
     dcp_to_torch_save(str(ckpt), str(tmp_path / "w.pt"))
     saved = torch.load(tmp_path / "w.pt", weights_only=True)["model"]
@@ -111,7 +118,10 @@ def test_instruct_starts_from_the_pretrained_checkpoint(tokens, pretrained, tmp_
     summary = run(cfg, run_dir=tmp_path / "run")
     rows = _metrics(tmp_path / "run")
     assert summary["steps"] == 6
-    assert all(math.isfinite(x) for x in _column(rows, "train/loss"))
+    assert len(_column(rows, "train/loss")) == 2 and all(math.isfinite(x) for x in _column(rows, "train/loss"))
+    # The per-task losses are logged on the steps Lightning writes, and only there.
+    per_task = [r for r in rows if any(k.startswith("train/loss_") for k in r)]
+    assert per_task and all("train/loss" in r for r in per_task)
     # Validation reports every task (each val motion serves all of them).
     for task in task_names():
         assert math.isfinite(_column(rows, f"val/loss_{task}")[-1]), task

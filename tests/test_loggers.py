@@ -160,3 +160,18 @@ def test_a_fresh_run_in_a_used_folder_starts_its_csv_over(tmp_path):
     logger.log_metrics({"new": 2.0}, step=0)
     logger.save()
     assert _csv_rows(tmp_path) == [{"new": "2.0", "step": "0"}]
+
+
+def test_secondary_training_metrics_are_logged_on_the_steps_lightning_writes(shards, tmp_path):
+    run(compose_vqvae(shards, [*TINY_RUN, "trainer.max_steps=7", "trainer.log_every_steps=3"]), tmp_path)
+    rows = _csv_rows(tmp_path)
+    loss_steps = [int(r["step"]) for r in rows if r.get("train/loss")]
+    assert loss_steps == [2, 5]
+    for name in ("train/loss_features", "train/perplexity", "train/reset_codes"):
+        assert [int(r["step"]) for r in rows if r.get(name)] == loss_steps, name
+    # Each written row's parts are of the step that wrote it, not left over from an earlier step:
+    # they add up to that row's total (VQConfig's default weights 1, 0.5, 0.02).
+    for r in (r for r in rows if r.get("train/loss")):
+        parts = float(r["train/loss_features"]) + 0.5 * float(r["train/loss_joints"])
+        parts += 0.02 * float(r["train/loss_commit"])
+        assert parts == pytest.approx(float(r["train/loss"]), rel=1e-5)

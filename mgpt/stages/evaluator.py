@@ -38,6 +38,7 @@ from mgpt.evaluator.words import WordVocabulary
 from mgpt.motion.normalizer import Normalizer
 from mgpt.stages.evaluator_data import EvaluatorData
 from mgpt.stages.optim import build_optimizer_and_schedule
+from mgpt.stages.step_logging import writes_step_logs
 
 GROUP_SIZE = 32
 BATCH_KEYS = ("word_ids", "pos_onehot", "text_lengths", "motion", "motion_lengths")
@@ -97,6 +98,8 @@ class EvaluatorTask(L.LightningModule):
         out = self.model.training_loss(self._inputs(batch), generator)
         size = int(batch["motion"].shape[0])
         self.log("train/loss", out["loss"], prog_bar=True, batch_size=size)
+        if not writes_step_logs(self.trainer):
+            return out["loss"]
         self.log("train/loss_pos", out["loss_pos"], batch_size=size)
         self.log("train/loss_neg", out["loss_neg"], batch_size=size)
         return out["loss"]

@@ -18,6 +18,7 @@ from mgpt.lm.objective import per_task_sums, seq2seq_loss
 from mgpt.lm.stage_vocab import vocab_files, vocab_fingerprint
 from mgpt.lm.vocab import MotionVocab, VocabError
 from mgpt.stages.optim import build_optimizer_and_schedule, decay_groups
+from mgpt.stages.step_logging import writes_step_logs
 
 FINGERPRINT_KEY = "motion_vocab"
 
@@ -50,6 +51,8 @@ class LMTask(L.LightningModule):
         result = seq2seq_loss(self.model, batch)
         size = len(batch["task"])
         self.log("train/loss", result.loss, prog_bar=True, batch_size=size)
+        if not writes_step_logs(self.trainer):
+            return result.loss
         sums, counts = per_task_sums(result, batch["task"], self.task_names)
         for i in torch.nonzero(counts).flatten().tolist():
             rows = sum(t == self.task_names[i] for t in batch["task"])

@@ -33,6 +33,7 @@ from mgpt.data.datamodule import StageDataModule, resolve_path
 from mgpt.data.loader import ShardSet
 from mgpt.motion.normalizer import Normalizer
 from mgpt.stages.optim import build_optimizer_and_schedule, decay_groups
+from mgpt.stages.step_logging import writes_step_logs
 from mgpt.stages.vqvae_data import tokenizer_datamodule
 from mgpt.stages.vqvae_eval import ReconstructionMetrics, save_code_histogram, save_reconstruction
 from mgpt.vq.checkpoint import TOKENIZER_FILE, tokenizer_description
@@ -80,6 +81,8 @@ class VQVAETask(L.LightningModule):
         _, out = self.model(batch["features"], batch["mask"])
         size = int(batch["features"].shape[0])
         self.log("train/loss", out["loss"], prog_bar=True, batch_size=size)
+        if not writes_step_logs(self.trainer):
+            return out["loss"]
         for name in ("loss_features", "loss_joints", "loss_commit", "perplexity"):
             self.log(f"train/{name}", out[name], batch_size=size)
         for name in ("used_codes", "active_codes", "reset_codes"):
