@@ -104,3 +104,20 @@ def test_trained_vocabulary_spells_every_number(vocab):
     ids = vocab.encode("it lasts 1234567890 frames, or 61.7 seconds", add_eos=False)
     assert vocab.tokenizer.unk_token_id not in ids
     assert vocab.decode_text(ids) == "it lasts 1234567890 frames, or 61.7 seconds"
+
+
+def test_encode_gives_the_transformers_tokenizers_ids(vocab):
+    texts = [
+        "a person walks forward and turns left.",
+        "",
+        "  spaced   out  ",
+        "Ünïcödé ✓ text",
+        vocab.motion_to_string([1, 2, 3, 0]),
+        "<extra_id_0> hello <extra_id_1> 12 steps",
+        "caption then " + vocab.motion_to_string([5, MASKED_CODE, 6]) + " more",
+    ]
+    for add_eos in (True, False):
+        for text in texts:
+            assert vocab.encode(text, add_eos=add_eos) == list(
+                vocab.tokenizer(text, add_special_tokens=add_eos).input_ids
+            )

@@ -217,8 +217,9 @@ class MotionVocab:
         return f"{MOTION_START}{body}{MOTION_END}"
 
     def encode(self, text: str, add_eos: bool = True) -> list[int]:
-        ids = self.tokenizer(text, add_special_tokens=add_eos).input_ids
-        return list(ids)
+        # The Rust tokenizer directly: the same ids as calling the transformers tokenizer (a test
+        # checks), at half the time per call, which the LM stages pay for every example they build.
+        return self.tokenizer.backend_tokenizer.encode(text, add_special_tokens=add_eos).ids
 
     def decode_text(self, ids: Sequence[int]) -> str:
         """Text of ids that hold no motion tokens (sentinels and pad/eos are dropped)."""
