@@ -14,6 +14,31 @@ REPO = Path(__file__).resolve().parents[1]
 torch.set_num_threads(1)
 
 
+# The xdist workers (pyproject addopts) take whole files in collection order; these files run for a
+# minute or more each (measured), so they go first and the workers finish at about the same time.
+HEAVY_FIRST = (
+    "test_scaleout.py",
+    "test_lm_quality.py",
+    "test_checkpoint_resume.py",
+    "test_evaluator_stage.py",
+    "test_quickstart.py",
+    "test_remote_shards.py",
+    "test_vqvae_stage.py",
+    "test_sweep_report.py",
+    "test_flan_start.py",
+    "test_evaluate_cli.py",
+    "test_logs.py",
+    "test_gpu_check.py",
+    "test_packaging.py",
+    "test_cli.py",
+)
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the others keep their order
+
+
 def _shared_data_dir() -> Path:
     env = os.environ.get("MGPT_SHARED_DATA")
     return Path(env) if env else REPO.parent / "shared" / "data"
