@@ -36,7 +36,8 @@ import shutil
 import sys
 import tempfile
 import time
-from dataclasses import replace
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +111,24 @@ class EagerFolderDataset(Dataset):
         }
 
 
+def per_item_collate(examples: list[dict]) -> dict:
+    """The eager loader's collate, the way motion loaders commonly pad: each (already normalised)
+    item becomes a tensor of its own and is copied into a zero batch, one item at a time."""
+    tensors = [torch.tensor(e["features"], dtype=torch.float32) for e in examples]
+    lengths = torch.tensor([len(t) for t in tensors])
+    features = torch.zeros(len(tensors), int(lengths.max()), tensors[0].shape[1])
+    for row, t in enumerate(tensors):
+        features[row, : len(t)] = t
+    return {
+        "features": features,
+        "lengths": lengths,
+        "mask": torch.arange(features.shape[1])[None, :] < lengths[:, None],
+        "captions": [e["caption"] for e in examples],
+        "tokens": [e["tokens"] for e in examples],
+        "ids": [e["id"] for e in examples],
+    }
+
+
 def write_synthetic_folder(root: Path, motions: int, seed: int = 0) -> None:
     """HumanML3D layout with random features (when the procedural generator is unavailable)."""
     rng = np.random.default_rng(seed)
@@ -137,23 +156,35 @@ def make_folder(root: Path, motions: int, kind: str) -> str:
     return kind
 
 
-def measure(loader, steady_batches: int) -> tuple[float, float, int, float]:
-    """(seconds to the first batch from `loader()` being called, steady samples/s, samples,
-    steady samples per CPU second of this process: meaningful with --workers 0 only). Every run
-    starts as a new training process would: no shard counted as already checked."""
+@dataclass
+class Reading:
+    first_s: float  # from `loader()` being called to the first batch in hand
+    first_pass: float  # samples/s over the first pass through the data (every sample read for the first time)
+    steady: float  # samples/s after that pass: what the rest of a many-epoch training sees
+
+
+def endless(loader) -> Iterator:
+    """A finite DataLoader's epochs one after another (the stage loaders are endless already)."""
+    while True:
+        yield from loader
+
+
+def rate(it: Iterator, samples: int) -> float:
+    done, t0 = 0, time.perf_counter()
+    while done < samples:
+        done += len(next(it)["ids"])
+    return done / max(time.perf_counter() - t0, 1e-9)
+
+
+def measure(loader, pass_samples: int, steady_batches: int, batch: int) -> Reading:
+    """Every run starts as a new training process would: no shard or sample counted as checked."""
     _VERIFIED.clear()
     start = time.perf_counter()
-    it = iter(loader())
+    it = endless(loader())
     first = next(it)
     first_s = time.perf_counter() - start
-    samples, t0, cpu0 = 0, time.perf_counter(), time.process_time()
-    for n, batch in enumerate(it):
-        samples += len(batch["ids"])
-        if n + 1 >= steady_batches:
-            break
-    steady = samples / max(time.perf_counter() - t0, 1e-9)
-    per_cpu = samples / max(time.process_time() - cpu0, 1e-9)
-    return first_s, steady, samples + len(first["ids"]), per_cpu
+    first_pass = rate(it, pass_samples - len(first["ids"]))
+    return Reading(first_s, first_pass, rate(it, steady_batches * batch))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -165,6 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=0, help="loader workers for both loaders")
     p.add_argument("--steady-batches", type=int, default=100)
     p.add_argument("--repeats", type=int, default=3, help="interleaved runs of each loader; the best is kept")
+    p.add_argument("--stages", default="tokenizer,evaluator,stream", help="which stage loaders to compare")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
 
@@ -191,11 +223,9 @@ def main(argv: list[str] | None = None) -> int:
         window=WINDOW,
     )
 
-    def folder(window: int | None):
+    def folder(window: int | None, collate):
         ds = EagerFolderDataset(folder_root, "train", window=window)
-        return DataLoader(
-            ds, batch_size=args.batch_size, shuffle=True, num_workers=args.workers, collate_fn=collate_examples
-        )
+        return DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=args.workers, collate_fn=collate)
 
     def tokenizer_loader():
         return tokenizer_datamodule(data, ShardSet(shards)).train_dataloader()
@@ -208,37 +238,50 @@ def main(argv: list[str] | None = None) -> int:
             shards, "train", batch_size=args.batch_size, num_workers=args.workers, max_frames=196, rank=0, world_size=1
         )
 
-    pairs = {
-        "tokenizer": (tokenizer_loader, lambda: folder(WINDOW)),
-        "evaluator": (evaluator_loader, lambda: folder(None)),
-        "stream": (stream_loader, lambda: folder(None)),
-    }
-    results = {}
-    for name, (shard_loader, folder_loader) in pairs.items():
+    stage_loaders = {"tokenizer": (tokenizer_loader, WINDOW), "evaluator": (evaluator_loader, None)}
+    stage_loaders["stream"] = (stream_loader, None)
+    pass_samples = ShardSet(shards).manifest["splits"]["train"]["samples"]
+    results: dict[str, dict[str, Reading]] = {}
+    for name in args.stages.split(","):
+        shard_loader, window = stage_loaders[name]
+        loaders = {
+            "stage": shard_loader,
+            "eager": lambda w=window: folder(w, per_item_collate),
+            "same_collate": lambda w=window: folder(w, collate_examples),
+        }
         # Interleaved repeats, best of each: on a shared machine the best run is the least disturbed.
-        runs: dict[str, list[tuple[float, float, int, float]]] = {"shard": [], "folder": []}
+        runs: dict[str, list[Reading]] = {k: [] for k in loaders}
         for _ in range(args.repeats):
-            runs["shard"].append(measure(shard_loader, args.steady_batches))
-            runs["folder"].append(measure(folder_loader, args.steady_batches))
-        shard_first, folder_first = (min(r[0] for r in runs[k]) for k in ("shard", "folder"))
-        shard_rate, folder_rate = (max(r[1] for r in runs[k]) for k in ("shard", "folder"))
-        print(
-            f"{name:9s}: stage loader first batch {shard_first * 1e3:8.1f} ms, steady {shard_rate:7.0f} samples/s | "
-            f"folder loader first batch {folder_first * 1e3:8.1f} ms, steady {folder_rate:7.0f} samples/s"
-        )
-        results[name] = (folder_first / shard_first, shard_rate / folder_rate, shard_rate, folder_rate)
+            for kind, make in loaders.items():
+                runs[kind].append(measure(make, pass_samples, args.steady_batches, args.batch_size))
+        best = {
+            kind: Reading(min(r.first_s for r in rs), max(r.first_pass for r in rs), max(r.steady for r in rs))
+            for kind, rs in runs.items()
+        }
+        results[name] = best
+        for kind, r in best.items():
+            print(
+                f"{name:9s} {kind:12s}: first batch {r.first_s * 1e3:8.1f} ms, first pass {r.first_pass:7.0f} "
+                f"samples/s, steady {r.steady:7.0f} samples/s"
+            )
     if not args.work_dir:
         shutil.rmtree(work, ignore_errors=True)
-    speedup, ratio, shard_rate, folder_rate = results["tokenizer"]
-    parts = [
-        f"first_batch_speedup={speedup:.1f}",
-        f"steady_ratio={ratio:.2f}",
-        f"shard_samples_per_s={shard_rate:.0f}",
-        f"folder_samples_per_s={folder_rate:.0f}",
-    ]
-    for name, prefix in (("evaluator", "eval"), ("stream", "stream")):
-        speedup, ratio, _, _ = results[name]
-        parts += [f"{prefix}_first_batch_speedup={speedup:.1f}", f"{prefix}_steady_ratio={ratio:.2f}"]
+    parts = []
+    for name, prefix in (("tokenizer", ""), ("evaluator", "eval_"), ("stream", "stream_")):
+        if name not in results:
+            continue
+        r = results[name]
+        parts += [
+            f"{prefix}first_batch_speedup={r['eager'].first_s / r['stage'].first_s:.1f}",
+            f"{prefix}steady_ratio={r['stage'].steady / r['eager'].steady:.2f}",
+            f"{prefix}steady_ratio_same_collate={r['stage'].steady / r['same_collate'].steady:.2f}",
+            f"{prefix}first_pass_ratio={r['stage'].first_pass / r['eager'].first_pass:.2f}",
+        ]
+        if name == "tokenizer":
+            parts += [
+                f"shard_samples_per_s={r['stage'].steady:.0f}",
+                f"folder_samples_per_s={r['eager'].steady:.0f}",
+            ]
     print(f"load_average={os.getloadavg()[0]:.2f} workers={args.workers} batch={args.batch_size}")
     print("bench_loader: " + " ".join(parts))
     return 0

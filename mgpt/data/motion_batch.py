@@ -85,25 +85,29 @@ def collate_examples(
     re-reads a sample to even out counts; metrics can leave those out)."""
     if not examples:
         raise ValueError("cannot collate an empty batch")
-    # Vectorised: every example's frames go into one (frames, D) float32 block, normalised in two
-    # whole-block operations and placed into the padded batch with one masked copy (or reshaped,
-    # when all examples have the batch's length: the windows of the tokenizer stage). Per-example
-    # copies and normalisation made up a large share of the loaders' time.
+    # Each example is written once, straight into the batch tensor (subtracting the mean on the
+    # way: one pass over its frames), then the whole batch is divided by the scale in one
+    # operation; padding is zeroed and stays zero (0 / scale). Copying examples into a block
+    # first and normalising and padding it after took three more passes over the batch, and the
+    # collate was then most of the window loader's time.
     sizes = [e["features"].shape[0] for e in examples]
     lengths = torch.tensor(sizes, dtype=torch.int64)
     width = max(max(sizes), pad_to or 0)
     dim = examples[0]["features"].shape[1]
-    flat = np.concatenate([e["features"] for e in examples], axis=0, dtype=np.float32, casting="same_kind")
+    features = torch.empty(len(examples), width, dim, dtype=torch.float32)
+    out = features.numpy()
+    for row, (e, n) in enumerate(zip(examples, sizes)):
+        # float32 first, so float64 input rounds exactly as Normalizer.normalize rounds float32 input
+        frames = e["features"].astype(np.float32, casting="same_kind", copy=False)
+        if stats is not None:
+            np.subtract(frames, stats[0], out=out[row, :n])
+        else:
+            out[row, :n] = frames
+        if n < width:
+            out[row, n:] = 0.0
     if stats is not None:
-        np.subtract(flat, stats[0], out=flat)
-        np.divide(flat, stats[1], out=flat)
+        np.divide(out, stats[1], out=out)
     mask = torch.arange(width)[None, :] < lengths[:, None]
-    if all(n == width for n in sizes):
-        features = torch.from_numpy(flat.reshape(len(examples), width, dim))
-    else:
-        features = torch.empty(len(examples), width, dim, dtype=torch.float32)
-        features[mask] = torch.from_numpy(flat)
-        features[~mask] = 0.0  # the padding only, not the whole batch twice
     return {
         "features": features,
         "lengths": lengths,

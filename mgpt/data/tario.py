@@ -245,13 +245,16 @@ def open_shard(url: str) -> IO[bytes]:
     return open_url(url)
 
 
-def _map(url: str) -> memoryview:
+def map_shard(url: str, populate: bool = True) -> memoryview:
+    """A local shard's bytes, memory-mapped read-only."""
     with open(url, "rb") as f:
         if os.fstat(f.fileno()).st_size == 0:
             raise ShardFormatError(f"{url} is empty")
         # MAP_POPULATE maps every page of the (page-cached) shard in one go: touching pages one by
-        # one later costs a minor fault per 4 KiB, about a quarter of the per-sample read time.
-        flags = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
+        # one later costs a minor fault per 4 KiB, about a quarter of the per-sample read time of a
+        # reader that goes through the whole shard. A random-access reader touches a few samples
+        # per shard at a time and maps lazily (populate=False).
+        flags = mmap.MAP_SHARED | (getattr(mmap, "MAP_POPULATE", 0) if populate else 0)
         return memoryview(mmap.mmap(f.fileno(), 0, flags=flags, prot=mmap.PROT_READ))
 
 
@@ -301,7 +304,7 @@ def iter_shard(
         if samples is not None:
             check_count(url, count, samples)
         return
-    mapped = _map(url)
+    mapped = map_shard(url)
     verify_once(url, sha256, mapped)
     if index is None:
         count = 0

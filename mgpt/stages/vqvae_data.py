@@ -1,7 +1,7 @@
 """Data of the tokenizer stage: resumable random windows for training, whole motions for validation.
 
-Training reads the motion shards as a map-style dataset (`ShardIndexDataset`, one ranged read per
-sample) through the stage DataModule (mgpt.data.datamodule), every item keyed `(index, epoch)`.
+Training reads the motion shards as a map-style dataset (`ShardIndexDataset`: one ranged read per
+sample, checked on its first read; later reads fetch the window's frames only) through the stage DataModule (mgpt.data.datamodule), every item keyed `(index, epoch)`.
 The window of a draw is cut with a generator seeded by
 (seed, epoch, index) only, so a resumed run, any worker count and any world size give the same
 window for the same draw, and each new pass over the data draws new windows.
@@ -14,6 +14,7 @@ is a collective per batch, so ranks may hold different counts; the metrics are r
 from __future__ import annotations
 
 import functools
+import hashlib
 from typing import Any
 
 import numpy as np
@@ -25,7 +26,6 @@ from mgpt.data.loader import ShardSet, make_loader, split_seed
 from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.sampler import split_key
-from mgpt.data.schema import decode_motion_sample
 
 
 class TokenizerDataError(ValueError):
@@ -39,10 +39,12 @@ def _example(sample_id: str, features: np.ndarray) -> dict[str, Any]:
 
 
 def window_start(seed: int, epoch: int, index: int, starts: int) -> int:
-    """The first frame of draw (seed, epoch, index)'s window, one of `starts`: one word of the
-    SeedSequence of the three, not a Generator built from it (building one per item took a
-    quarter of the window loader's time). The modulo bias is below starts / 2**64."""
-    return int(np.random.SeedSequence([seed, epoch, index]).generate_state(1, np.uint64)[0] % np.uint64(starts))
+    """The first frame of draw (seed, epoch, index)'s window, one of `starts`: 64 bits of the
+    BLAKE2b hash of the three (a pseudo-random function of them), 1.8 us against 25 us for a
+    numpy SeedSequence of them, which was a quarter of the window loader's time per sample once
+    the reads got cheap. The modulo bias is below starts / 2**64."""
+    key = b"%d,%d,%d" % (seed, epoch, index)
+    return int.from_bytes(hashlib.blake2b(key, digest_size=8).digest(), "little") % starts
 
 
 class WindowDataset(Dataset):
@@ -58,12 +60,14 @@ class WindowDataset(Dataset):
 
     def __getitem__(self, key: Any) -> dict[str, Any]:
         index, epoch = split_key(key)
-        sample = decode_motion_sample(self.shards.raw(index), captions=False)
-        feats = sample.features
-        if feats.shape[0] > self.window:
-            start = window_start(self.seed, epoch, index, feats.shape[0] - self.window + 1)
-            feats = feats[start : start + self.window]
-        return _example(sample.meta.id, feats)
+
+        def cut(frames: int) -> tuple[int, int]:
+            if frames <= self.window:
+                return 0, frames
+            start = window_start(self.seed, epoch, index, frames - self.window + 1)
+            return start, start + self.window
+
+        return _example(*self.shards.motion_frames(index, cut))
 
 
 class WholeMotionDataset(Dataset):
@@ -76,9 +80,10 @@ class WholeMotionDataset(Dataset):
         return len(self.shards)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        sample = decode_motion_sample(self.shards.raw(int(index)), captions=False)
-        feats = sample.features[: self.max_frames] if self.max_frames else sample.features
-        return _example(sample.meta.id, feats)
+        return _example(*self.shards.motion_frames(int(index), self._cut))
+
+    def _cut(self, frames: int) -> tuple[int, int]:
+        return 0, min(frames, self.max_frames) if self.max_frames else frames
 
 
 def _index(shard_set: ShardSet, split: str) -> ShardIndexDataset:
