@@ -51,6 +51,7 @@ from mgpt.data.motion_batch import collate_examples
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
 from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.motion.normalizer import Normalizer
+from mgpt.stages.evaluator_captions import write_evaluator_captions
 from mgpt.stages.evaluator_data import EvaluatorData
 from mgpt.stages.vqvae_data import tokenizer_datamodule
 
@@ -196,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=0, help="loader workers for both loaders")
     p.add_argument("--steady-batches", type=int, default=100)
     p.add_argument("--repeats", type=int, default=3, help="interleaved runs of each loader; the best is kept")
+    p.add_argument("--rebuild-shards", action="store_true", help="rebuild the shards even when present")
     p.add_argument("--stages", default="tokenizer,evaluator,stream", help="which stage loaders to compare")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -205,12 +207,15 @@ def main(argv: list[str] | None = None) -> int:
     t = time.perf_counter()
     kind = make_folder(folder_root, args.motions, args.data)
     print(f"data: {kind}, {args.motions} motions, folder ready in {time.perf_counter() - t:.1f} s")
-    if not (shards / "manifest.json").is_file():
+    if not (shards / "manifest.json").is_file() or args.rebuild_shards:
         from mgpt.data.sources import open_source
 
         t = time.perf_counter()
         build_motion_shards(
-            open_source("humanml3d", path=str(folder_root), split="train"), shards, ShardBuildOptions(overwrite=True)
+            open_source("humanml3d", path=str(folder_root), split="train"),
+            shards,
+            ShardBuildOptions(overwrite=True),
+            extras=write_evaluator_captions,  # as data_pipelines/build_motion_shards.py builds
         )
         print(f"shards built in {time.perf_counter() - t:.1f} s (offline, not compared)")
 

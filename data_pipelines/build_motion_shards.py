@@ -14,7 +14,9 @@ source). Uncut sources (bvh, joints, kitml_json) are cut into windows of --windo
 Sources without split files are split by --split-ratios / --split-file (mgpt/data/splits.py).
 
 Writes <out>/<split>/shard-XXXXXX.tar, <out>/manifest.json, <out>/Mean.npy + Std.npy (train
-split, over every source) and <out>/quarantine.jsonl (see mgpt/data/shards.py for the layout
+split, over every source), <out>/quarantine.jsonl and what the evaluator stage needs from every
+caption (<out>/evaluator_captions.json, evaluator_tagger.json: mgpt/stages/evaluator_captions.py;
+see mgpt/data/shards.py for the layout
 and the shard-count rule). Exit code 2 with a one-line reason when the options or the input are
 unusable, including when more than --max-bad-fraction of the inputs are rejected.
 """
@@ -40,6 +42,7 @@ from mgpt.data.splits import (
     parse_ratios,
 )
 from mgpt.motion.skeleton import get_skeleton, skeleton_names
+from mgpt.stages.evaluator_captions import write_evaluator_captions
 
 _KIT_KINDS = {"kit", "kitml_json"}
 # Readers of uncut takes, which cut them into windows (HumanML3D/KIT folders hold the benchmark's cuts).
@@ -278,6 +281,7 @@ def main(argv: list[str] | None = None) -> int:
             options,
             source=source_info,
             command=["build_motion_shards.py", *argv],
+            extras=write_evaluator_captions,
         )
     except (ShardBuildError, SourceConfigError, SplitRuleError) as exc:
         print(f"build_motion_shards: error: {exc}", file=sys.stderr)

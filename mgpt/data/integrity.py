@@ -1,8 +1,9 @@
 """Checks that a shard folder is what its manifest.json says, wherever a shard set is read.
 
 - On open (`read_shard_manifest`): the manifest is a JSON object of the expected kind and schema
-  version, every shard entry is well formed, and every listed shard and index file exists with
-  the size the manifest records. Missing or resized files are all named at once, before any work.
+  version, every shard entry is well formed, and every listed shard, index and extra file (files
+  a later stage reads, written by the builder's `extras` hook) exists with the size the manifest
+  records. Missing or resized files are all named at once, before any work.
 - On first read (`verify_once`): a shard's (and its index's) SHA-256 is compared with the
   manifest, once per file per process. Readers hash bytes they hold anyway (the memory-mapped
   shard, the index text), so the check costs one pass over data already in the page cache.
@@ -75,25 +76,38 @@ def check_entries(root: Path, manifest: dict[str, Any], error: type[ValueError])
             ok = isinstance(rel, str) and isinstance(entry.get("samples"), int) and entry["samples"] >= 0
             if not ok or PurePosixPath(rel).is_absolute() or ".." in PurePosixPath(rel).parts:
                 raise error(f"{root / MANIFEST}: malformed shard entry in split {split!r}: {entry!r:.120}")
+    extras = manifest.get("extras", {})
+    plain = isinstance(extras, dict) and all(
+        isinstance(info, dict) and PurePosixPath(name).name == name and not name.startswith(".")
+        for name, info in extras.items()
+    )
+    if not plain:
+        raise error(f"{root / MANIFEST}: malformed 'extras' (file name -> {{bytes, sha256}}): {extras!r:.120}")
+
+
+def _listed_files(manifest: dict[str, Any]) -> list[tuple[str, int | None]]:
+    """(relative path, recorded size) of every shard, index and extra file the manifest lists."""
+    files = [(name, info.get("bytes")) for name, info in (manifest.get("extras") or {}).items()]
+    for info in manifest["splits"].values():
+        for entry in info["shards"]:
+            files.append((entry["path"], entry.get("bytes")))
+            if entry.get("index"):
+                files.append((entry["index"], entry.get("index_bytes")))
+    return files
 
 
 def check_present(root: Path, manifest: dict[str, Any], error: type[ValueError] = ShardSetError) -> None:
-    """Every shard and index file the manifest lists exists, with the recorded size."""
+    """Every shard, index and extra file the manifest lists exists, with the recorded size."""
     missing, resized = [], []
-    for info in manifest["splits"].values():
-        for entry in info["shards"]:
-            files = [(entry["path"], entry.get("bytes"))]
-            if entry.get("index"):
-                files.append((entry["index"], entry.get("index_bytes")))
-            for rel, size in files:
-                path = root / rel
-                try:
-                    actual = path.stat().st_size
-                except FileNotFoundError:
-                    missing.append(rel)
-                    continue
-                if size is not None and actual != size:
-                    resized.append(f"{rel} ({actual} bytes, the manifest says {size})")
+    for rel, size in _listed_files(manifest):
+        path = root / rel
+        try:
+            actual = path.stat().st_size
+        except FileNotFoundError:
+            missing.append(rel)
+            continue
+        if size is not None and actual != size:
+            resized.append(f"{rel} ({actual} bytes, the manifest says {size})")
     if missing:
         raise error(f"{root}: {len(missing)} file(s) the manifest lists are missing: {_listing(missing)}")
     if resized:
@@ -251,7 +265,9 @@ def verify_shard_set(root: str | Path) -> dict[str, Any]:
                 problems.append(f"{entry['path']}: holds {count} samples, the manifest says {entry['samples']}")
             if entry.get("index"):
                 problems += _index_problems(root, entry)
-    for name, digest in (manifest.get("stats") or {}).get("sha256", {}).items():
+    digests = {name: info.get("sha256") for name, info in (manifest.get("extras") or {}).items()}
+    digests.update((manifest.get("stats") or {}).get("sha256", {}))
+    for name, digest in digests.items():
         if not (root / name).is_file() or sha256_file(root / name) != digest:
             problems.append(f"{name}: missing or its SHA-256 differs from the manifest (damaged)")
     return {

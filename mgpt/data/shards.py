@@ -4,6 +4,7 @@ Layout of the output folder::
 
     <out>/manifest.json            what made it, counts, shard list with sha256, size and sample counts
     <out>/Mean.npy  <out>/Std.npy  normalisation statistics over the train split (float32, (D,))
+    <out>/<extra files>            optional, written by the `extras` hook and listed in the manifest
     <out>/quarantine.jsonl         one line per rejected input: {id, reason, source, detail, split};
                                    malformed caption lines of kept motions too ("scope": "caption")
     <out>/<split>/shard-000000.tar            samples as in mgpt/data/schema.py
@@ -38,7 +39,7 @@ import re
 import shutil
 import zlib
 from collections import Counter, defaultdict
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -208,11 +209,23 @@ def build_motion_shards(
     options: ShardBuildOptions | None = None,
     source: dict[str, Any] | None = None,
     command: list[str] | None = None,
+    extras: Callable[[Path, dict[str, Any]], list[str]] | None = None,
 ) -> dict[str, Any]:
-    """Validate, stage and write every item; returns the manifest (also written to <out>)."""
+    """Validate, stage and write every item; returns the manifest (also written to <out>).
+
+    `extras(folder, splits)` may write more files into the folder once the shards are written
+    (what a later stage would otherwise work out from every sample at each start; `splits` is
+    the manifest's); it returns their names, which the manifest lists under "extras" with their
+    size and SHA-256, so they are checked like the shards."""
     opts = options or ShardBuildOptions()
     with StagedOutput(out, opts.overwrite, ShardBuildError, "shard set", leftovers=frozenset({QUARANTINE})) as output:
         manifest = _build(items, output, opts)
+        if extras is not None:
+            names = extras(output.staging, manifest["splits"])
+            manifest["extras"] = {
+                name: {"bytes": (output.staging / name).stat().st_size, "sha256": sha256_file(output.staging / name)}
+                for name in names
+            }
         manifest.update(source=source or {}, command=command or [])
         (output.staging / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
         output.commit()

@@ -178,15 +178,20 @@ class CaptionTagger:
             raise TaggerError(
                 f"caption tagger file {path} does not exist (fit one with CaptionTagger.from_caption_files)"
             )
+        return cls.loads(path.read_bytes(), str(path))
+
+    @classmethod
+    def loads(cls, data: bytes, where: str = "caption tagger") -> CaptionTagger:
+        """A tagger from the bytes `save` writes (`where` names them in errors)."""
         try:
-            payload = json.loads(path.read_text(encoding="utf-8"))
+            payload = json.loads(data)
             if payload.get("format") != _FORMAT:
-                raise TaggerError(f"{path} is not a caption tagger file (format {payload.get('format')!r})")
+                raise TaggerError(f"{where} is not a caption tagger file (format {payload.get('format')!r})")
             tagger = PerceptronTagger(load=False)
             tagger.model = AveragedPerceptron(payload["weights"])
             tagger.model.classes = set(payload["classes"])
             tagger.classes = set(payload["classes"])
             tagger.tagdict = dict(payload["tagdict"])
             return cls(dict(payload["lemmas"]), set(payload["known_lemmas"]), tagger)
-        except (KeyError, TypeError, AttributeError, json.JSONDecodeError) as err:
-            raise TaggerError(f"{path} is a malformed caption tagger file: {err}") from err
+        except (KeyError, TypeError, AttributeError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise TaggerError(f"{where} is a malformed caption tagger file: {err}") from err

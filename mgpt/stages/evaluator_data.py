@@ -17,7 +17,6 @@ Motions without any caption cannot be paired and are left out (and counted).
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,9 +35,9 @@ from mgpt.data.records import Caption
 from mgpt.data.sampler import split_key
 from mgpt.data.schema import decode_motion_sample
 from mgpt.evaluator.config import EvaluatorConfig
-from mgpt.evaluator.default_tagger import default_tagger
 from mgpt.evaluator.pos_tagger import CaptionTagger
 from mgpt.evaluator.words import END, START, UNKNOWN, WordFileError, WordVocabulary, encode_captions
+from mgpt.stages.evaluator_captions import StoredCaptions, fit_tagger, learned_vocabulary, stored_captions
 
 WORD_FILES = ("our_vab_words.pkl", "our_vab_idx.pkl")
 
@@ -73,19 +72,6 @@ def vocabulary_from_files(cfg: EvaluatorConfig) -> WordVocabulary | None:
             "(the pickled word list of its rows), or point word_vectors at the folder"
         )
     return WordVocabulary.from_files(cfg.word_list, path)
-
-
-def learned_vocabulary(token_lists: list[list[str]]) -> WordVocabulary:
-    """The markers plus every lemma of the given captions, most frequent first (ties by spelling)."""
-    counts = Counter(
-        token.rpartition("/")[0].lower() if "/" in token else token.lower()
-        for tokens in token_lists
-        for token in tokens
-    )
-    counts.pop("", None)
-    markers = (START, END, UNKNOWN)
-    words = [w for w, _ in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])) if w not in markers]
-    return WordVocabulary(list(markers) + words)
 
 
 @dataclass
@@ -173,8 +159,10 @@ class EvaluatorData:
             ShardIndexDataset(self.shard_set, split, spec, normalize=False)
             for split in (data.train_split, data.val_split)
         )
-        train_items, train_captions = _captioned(train_shards)
-        self.val_items, _ = _captioned(val_shards)
+        stored = stored_captions(self.shard_set, data.seed, data.train_split, data.val_split, evaluator.tagger)
+        if stored is None:
+            stored = self._from_every_caption(train_shards, val_shards)
+        train_items, self.val_items = stored.captioned[data.train_split], stored.captioned[data.val_split]
         for split, shards, items in (
             (data.train_split, train_shards, train_items),
             (data.val_split, val_shards, self.val_items),
@@ -189,10 +177,8 @@ class EvaluatorData:
                     f"split {split!r} of {self.shard_set.root} holds {len(items)} captioned "
                     "motions; contrastive training and validation need at least 2"
                 )
-        self.tagger = self._tagger(train_captions)
-        files_vocab = vocabulary_from_files(evaluator)
-        encoder = CaptionEncoder(files_vocab or WordVocabulary([START, END, UNKNOWN]), self.tagger, evaluator.max_words)
-        self.vocab = files_vocab or learned_vocabulary([encoder.tokens(c.text, c.tokens) for c in train_captions])
+        self.tagger = stored.tagger
+        self.vocab = vocabulary_from_files(evaluator) or stored.vocabulary
         self.captions = CaptionEncoder(self.vocab, self.tagger, evaluator.max_words)
         self.datamodule = StageDataModule(
             data,
@@ -201,13 +187,15 @@ class EvaluatorData:
             PairCollate(float32_stats(self.normalizer), self.captions),
         )
 
-    def _tagger(self, captions: list[Caption]) -> CaptionTagger | None:
+    def _from_every_caption(self, train: ShardIndexDataset, val: ShardIndexDataset) -> StoredCaptions:
+        """What the shard builder stores in evaluator_captions.json, worked out here (one read of
+        every sample of both splits, and the tagger fit)."""
+        train_items, train_captions = _captioned(train)
+        val_items, _ = _captioned(val)
         if self.evaluator_cfg.tagger is not None:
-            return CaptionTagger.load(self.evaluator_cfg.tagger)
-        tagged = [(c.text, c.tokens) for c in captions if c.tokens]
-        if not tagged:
-            if all(c.tokens for c in captions):
-                return None  # nothing to tag
-            return default_tagger()  # no dataset tagger can be fitted: the shipped one
-        tagger, _ = CaptionTagger.fit(tagged, seed=self.cfg.seed)
-        return tagger
+            tagger = CaptionTagger.load(self.evaluator_cfg.tagger)
+        else:
+            tagger, _ = fit_tagger(train_captions, self.cfg.seed)
+        encoder = CaptionEncoder(WordVocabulary([START, END, UNKNOWN]), tagger, self.evaluator_cfg.max_words)
+        vocabulary = learned_vocabulary([encoder.tokens(c.text, c.tokens) for c in train_captions])
+        return StoredCaptions({self.cfg.train_split: train_items, self.cfg.val_split: val_items}, tagger, vocabulary)
