@@ -6,8 +6,9 @@ Shared by the streaming loader (mgpt/data/loader.py) and the random-access view
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -37,14 +38,33 @@ class ExampleSpec:
             raise ValueError(f"max_frames must be positive, got {self.max_frames}")
 
 
-def below(rng: np.random.Generator, n: int) -> int:
+class Draws(Protocol):
+    """What an example's cut needs of a random generator (a numpy Generator, or KeyedDraws)."""
+
+    def random(self) -> float: ...
+
+
+class KeyedDraws:
+    """Uniform floats in [0, 1), the k-th one from 53 bits of the BLAKE2b hash of (key, k): a
+    stream fixed by its key alone. About 2 us a draw, where seeding a numpy Generator per item
+    costs 20 us, which was the largest per-sample cost of the evaluator's loader once its reads
+    got cheap."""
+
+    def __init__(self, *key: int) -> None:
+        self.key, self.drawn = b",".join(b"%d" % k for k in key), 0
+
+    def random(self) -> float:
+        digest = hashlib.blake2b(b"%s,%d" % (self.key, self.drawn), digest_size=8).digest()
+        self.drawn += 1
+        return (int.from_bytes(digest, "little") >> 11) * 2.0**-53
+
+
+def below(rng: Draws, n: int) -> int:
     """A uniform integer in [0, n): Generator.random() is ~3x cheaper per call than integers()."""
     return min(int(rng.random() * n), n - 1)
 
 
-def make_example(
-    sample: MotionSample, spec: ExampleSpec, rng: np.random.Generator, repeat: bool = False
-) -> dict[str, Any]:
+def make_example(sample: MotionSample, spec: ExampleSpec, rng: Draws, repeat: bool = False) -> dict[str, Any]:
     """{'id', 'features' (t, D) un-normalised view, 'caption', 'tokens', 'repeat'}.
 
     Features stay a view of the decoded sample; `collate_examples` normalises them straight into

@@ -46,7 +46,8 @@ from torch.utils.data import Dataset
 from mgpt.data.integrity import check_count, read_index, verify_once, verify_sample
 from mgpt.data.loader import ShardSet
 from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats, make_example
-from mgpt.data.schema import MOTION_FEATURE_DTYPE, decode_motion_sample
+from mgpt.data.records import Caption
+from mgpt.data.schema import MOTION_FEATURE_DTYPE, MotionMeta, MotionSample, decode_motion_sample
 from mgpt.data.tario import ShardFormatError, index_samples, map_shard, read_shard_samples, sample_span
 
 
@@ -94,6 +95,7 @@ class ShardIndexDataset(Dataset):
         self.starts = np.cumsum([0] + sizes).tolist()
         self._checked: set[int] = set()  # items whose bytes this process has checked
         self._spans: dict[int, FeatureSpan] = {}
+        self._described: dict[int, tuple[MotionMeta, list[Caption]]] = {}
         self._maps: dict[int, memoryview] = {}  # shard -> its bytes, memory-mapped on first use
 
     def __getstate__(self) -> dict[str, Any]:
@@ -155,20 +157,38 @@ class ShardIndexDataset(Dataset):
         if span is None:
             sample = decode_motion_sample(self.raw(i), captions=False)
             first, stop = cut(sample.features.shape[0])
-            # A Fortran-ordered array (written by another tool) is not a run of frames: read whole.
-            if self.held is None and sample.features.flags.c_contiguous:
-                self._remember(i, sample.meta.id, sample.features)
+            self._remember(i, sample.meta.id, sample.features)
             return sample.meta.id, sample.features[first:stop]
-        first, stop = cut(span.frames)
+        return span.id, self._frames(span, *cut(span.frames))
+
+    def motion_sample(self, i: int) -> MotionSample:
+        """Item i with its captions. The first call reads, checks and decodes the whole sample and
+        keeps its meta and captions (about a kilobyte per motion, per process); later calls view
+        its features in the memory map and reuse them: no JSON is parsed twice."""
+        kept = self._described.get(i)
+        if kept is None:
+            sample = decode_motion_sample(self.raw(i))
+            if self._remember(i, sample.meta.id, sample.features):
+                self._described[i] = (sample.meta, sample.captions)
+            return sample
+        span = self._spans[i]
+        return MotionSample(kept[0], self._frames(span, 0, span.frames), kept[1])
+
+    def _frames(self, span: FeatureSpan, first: int, stop: int) -> np.ndarray:
         row_bytes = span.dim * MOTION_FEATURE_DTYPE.itemsize
         data = self._bytes(span.shard, span.offset + first * row_bytes, (stop - first) * row_bytes)
-        return span.id, np.frombuffer(data, dtype=MOTION_FEATURE_DTYPE).reshape(stop - first, span.dim)
+        return np.frombuffer(data, dtype=MOTION_FEATURE_DTYPE).reshape(stop - first, span.dim)
 
-    def _remember(self, i: int, sample_id: str, features: np.ndarray) -> None:
+    def _remember(self, i: int, sample_id: str, features: np.ndarray) -> bool:
+        """Keep where item i's (just checked and decoded) features lie; False where they cannot be
+        viewed later: a URL's held samples, or a Fortran-ordered array (not a run of frames)."""
+        if self.held is not None or not features.flags.c_contiguous:
+            return False
         shard = bisect.bisect_right(self.starts, i) - 1
         offset, size = self.index[shard][i - self.starts[shard]][1]["features.npy"]
         header = size - features.nbytes  # decode_motion_sample checked the payload's size and dtype
         self._spans[i] = FeatureSpan(sample_id, shard, offset + header, features.shape[0], features.shape[1])
+        return True
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         rng = np.random.default_rng([self.seed, self.epoch, int(i)])

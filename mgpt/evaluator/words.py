@@ -253,14 +253,17 @@ def encode_caption(tokens: list[str], vocab: WordVocabulary, max_words: int = 20
 
 def encode_captions(batch: list[list[str]], vocab: WordVocabulary, max_words: int = 20) -> EncodedCaptions:
     """Encode captions padded with "unk"/OTHER to `max_words + 2`."""
+    # Padded as lists first, then one tensor and one one-hot for the batch: a tensor and a one-hot
+    # per caption were a third of the evaluator loader's time.
     width = max_words + 2
-    ids = torch.full((len(batch), width), vocab.index[UNKNOWN], dtype=torch.long)
-    pos = torch.zeros(len(batch), width, len(POS_CATEGORIES))
-    pos[:, :, POS_INDEX["OTHER"]] = 1.0
-    lengths = torch.zeros(len(batch), dtype=torch.long)
-    for row, tokens in enumerate(batch):
-        word_ids, classes = encode_caption(tokens, vocab, max_words)
-        ids[row, : len(word_ids)] = torch.tensor(word_ids)
-        pos[row, : len(classes)] = torch.nn.functional.one_hot(torch.tensor(classes), len(POS_CATEGORIES)).float()
-        lengths[row] = len(word_ids)
-    return EncodedCaptions(ids, pos, lengths)
+    ids, classes, lengths = [], [], []
+    for tokens in batch:
+        word_ids, caption_classes = encode_caption(tokens, vocab, max_words)
+        pad = width - len(word_ids)
+        ids.append(word_ids + [vocab.index[UNKNOWN]] * pad)
+        classes.append(caption_classes + [POS_INDEX["OTHER"]] * pad)
+        lengths.append(len(word_ids))
+    shape = (len(batch), width)  # also for an empty batch
+    pos = torch.nn.functional.one_hot(torch.tensor(classes, dtype=torch.long).reshape(shape), len(POS_CATEGORIES))
+    ids_tensor = torch.tensor(ids, dtype=torch.long).reshape(shape)
+    return EncodedCaptions(ids_tensor, pos.float(), torch.tensor(lengths, dtype=torch.long))

@@ -2,7 +2,7 @@
 
 Every motion of a split comes whole (a timed caption crops it to its sub-clip; longer than
 `data.max_frames` -> a crop of that many frames), normalised with the shard set's statistics, with
-one of its captions picked by a generator seeded by (seed, epoch, index), so a resumed run, any
+one of its captions picked by draws keyed by (seed, epoch, index) (KeyedDraws), so a resumed run, any
 worker count and any world size see the same pairs. Validation picks with epoch 0, so every
 validation pass sees the same pairs.
 
@@ -29,7 +29,7 @@ from torch.utils.data import Dataset
 from mgpt.data.config import DataConfig
 from mgpt.data.datamodule import StageDataModule, resolve_path
 from mgpt.data.loader import ShardSet
-from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats, make_example
+from mgpt.data.motion_batch import ExampleSpec, KeyedDraws, collate_examples, float32_stats, make_example
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.records import Caption
 from mgpt.data.sampler import split_key
@@ -105,8 +105,8 @@ class PairDataset(Dataset):
 
     def __getitem__(self, key: Any) -> dict[str, Any]:
         index, epoch = split_key(key)
-        sample = decode_motion_sample(self.shards.raw(self.items[index]))
-        example = make_example(sample, self.spec, np.random.default_rng([self.seed, epoch, index]))
+        sample = self.shards.motion_sample(self.items[index])
+        example = make_example(sample, self.spec, KeyedDraws(self.seed, epoch, index))
         example["index"] = index
         return example
 
