@@ -3,28 +3,41 @@
     .venv/bin/python benchmarks/bench_loader.py                  # 10,000 procedural motions
     .venv/bin/python benchmarks/bench_loader.py --motions 500    # small run
 
-Compared, each side by side with the same baseline in the same run:
+Stage loaders, each against the same two baselines in the same run:
 
 - tokenizer: the tokenizer stage's window loader (`tokenizer_datamodule(...).train_dataloader`: the
   shard set opened and checked, the random-access index, random 64-frame windows, normalised),
   against the folder loader cutting the same kind of windows;
 - evaluator: the evaluator stage's pair loader (`EvaluatorData(...).datamodule.train_dataloader`: whole
-  captioned motions, normalised, captions encoded to word vectors), against the folder loader
-  giving whole motions with a caption;
+  captioned motions, normalised, captions encoded to word ids), against the folder loader giving
+  whole motions with a caption (it encodes no caption: that work is the stage loader's alone);
 - stream: the streaming shard loader (`make_loader`), which the tokenizer stage trains from when
   `data.shards` is a URL (read here from the folder, whole motions).
 
-Baseline ("folder"): at start-up, one np.load per motion and a parse of its caption file (caption
-sub-clips become their own entries), everything held in memory; items are cut, normalised and
-padded by the same collate function. The time to the first batch counts from building the data
-module (shard checks included) or the folder dataset. Shards are built once beforehand (an
-offline step; its time is printed but not compared). Both read from a warm page cache. Each
-loader runs --repeats times, interleaved; the best first-batch time and steady rate are kept.
+Baselines. Both read the HumanML3D-layout folder at start-up, one np.load per motion and a parse
+of its caption file (caption sub-clips become their own entries), hold everything in memory and
+normalise each item in __getitem__:
+- "eager" (the issue's eager per-file loader, the headline ratios): batches padded the way motion
+  loaders commonly do it, each item made a tensor of its own and copied into a zero batch one at
+  a time (`per_item_collate`);
+- "same_collate": batches made by our own `collate_examples`, so the comparison isolates the
+  reads. Reported as `*_steady_ratio_same_collate` and never left out: a loader that keeps every
+  motion in memory and shares our collate is the bound a reader from disk can at best approach.
 
-Last line: ``bench_loader: first_batch_speedup=X steady_ratio=Y shard_samples_per_s=Z
-folder_samples_per_s=W eval_first_batch_speedup=.. eval_steady_ratio=.. stream_first_batch_speedup=..
-stream_steady_ratio=..`` (the first four: the tokenizer stage's loader; speedup = folder time to
-first batch / shard time; ratio = shard samples/s / folder samples/s).
+Each loader is timed as a training process meets it: the first batch (counted from building the
+data module, shard checks and the evaluator's caption summary included, or the folder dataset),
+then a first pass over the data (12,872 samples here: every sample read, checked and decoded for
+the first time in the process), then `--steady-batches` batches more: the steady state, which is
+what every later epoch of a training costs (the stages' samplers are endless, so loader workers
+and what they checked live on across epochs). Shards are built once beforehand, as
+data_pipelines/build_motion_shards.py builds them (with the evaluator's caption summary); that
+time is printed, not compared. Both read from a warm page cache. Each loader runs --repeats times,
+interleaved; the best first-batch time and rates are kept.
+
+Last line: ``bench_loader: first_batch_speedup=X steady_ratio=Y steady_ratio_same_collate=Z
+first_pass_ratio=.. shard_samples_per_s=.. folder_samples_per_s=.. eval_... stream_...`` (the
+unprefixed fields: the tokenizer stage's loader; speedup = eager time to first batch / stage
+time; ratio = stage samples/s / baseline samples/s, steady or over the first pass).
 """
 
 from __future__ import annotations

@@ -108,7 +108,7 @@ class ShardIndexDataset(Dataset):
         samples is needed to avoid re-reading them)."""
         mapped = self._maps.get(shard)
         if mapped is None:
-            mapped = self._maps[shard] = map_shard(self.urls[shard], populate=True)
+            mapped = self._maps[shard] = map_shard(self.urls[shard], populate=False)
         if offset + size > len(mapped):
             raise ShardFormatError(
                 f"{self.urls[shard]}: wanted bytes up to {offset + size}, the file has {len(mapped)} (truncated?)"

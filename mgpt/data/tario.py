@@ -252,8 +252,10 @@ def map_shard(url: str, populate: bool = True) -> memoryview:
             raise ShardFormatError(f"{url} is empty")
         # MAP_POPULATE maps every page of the (page-cached) shard in one go: touching pages one by
         # one later costs a minor fault per 4 KiB, about a quarter of the per-sample read time of a
-        # reader that goes through the whole shard. A random-access reader touches a few samples
-        # per shard at a time and maps lazily (populate=False).
+        # reader that goes through the whole shard. A random-access reader maps lazily
+        # (populate=False): its first batch touches ~60 shards (mapping them whole cost ~75 ms
+        # of a 10,000-motion set's first batch), and its first, hashed read of a sample faults
+        # that sample's pages in anyway.
         flags = mmap.MAP_SHARED | (getattr(mmap, "MAP_POPULATE", 0) if populate else 0)
         return memoryview(mmap.mmap(f.fileno(), 0, flags=flags, prot=mmap.PROT_READ))
 

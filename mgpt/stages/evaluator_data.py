@@ -155,9 +155,12 @@ class EvaluatorData:
         self.shard_set = ShardSet(resolve_path(data.shards))
         self.normalizer = self.shard_set.normalizer()
         spec = ExampleSpec(window=None, max_frames=data.max_frames)
-        train_shards, val_shards = (
-            ShardIndexDataset(self.shard_set, split, spec, normalize=False)
-            for split in (data.train_split, data.val_split)
+        train_shards = ShardIndexDataset(self.shard_set, data.train_split, spec, normalize=False)
+        # One view serves both when validation reads the training split: its indexes are read once.
+        val_shards = (
+            train_shards
+            if data.val_split == data.train_split
+            else ShardIndexDataset(self.shard_set, data.val_split, spec, normalize=False)
         )
         stored = stored_captions(self.shard_set, data.seed, data.train_split, data.val_split, evaluator.tagger)
         if stored is None:
