@@ -9,8 +9,9 @@ Stage loaders, each against the same two baselines in the same run:
   shard set opened and checked, the random-access index, random 64-frame windows, normalised),
   against the folder loader cutting the same kind of windows;
 - evaluator: the evaluator stage's pair loader (`EvaluatorData(...).datamodule.train_dataloader`: whole
-  captioned motions, normalised, captions encoded to word ids), against the folder loader giving
-  whole motions with a caption (it encodes no caption: that work is the stage loader's alone);
+  captioned motions, normalised, captions encoded to word ids and POS one-hots), against the folder
+  loader giving whole motions with a caption, encoded by the same function (`encode_captions`,
+  with a vocabulary learned from the folder's captions at start-up);
 - stream: the streaming shard loader (`make_loader`), which the tokenizer stage trains from when
   `data.shards` is a URL (read here from the folder, whole motions).
 
@@ -49,7 +50,7 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -63,8 +64,9 @@ from mgpt.data.loader import ShardSet, make_loader
 from mgpt.data.motion_batch import collate_examples
 from mgpt.data.shards import ShardBuildOptions, build_motion_shards
 from mgpt.evaluator.config import EvaluatorConfig
+from mgpt.evaluator.words import WordVocabulary, encode_captions
 from mgpt.motion.normalizer import Normalizer
-from mgpt.stages.evaluator_captions import write_evaluator_captions
+from mgpt.stages.evaluator_captions import learned_vocabulary, write_evaluator_captions
 from mgpt.stages.evaluator_data import EvaluatorData
 from mgpt.stages.vqvae_data import tokenizer_datamodule
 
@@ -141,6 +143,24 @@ def per_item_collate(examples: list[dict]) -> dict:
         "tokens": [e["tokens"] for e in examples],
         "ids": [e["id"] for e in examples],
     }
+
+
+@dataclass
+class WithCaptions:
+    """A collate plus the evaluator's caption encoding (word ids, POS one-hots, lengths)."""
+
+    collate: Callable[[list[dict]], dict]
+    vocab: WordVocabulary
+
+    def __call__(self, examples: list[dict]) -> dict:
+        batch = self.collate(examples)
+        encoded = encode_captions(batch["tokens"], self.vocab)
+        return {
+            **batch,
+            "word_ids": encoded.word_ids,
+            "pos_onehot": encoded.pos_onehot,
+            "text_lengths": encoded.lengths,
+        }
 
 
 def write_synthetic_folder(root: Path, motions: int, seed: int = 0) -> None:
@@ -241,8 +261,10 @@ def main(argv: list[str] | None = None) -> int:
         window=WINDOW,
     )
 
-    def folder(window: int | None, collate):
+    def folder(window: int | None, collate, captions: bool = False):
         ds = EagerFolderDataset(folder_root, "train", window=window)
+        if captions:  # the evaluator's batches: captions encoded as the stage's collate does
+            collate = WithCaptions(collate, learned_vocabulary(t for _, _, caps in ds.items for _, t in caps))
         return DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=args.workers, collate_fn=collate)
 
     def tokenizer_loader():
@@ -264,8 +286,8 @@ def main(argv: list[str] | None = None) -> int:
         shard_loader, window = stage_loaders[name]
         loaders = {
             "stage": shard_loader,
-            "eager": lambda w=window: folder(w, per_item_collate),
-            "same_collate": lambda w=window: folder(w, collate_examples),
+            "eager": lambda w=window, c=name == "evaluator": folder(w, per_item_collate, c),
+            "same_collate": lambda w=window, c=name == "evaluator": folder(w, collate_examples, c),
         }
         # Interleaved repeats, best of each: on a shared machine the best run is the least disturbed.
         runs: dict[str, list[Reading]] = {k: [] for k in loaders}

@@ -253,17 +253,20 @@ def encode_caption(tokens: list[str], vocab: WordVocabulary, max_words: int = 20
 
 def encode_captions(batch: list[list[str]], vocab: WordVocabulary, max_words: int = 20) -> EncodedCaptions:
     """Encode captions padded with "unk"/OTHER to `max_words + 2`."""
+    return pad_encoded([encode_caption(tokens, vocab, max_words) for tokens in batch], vocab, max_words)
+
+
+def pad_encoded(encoded: list[tuple[list[int], list[int]]], vocab: WordVocabulary, max_words: int) -> EncodedCaptions:
+    """A batch of encode_caption results, padded with "unk"/OTHER to `max_words + 2`."""
     # Padded as lists first, then one tensor and one one-hot for the batch: a tensor and a one-hot
     # per caption were a third of the evaluator loader's time.
     width = max_words + 2
-    ids, classes, lengths = [], [], []
-    for tokens in batch:
-        word_ids, caption_classes = encode_caption(tokens, vocab, max_words)
+    ids, classes = [], []
+    for word_ids, caption_classes in encoded:
         pad = width - len(word_ids)
         ids.append(word_ids + [vocab.index[UNKNOWN]] * pad)
         classes.append(caption_classes + [POS_INDEX["OTHER"]] * pad)
-        lengths.append(len(word_ids))
-    shape = (len(batch), width)  # also for an empty batch
+    shape = (len(encoded), width)  # also for an empty batch
     pos = torch.nn.functional.one_hot(torch.tensor(classes, dtype=torch.long).reshape(shape), len(POS_CATEGORIES))
-    ids_tensor = torch.tensor(ids, dtype=torch.long).reshape(shape)
-    return EncodedCaptions(ids_tensor, pos.float(), torch.tensor(lengths, dtype=torch.long))
+    lengths = torch.tensor([len(word_ids) for word_ids, _ in encoded], dtype=torch.long)
+    return EncodedCaptions(torch.tensor(ids, dtype=torch.long).reshape(shape), pos.float(), lengths)

@@ -36,10 +36,11 @@ from mgpt.data.sampler import split_key
 from mgpt.data.schema import decode_motion_sample
 from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.evaluator.pos_tagger import CaptionTagger
-from mgpt.evaluator.words import END, START, UNKNOWN, WordFileError, WordVocabulary, encode_captions
+from mgpt.evaluator.words import END, START, UNKNOWN, WordFileError, WordVocabulary, encode_caption, pad_encoded
 from mgpt.stages.evaluator_captions import StoredCaptions, fit_tagger, learned_vocabulary, stored_captions
 
 WORD_FILES = ("our_vab_words.pkl", "our_vab_idx.pkl")
+_KEPT_CAPTIONS = 500_000  # more than HumanML3D's training captions with their mirrors
 
 
 class EvaluatorDataError(ValueError):
@@ -89,8 +90,23 @@ class CaptionEncoder:
             raise EvaluatorDataError(f"caption {text!r} has no word/POS tokens and no caption tagger is available")
         return self.tagger.tag(text)
 
+    def __post_init__(self) -> None:
+        # A training split's captions are a fixed set met again every epoch: each one's word ids
+        # and POS classes are kept once worked out (up to _KEPT_CAPTIONS of them, about 0.3 KB
+        # each), so later epochs look them up instead of encoding (or tagging) them again.
+        self._kept: dict[tuple[str, tuple[str, ...]], tuple[list[int], list[int]]] = {}
+
+    def encoded(self, text: str, tokens: list[str]) -> tuple[list[int], list[int]]:
+        key = (text, tuple(tokens))
+        found = self._kept.get(key)
+        if found is None:
+            found = encode_caption(self.tokens(text, tokens), self.vocab, self.max_words)
+            if len(self._kept) < _KEPT_CAPTIONS:
+                self._kept[key] = found
+        return found
+
     def __call__(self, texts: list[str], token_lists: list[list[str]]) -> dict[str, torch.Tensor]:
-        encoded = encode_captions([self.tokens(t, k) for t, k in zip(texts, token_lists)], self.vocab, self.max_words)
+        encoded = pad_encoded([self.encoded(t, k) for t, k in zip(texts, token_lists)], self.vocab, self.max_words)
         return {"word_ids": encoded.word_ids, "pos_onehot": encoded.pos_onehot, "text_lengths": encoded.lengths}
 
 
