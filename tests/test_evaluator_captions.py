@@ -106,3 +106,19 @@ def test_a_damaged_or_missing_summary_is_refused(sets, tmp_path, capsys):
     (root / CAPTIONS_FILE).unlink()
     with pytest.raises(ShardSetError, match=rf"missing: {CAPTIONS_FILE}"):
         _data(root)
+
+
+def test_encoded_captions_are_kept_up_to_the_bound(monkeypatch):
+    from mgpt.evaluator.words import END, START, UNKNOWN, WordVocabulary, encode_captions
+    from mgpt.stages.evaluator_data import CaptionEncoder
+
+    monkeypatch.setattr(evaluator_data, "_KEPT_CAPTIONS", 2)
+    vocab = WordVocabulary([START, END, UNKNOWN, "walk", "person"])
+    encoder = CaptionEncoder(vocab, None, max_words=5)
+    captions = [(f"caption {i}", ["person/NOUN", "walk/VERB", "x/ADJ"][: 1 + i % 3]) for i in range(5)]
+    for _ in range(2):  # the second time partly from what was kept
+        out = encoder([t for t, _ in captions], [k for _, k in captions])
+        expected = encode_captions([k for _, k in captions], vocab, 5)
+        assert torch.equal(out["word_ids"], expected.word_ids) and torch.equal(out["pos_onehot"], expected.pos_onehot)
+        assert torch.equal(out["text_lengths"], expected.lengths)
+    assert len(encoder._kept) == 2

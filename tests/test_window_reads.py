@@ -71,3 +71,17 @@ def test_a_damaged_sample_is_refused_on_its_first_read_and_never_remembered(shar
         with pytest.raises(ShardSetError, match=r"shard-000000\.tar is damaged: the SHA-256 of sample"):
             windows[(0, epoch)]
     assert windows[(1, 0)]["features"].shape == (WINDOW, 263)  # the other samples still read
+
+
+def test_keyed_draws_and_window_starts_are_fixed_by_their_key_and_uniform():
+    from mgpt.data.motion_batch import KeyedDraws
+
+    a, b = KeyedDraws(0, 1, 2), KeyedDraws(0, 1, 2)
+    assert [a.random() for _ in range(5)] == [b.random() for _ in range(5)]
+    assert KeyedDraws(0, 1, 2).random() != KeyedDraws(0, 2, 1).random()
+    draws = np.array([KeyedDraws(7, 0, i).random() for i in range(20_000)])
+    assert draws.min() >= 0.0 and draws.max() < 1.0
+    counts = np.bincount((draws * 10).astype(int), minlength=10)
+    assert np.all(np.abs(counts - 2000) < 200)  # ~4.5 standard deviations
+    starts = np.bincount([window_start(3, 1, i, 5) for i in range(20_000)], minlength=5)
+    assert np.all(np.abs(starts - 4000) < 300)
