@@ -24,12 +24,12 @@ if [ "$SMOKE" = 1 ]; then
   export OMP_NUM_THREADS=1  # CI machines are small and shared: one thread per process does not thrash
   TRAIN=(--device cpu --smoke)
   GEN=(--device cpu --preset flan-t5-tiny --text-vocab 2000 --codebook 64 --new-tokens 8 --batches 1,4 --repeats 1 --paper-captions 2)
-  LOADER=(--motions 200 --batch-size 16 --steady-batches 5 --repeats 1 --workers 0)
+  LOADER=(--motions 200 --batch-size 16 --steady-batches 5 --repeats 1 --workers 0 --stages tokenizer)
 else
   DEVICE=cuda
   TRAIN=(--device cuda)
   GEN=(--device cuda --preset flan-t5-base --dtype bfloat16 --new-tokens 50 --batches 1,64 --repeats 3 --paper-captions 50 --threads 4)
-  LOADER=(--motions 2000 --batch-size 64 --steady-batches 60 --repeats 1 --workers 4)
+  LOADER=(--motions 2000 --batch-size 64 --steady-batches 60 --repeats 1 --workers 4 --stages tokenizer)
 fi
 
 last_line() { # command... -> its last line, failing loudly with its output when it fails

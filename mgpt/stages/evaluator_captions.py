@@ -38,7 +38,7 @@ from mgpt.data.records import Caption
 from mgpt.data.schema import decode_json
 from mgpt.data.tario import iter_shard
 from mgpt.evaluator.default_tagger import default_tagger
-from mgpt.evaluator.pos_tagger import CaptionTagger
+from mgpt.evaluator.pos_tagger import CaptionTagger, TaggerError
 from mgpt.evaluator.words import END, START, UNKNOWN, WordVocabulary
 
 CAPTIONS_FILE = "evaluator_captions.json"
@@ -100,7 +100,14 @@ def write_evaluator_captions(
                     if split == train_split:
                         train_captions.extend(captions)
                 item += 1
-    tagger, how = fit_tagger(train_captions, seed)
+    try:
+        tagger, how = fit_tagger(train_captions, seed)
+    except TaggerError as err:
+        # Not the build's to refuse: the evaluator stage meets (and reports) it if it reads the set.
+        log.warning(
+            "%s not written: no caption tagger can be fitted on the %r captions (%s)", CAPTIONS_FILE, train_split, err
+        )
+        return []
     vocabulary = learned_vocabulary(caption_tokens(c, tagger) for c in train_captions)
     names = [CAPTIONS_FILE]
     if how == "fitted":
