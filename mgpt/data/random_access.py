@@ -16,7 +16,8 @@ per process.
 
 Later reads of an item in the same process are not hashed again, and `motion_frames` views only
 the frames it is asked for (a window: about half of a sample's bytes), at the offset where the
-first, checked read found them. What the digest guards against is damage at rest (a bad
+first, checked read found them; `motion_sample` keeps a motion's meta and captions once decoded
+(about a kilobyte per motion) and views its features the same way. What the digest guards against is damage at rest (a bad
 copy, a truncated or half-written file, bit rot) present when the run reads the set; every sample
 is checked before its first use, so that guarantee holds. A shard rewritten under a running reader
 is not supported (as for every reader of the set, which all memory-map local shards).

@@ -1,10 +1,11 @@
 """Data of the tokenizer stage: resumable random windows for training, whole motions for validation.
 
-Training reads the motion shards as a map-style dataset (`ShardIndexDataset`: one ranged read per
-sample, checked on its first read; later reads fetch the window's frames only) through the stage DataModule (mgpt.data.datamodule), every item keyed `(index, epoch)`.
-The window of a draw is cut with a generator seeded by
-(seed, epoch, index) only, so a resumed run, any worker count and any world size give the same
-window for the same draw, and each new pass over the data draws new windows.
+Training reads the motion shards as a map-style dataset (`ShardIndexDataset`: a sample is read,
+checked and decoded whole on its first read in a process; later reads view the window's frames
+in the shard's memory map) through the stage DataModule (mgpt.data.datamodule), every item keyed
+`(index, epoch)`. The window of a draw starts at a hash of (seed, epoch, index) only, so a resumed
+run, any worker count and any world size give the same window for the same draw, and each new
+pass over the data draws new windows.
 
 Validation takes every motion of the split whole (up to `max_frames`, cut from the start, so the
 set is the same at every validation), rank r reading motions r, r + W, ... Nothing in validation
