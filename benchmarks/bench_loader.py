@@ -32,7 +32,8 @@ the first time in the process), then `--steady-batches` batches more: the steady
 what every later epoch of a training costs (the stages' samplers are endless, so loader workers
 and what they checked live on across epochs). Shards are built once beforehand, as
 data_pipelines/build_motion_shards.py builds them (with the evaluator's caption summary); that
-time is printed, not compared. Both read from a warm page cache. Each loader runs --repeats times,
+time is printed, not compared (a --work-dir whose shards were built before the caption summary
+existed: pass --rebuild-shards). Both read from a warm page cache. Each loader runs --repeats times,
 interleaved; the best first-batch time and rates are kept.
 
 Last line: ``bench_loader: first_batch_speedup=X steady_ratio=Y steady_ratio_same_collate=Z
@@ -278,8 +279,11 @@ def main(argv: list[str] | None = None) -> int:
             shards, "train", batch_size=args.batch_size, num_workers=args.workers, max_frames=196, rank=0, world_size=1
         )
 
-    stage_loaders = {"tokenizer": (tokenizer_loader, WINDOW), "evaluator": (evaluator_loader, None)}
-    stage_loaders["stream"] = (stream_loader, None)
+    stage_loaders = {
+        "tokenizer": (tokenizer_loader, WINDOW),
+        "evaluator": (evaluator_loader, None),
+        "stream": (stream_loader, None),
+    }
     pass_samples = ShardSet(shards).manifest["splits"]["train"]["samples"]
     results: dict[str, dict[str, Reading]] = {}
     for name in args.stages.split(","):
