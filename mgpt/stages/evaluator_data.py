@@ -2,7 +2,7 @@
 
 Every motion of a split comes whole (a timed caption crops it to its sub-clip; longer than
 `data.max_frames` -> a crop of that many frames), normalised with the shard set's statistics, with
-one of its captions picked by a generator seeded by (seed, epoch, index), so a resumed run, any
+one of its captions picked by draws keyed by (seed, epoch, index) (KeyedDraws), so a resumed run, any
 worker count and any world size see the same pairs. Validation picks with epoch 0, so every
 validation pass sees the same pairs.
 
@@ -17,7 +17,6 @@ Motions without any caption cannot be paired and are left out (and counted).
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,17 +29,18 @@ from torch.utils.data import Dataset
 from mgpt.data.config import DataConfig
 from mgpt.data.datamodule import StageDataModule, resolve_path
 from mgpt.data.loader import ShardSet
-from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats, make_example
+from mgpt.data.motion_batch import ExampleSpec, KeyedDraws, collate_examples, float32_stats, make_example
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.records import Caption
 from mgpt.data.sampler import split_key
 from mgpt.data.schema import decode_motion_sample
 from mgpt.evaluator.config import EvaluatorConfig
-from mgpt.evaluator.default_tagger import default_tagger
 from mgpt.evaluator.pos_tagger import CaptionTagger
-from mgpt.evaluator.words import END, START, UNKNOWN, WordFileError, WordVocabulary, encode_captions
+from mgpt.evaluator.words import END, START, UNKNOWN, WordFileError, WordVocabulary, encode_caption, pad_encoded
+from mgpt.stages.evaluator_captions import StoredCaptions, fit_tagger, learned_vocabulary, stored_captions
 
 WORD_FILES = ("our_vab_words.pkl", "our_vab_idx.pkl")
+_KEPT_CAPTIONS = 500_000  # more than HumanML3D's training captions with their mirrors
 
 
 class EvaluatorDataError(ValueError):
@@ -75,19 +75,6 @@ def vocabulary_from_files(cfg: EvaluatorConfig) -> WordVocabulary | None:
     return WordVocabulary.from_files(cfg.word_list, path)
 
 
-def learned_vocabulary(token_lists: list[list[str]]) -> WordVocabulary:
-    """The markers plus every lemma of the given captions, most frequent first (ties by spelling)."""
-    counts = Counter(
-        token.rpartition("/")[0].lower() if "/" in token else token.lower()
-        for tokens in token_lists
-        for token in tokens
-    )
-    counts.pop("", None)
-    markers = (START, END, UNKNOWN)
-    words = [w for w, _ in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])) if w not in markers]
-    return WordVocabulary(list(markers) + words)
-
-
 @dataclass
 class CaptionEncoder:
     """Caption text + tokens -> the evaluator's word ids / POS one-hots (tags untokenised captions)."""
@@ -103,8 +90,23 @@ class CaptionEncoder:
             raise EvaluatorDataError(f"caption {text!r} has no word/POS tokens and no caption tagger is available")
         return self.tagger.tag(text)
 
+    def __post_init__(self) -> None:
+        # A training split's captions are a fixed set met again every epoch: each one's word ids
+        # and POS classes are kept once worked out (up to _KEPT_CAPTIONS of them, about 0.3 KB
+        # each), so later epochs look them up instead of encoding (or tagging) them again.
+        self._kept: dict[tuple[str, tuple[str, ...]], tuple[list[int], list[int]]] = {}
+
+    def encoded(self, text: str, tokens: list[str]) -> tuple[list[int], list[int]]:
+        key = (text, tuple(tokens))
+        found = self._kept.get(key)
+        if found is None:
+            found = encode_caption(self.tokens(text, tokens), self.vocab, self.max_words)
+            if len(self._kept) < _KEPT_CAPTIONS:
+                self._kept[key] = found
+        return found
+
     def __call__(self, texts: list[str], token_lists: list[list[str]]) -> dict[str, torch.Tensor]:
-        encoded = encode_captions([self.tokens(t, k) for t, k in zip(texts, token_lists)], self.vocab, self.max_words)
+        encoded = pad_encoded([self.encoded(t, k) for t, k in zip(texts, token_lists)], self.vocab, self.max_words)
         return {"word_ids": encoded.word_ids, "pos_onehot": encoded.pos_onehot, "text_lengths": encoded.lengths}
 
 
@@ -119,8 +121,8 @@ class PairDataset(Dataset):
 
     def __getitem__(self, key: Any) -> dict[str, Any]:
         index, epoch = split_key(key)
-        sample = decode_motion_sample(self.shards.raw(self.items[index]))
-        example = make_example(sample, self.spec, np.random.default_rng([self.seed, epoch, index]))
+        sample = self.shards.motion_sample(self.items[index])
+        example = make_example(sample, self.spec, KeyedDraws(self.seed, epoch, index))
         example["index"] = index
         return example
 
@@ -169,12 +171,17 @@ class EvaluatorData:
         self.shard_set = ShardSet(resolve_path(data.shards))
         self.normalizer = self.shard_set.normalizer()
         spec = ExampleSpec(window=None, max_frames=data.max_frames)
-        train_shards, val_shards = (
-            ShardIndexDataset(self.shard_set, split, spec, normalize=False)
-            for split in (data.train_split, data.val_split)
+        train_shards = ShardIndexDataset(self.shard_set, data.train_split, spec, normalize=False)
+        # One view serves both when validation reads the training split: its indexes are read once.
+        val_shards = (
+            train_shards
+            if data.val_split == data.train_split
+            else ShardIndexDataset(self.shard_set, data.val_split, spec, normalize=False)
         )
-        train_items, train_captions = _captioned(train_shards)
-        self.val_items, _ = _captioned(val_shards)
+        stored = stored_captions(self.shard_set, data.seed, data.train_split, data.val_split, evaluator.tagger)
+        if stored is None:
+            stored = self._from_every_caption(train_shards, val_shards)
+        train_items, self.val_items = stored.captioned[data.train_split], stored.captioned[data.val_split]
         for split, shards, items in (
             (data.train_split, train_shards, train_items),
             (data.val_split, val_shards, self.val_items),
@@ -189,10 +196,8 @@ class EvaluatorData:
                     f"split {split!r} of {self.shard_set.root} holds {len(items)} captioned "
                     "motions; contrastive training and validation need at least 2"
                 )
-        self.tagger = self._tagger(train_captions)
-        files_vocab = vocabulary_from_files(evaluator)
-        encoder = CaptionEncoder(files_vocab or WordVocabulary([START, END, UNKNOWN]), self.tagger, evaluator.max_words)
-        self.vocab = files_vocab or learned_vocabulary([encoder.tokens(c.text, c.tokens) for c in train_captions])
+        self.tagger = stored.tagger
+        self.vocab = vocabulary_from_files(evaluator) or stored.vocabulary
         self.captions = CaptionEncoder(self.vocab, self.tagger, evaluator.max_words)
         self.datamodule = StageDataModule(
             data,
@@ -201,13 +206,15 @@ class EvaluatorData:
             PairCollate(float32_stats(self.normalizer), self.captions),
         )
 
-    def _tagger(self, captions: list[Caption]) -> CaptionTagger | None:
+    def _from_every_caption(self, train: ShardIndexDataset, val: ShardIndexDataset) -> StoredCaptions:
+        """What the shard builder stores in evaluator_captions.json, worked out here (one read of
+        every sample of both splits, and the tagger fit)."""
+        train_items, train_captions = _captioned(train)
+        val_items, _ = _captioned(val)
         if self.evaluator_cfg.tagger is not None:
-            return CaptionTagger.load(self.evaluator_cfg.tagger)
-        tagged = [(c.text, c.tokens) for c in captions if c.tokens]
-        if not tagged:
-            if all(c.tokens for c in captions):
-                return None  # nothing to tag
-            return default_tagger()  # no dataset tagger can be fitted: the shipped one
-        tagger, _ = CaptionTagger.fit(tagged, seed=self.cfg.seed)
-        return tagger
+            tagger = CaptionTagger.load(self.evaluator_cfg.tagger)
+        else:
+            tagger, _ = fit_tagger(train_captions, self.cfg.seed)
+        encoder = CaptionEncoder(WordVocabulary([START, END, UNKNOWN]), tagger, self.evaluator_cfg.max_words)
+        vocabulary = learned_vocabulary([encoder.tokens(c.text, c.tokens) for c in train_captions])
+        return StoredCaptions({self.cfg.train_split: train_items, self.cfg.val_split: val_items}, tagger, vocabulary)
