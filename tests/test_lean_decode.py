@@ -123,3 +123,20 @@ def test_lean_decoder_refuses_what_it_does_not_serve(vocab):
     )
     with pytest.raises(LeanDecodeError, match="2 rows"):
         LeanDecoder(model).decode(batch.input_ids, batch.attention_mask, proc, 5, Sampling())
+
+
+@pytest.mark.slow
+def test_compiled_step_gives_generates_tokens(vocab):
+    """The torch.compile path (fixed-shape step over the whole cache, future positions masked)
+    answers as generate() does, greedy and seeded sampling, in a padded batch whose rows finish
+    at different steps; one (batch, cache length) so one compile serves every call."""
+    model = _model(vocab, "tiny", seed=5)
+    requests = [r for r in _requests(copies=1, seed=6) if r.task in ("t2m", "t2m_frames", "prediction")]
+    compiled = MotionGenerator(model, vocab, compile_decoder=True)
+    reference = MotionGenerator(model, vocab, decoder="generate")
+    for cfg in (
+        DecodingConfig(mode="greedy", max_motion_codes=9),
+        DecodingConfig(mode="sample", seed=3, top_k=5, max_motion_codes=9),
+    ):
+        lean = [r.token_ids for r in compiled.generate(requests, cfg)]
+        assert lean == [r.token_ids for r in reference.generate(requests, cfg)], cfg

@@ -90,10 +90,16 @@ class MotionGenerator:
         max_source_len: int = LMConfig.max_source_len,
         completion: CompletionConfig | None = None,
         decoder: str = "lean",
+        compile_decoder: bool = False,
     ):
         if decoder not in DECODERS:
             raise GenerationError(f"decoder must be one of {DECODERS}, got {decoder!r}")
         self.model, self.vocab, self.decoder = model, vocab, decoder
+        # torch.compile the lean loop's decoder step (lean_decode.py). Off by default: on CPU a
+        # compile costs tens of seconds per (batch size, answer budget bucket), which pays only
+        # over hundreds of answers (benchmarks/bench_generate.py, docs/performance.md).
+        self.compile_decoder = compile_decoder
+        self._lean: LeanDecoder | None = None  # made on first use, so its compiled graphs are kept
         self.decode_codes, self.skeleton = decode_codes, skeleton
         self.frames_per_code, self.max_source_len = frames_per_code, max_source_len
         self.completion = completion or CompletionConfig()
@@ -224,7 +230,9 @@ class MotionGenerator:
             sampling = None
             if decoding.mode == "sample":
                 sampling = Sampling(decoding.temperature, decoding.top_k, decoding.top_p)
-            out = LeanDecoder(self.model).decode(input_ids, attention_mask, processor, budget, sampling)
+            if self._lean is None:
+                self._lean = LeanDecoder(self.model, compile=self.compile_decoder)
+            out = self._lean.decode(input_ids, attention_mask, processor, budget, sampling)
         else:
             out = self.model.generate(
                 input_ids=input_ids,

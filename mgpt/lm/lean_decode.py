@@ -41,6 +41,8 @@ from mgpt.lm.constraints import RowCounts, TaskConstraintProcessor
 # Use the subset of the output layer when it covers at most this share of the logits; beyond
 # it copying the rows costs more than it saves.
 SUBSET_SHARE = 0.5
+# The compiled step's self-attention cache length is a multiple of this many positions.
+CACHE_BUCKET = 64
 
 
 class LeanDecodeError(ValueError):
@@ -71,10 +73,13 @@ class LeanDecoder:
     """Decodes batches for one T5ForConditionalGeneration (weights read at each call, so a model
     trained further or moved to another device is decoded as it is then)."""
 
-    def __init__(self, model: T5ForConditionalGeneration):
+    def __init__(self, model: T5ForConditionalGeneration, compile: bool = False):
         if not isinstance(model, T5ForConditionalGeneration):
             raise LeanDecodeError(f"the lean decoder serves T5ForConditionalGeneration, got {type(model).__name__}")
         self.model = model
+        # torch.compile of the fixed-shape step (see _static_step); compiled on the first call
+        # of each (batch, cache length) and reused after.
+        self._compiled_step = torch.compile(_static_step, dynamic=False, fullgraph=True) if compile else None
 
     @torch.no_grad()
     def decode(
@@ -111,10 +116,21 @@ class LeanDecoder:
             k = attn.k(encoder_out).view(batch, -1, heads, d_kv).permute(0, 2, 3, 1).contiguous()
             v = attn.v(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2).contiguous()
             cross_kv.append((k, v))
-        self_k = torch.empty(len(blocks), batch, heads, d_kv, max_new_tokens, dtype=dtype, device=device)
-        self_v = torch.empty(len(blocks), batch, heads, max_new_tokens, d_kv, dtype=dtype, device=device)
-        position_bias = blocks[0].layer[0].SelfAttention.compute_bias(max_new_tokens, max_new_tokens, device=device)
-        position_bias = position_bias.to(dtype)
+        compiled = self._compiled_step is not None
+        # The compiled step attends over the whole cache (future positions masked), so its
+        # shapes do not change from step to step; its length is rounded up so that answers of
+        # similar budgets share one compiled graph.
+        length = -(-max_new_tokens // CACHE_BUCKET) * CACHE_BUCKET if compiled else max_new_tokens
+        # Zeros, not empty: the compiled step multiplies the masked positions' values by zero
+        # weights, which garbage (NaN, inf) would turn into NaN.
+        alloc = torch.zeros if compiled else torch.empty
+        self_k = alloc(len(blocks), batch, heads, d_kv, length, dtype=dtype, device=device)
+        self_v = alloc(len(blocks), batch, heads, length, d_kv, dtype=dtype, device=device)
+        position_bias = blocks[0].layer[0].SelfAttention.compute_bias(length, length, device=device).to(dtype)
+        if compiled:
+            future = torch.ones(length, length, dtype=torch.bool, device=device).triu(1)
+            position_bias = position_bias.masked_fill(future, torch.finfo(dtype).min)
+            positions = torch.arange(length, device=device)
 
         rows, table = self._output_rows(constraint, motion)
         weight = model.lm_head.weight if rows is None else model.lm_head.weight[rows]
@@ -124,7 +140,11 @@ class LeanDecoder:
         counts = RowCounts.empty(batch, device)
         steps = 0
         for t in range(max_new_tokens):
-            hidden = self._step(out[:, t], t, self_k, self_v, cross_kv, cross_mask, position_bias)
+            if compiled:
+                step_args = (out[:, t], positions[t : t + 1], self_k, self_v, cross_kv, cross_mask, position_bias)
+                hidden = self._compiled_step(model, *step_args)
+            else:
+                hidden = self._step(out[:, t], t, self_k, self_v, cross_kv, cross_mask, position_bias)
             logits = (hidden @ weight.T).float()
             state = constraint.state_of(counts, motion, min_c, max_c, t)
             scores = logits.masked_fill_(~table[state], float("-inf"))
@@ -194,6 +214,48 @@ class LeanDecoder:
         if cfg.scale_decoder_outputs:
             hidden = hidden * (cfg.d_model**-0.5)
         return hidden
+
+
+def _static_step(
+    model: T5ForConditionalGeneration,
+    tokens: torch.Tensor,
+    position: torch.Tensor,
+    self_k: torch.Tensor,
+    self_v: torch.Tensor,
+    cross_kv: list[tuple[torch.Tensor, torch.Tensor]],
+    cross_mask: torch.Tensor,
+    causal_bias: torch.Tensor,
+) -> torch.Tensor:
+    """LeanDecoder._step with shapes that do not depend on the step, for torch.compile: the
+    position is a (1,) tensor, keys and values are written into the cache with index_copy_,
+    and attention runs over the whole cache with `causal_bias` (the position bias with the
+    dtype's minimum at future positions, whose softmax weights are exactly zero). A compiled
+    graph then serves every step of a (batch, cache length) instead of recompiling per step."""
+    cfg = model.config
+    batch = tokens.shape[0]
+    shape = (batch, 1, cfg.num_heads, cfg.d_kv)
+    hidden = model.decoder.embed_tokens(tokens[:, None])
+    bias = causal_bias.index_select(2, position)
+    for i, block in enumerate(model.decoder.block):
+        self_layer, cross_layer, ff_layer = block.layer
+        attn = self_layer.SelfAttention
+        x = self_layer.layer_norm(hidden)
+        q = attn.q(x).view(shape).transpose(1, 2)
+        self_k[i].index_copy_(3, position, attn.k(x).view(batch, cfg.num_heads, cfg.d_kv, 1))
+        self_v[i].index_copy_(2, position, attn.v(x).view(batch, cfg.num_heads, 1, cfg.d_kv))
+        a = _attend(q, self_k[i], self_v[i], bias)
+        hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
+        attn = cross_layer.EncDecAttention
+        x = cross_layer.layer_norm(hidden)
+        q = attn.q(x).view(shape).transpose(1, 2)
+        k, v = cross_kv[i]
+        a = _attend(q, k, v, cross_mask)
+        hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
+        hidden = ff_layer(hidden)
+    hidden = model.decoder.final_layer_norm(hidden)[:, 0]
+    if cfg.scale_decoder_outputs:
+        hidden = hidden * (cfg.d_model**-0.5)
+    return hidden
 
 
 def _attend(q: torch.Tensor, k_t: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
