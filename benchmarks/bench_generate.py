@@ -8,10 +8,14 @@ Three measurements on one randomly initialised model, side by side in one run:
    `model.generate()` with min = max new tokens and no constraint), so ratio = plain time / lean
    time is what a user gains over calling transformers directly. The same requests through
    MotionGenerator with generate() (`decoder="generate"`, the previous path, constraint as a
-   logits processor) are timed too (`gen_ratio_bN` = its time / lean time).
+   logits processor) are timed too (`gen_ratio_bN` = its time / lean time). With `--compile`
+   (the default here; MotionGenerator's default is off) the lean loop with its decoder step
+   compiled by torch.compile is timed in the same rotation after one untimed call that
+   compiles it: `compiled_ratio_bN` = plain time / its time, `compile_s_bN` = that first call's
+   time minus its steady time (what a user waits once per batch size and budget bucket).
 2. The paper's FPS definition: batch 1, one test caption at a time (the plain t2m task, sampled
-   with the paper's top-k 50), generated frames (codes x 4) / wall time, load time excluded; lean
-   and through generate().
+   with the paper's top-k 50), generated frames (codes x 4) / wall time, load time excluded; lean,
+   through generate(), and compiled lean (compile time excluded: its graph is the batch-1 one).
 3. The constraint's grammar step alone.
 
     python benchmarks/bench_generate.py                      # t5-small preset, batches 1 and 32
@@ -23,7 +27,9 @@ layout folder: test.txt and texts/), else from the project's shared HumanML3D sa
 else from a built-in list (the source is printed).
 
 Last line: ``bench_generate: ratio_b1=X ratio_b32=Y fps_b1=.. fps_b32=.. gen_ratio_b1=..
-gen_ratio_b32=.. paper_fps=.. paper_fps_generate=..`` (fps_bN: lean, frames per second).
+gen_ratio_b32=.. paper_fps=.. paper_fps_generate=.. compiled_ratio_b1=.. compiled_ratio_b32=..
+compile_s_b1=.. compile_s_b32=.. paper_fps_compiled=..`` (fps_bN: lean, frames per second; the
+compiled fields only with --compile). ratio_bN is what MotionGenerator gives by default.
 """
 
 from __future__ import annotations
@@ -130,6 +136,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
+    parser.add_argument(
+        "--compile",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also time the lean loop with its decoder step compiled (torch.compile)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -139,6 +151,7 @@ def main() -> None:
     model = build_model(LMConfig(preset=args.preset, dropout_rate=0.0), vocab).to(args.device, dtype).eval()
     lean = MotionGenerator(model, vocab)
     through_generate = MotionGenerator(model, vocab, decoder="generate")
+    compiled = MotionGenerator(model, vocab, compile_decoder=True) if args.compile else None
     codes = args.new_tokens - 3
     decoding = DecodingConfig(mode="greedy")
     plain_config = GenerationConfig(
@@ -158,7 +171,7 @@ def main() -> None:
         f"dtype={args.dtype} threads={args.threads} new_tokens={args.new_tokens} load_average={load:.2f}"
     )
     exact = template_ids("t2m_frames", "exact")
-    summary = {}
+    summary, compiled_summary = {}, {}
     for batch in (int(b) for b in args.batches.split(",")):
         requests = [
             GenerationRequest(
@@ -181,7 +194,13 @@ def main() -> None:
                 out = model.generate(**enc, generation_config=plain_config)
             assert out.shape[1] == args.new_tokens + 1
 
-        t_lean, t_plain, t_gen = timed([ours, plain, lambda: ours(through_generate)], args.repeats)
+        functions = [ours, plain, lambda: ours(through_generate)]
+        if compiled is not None:
+            start = time.perf_counter()
+            ours(compiled)  # compiles the step for this batch size
+            first_call = time.perf_counter() - start
+            functions.append(lambda: ours(compiled))
+        t_lean, t_plain, t_gen, *t_compiled = timed(functions, args.repeats)
         tokens, frames = batch * args.new_tokens, batch * codes * 4
         print(
             f"batch {batch:3d}: lean {t_lean:.3f}s {tokens / t_lean:8.1f} tok/s {frames / t_lean:8.1f} FPS | "
@@ -190,11 +209,19 @@ def main() -> None:
             f"lean {1000 * t_lean / args.new_tokens:.2f} ms per step"
         )
         summary[batch] = (t_plain / t_lean, frames / t_lean, t_gen / t_lean)
+        if t_compiled:
+            compiled_summary[batch] = (t_plain / t_compiled[0], first_call - t_compiled[0])
+            print(
+                f"batch {batch:3d}: compiled lean {t_compiled[0]:.3f}s {frames / t_compiled[0]:8.1f} FPS | "
+                f"ratio {t_plain / t_compiled[0]:.3f} | first call {first_call:.1f}s (compile "
+                f"{first_call - t_compiled[0]:.1f}s) | {1000 * t_compiled[0] / args.new_tokens:.2f} ms per step"
+            )
 
     captions, source = test_captions(args.dataset, args.paper_captions)
     paper = DecodingConfig(seed=0)  # each task's own decoding: t2m sampled with top-k 50
     paper_fps = {}
-    for name, generator in (("lean", lean), ("generate", through_generate)):
+    generators = [("lean", lean), ("generate", through_generate)] + ([("compiled", compiled)] if compiled else [])
+    for name, generator in generators:
         generator.generate([GenerationRequest("t2m", caption=captions[0])], paper)  # warm-up
         frames, start = 0, time.perf_counter()
         for caption in captions:
@@ -204,6 +231,7 @@ def main() -> None:
     print(
         f"paper FPS (batch 1, {len(captions)} captions from {source}, t2m sampled top-k 50): "
         f"lean {paper_fps['lean']:.1f}, MotionGenerator on generate() {paper_fps['generate']:.1f}"
+        + (f", compiled lean {paper_fps['compiled']:.1f}" if compiled else "")
     )
     for batch in summary:
         ms = grammar_ms_per_step(model, vocab, batch, args.device)
@@ -212,6 +240,10 @@ def main() -> None:
     parts += [f"fps_b{b}={f:.1f}" for b, (_, f, _) in summary.items()]
     parts += [f"gen_ratio_b{b}={g:.3f}" for b, (_, _, g) in summary.items()]
     parts += [f"paper_fps={paper_fps['lean']:.1f}", f"paper_fps_generate={paper_fps['generate']:.1f}"]
+    parts += [f"compiled_ratio_b{b}={r:.3f}" for b, (r, _) in compiled_summary.items()]
+    parts += [f"compile_s_b{b}={c:.1f}" for b, (_, c) in compiled_summary.items()]
+    if compiled:
+        parts += [f"paper_fps_compiled={paper_fps['compiled']:.1f}"]
     print("bench_generate: " + " ".join(parts))
 
 
