@@ -58,6 +58,13 @@ def test_round_trip_gives_identical_models_and_outputs(model, loaded):
     assert model.caption(motion).token_ids == loaded.caption(motion).token_ids
 
 
+def test_compile_decoder_reaches_the_generator(bundle, loaded):
+    """from_pretrained(compile_decoder=True) (mgpt-eval --compile-decoder) serves answers through
+    the compiled lean step; the compiled path itself is tested in test_lean_decode.py."""
+    compiled = MotionGPT.from_pretrained(bundle, device="cpu", compile_decoder=True)
+    assert compiled.generator.compile_decoder and not loaded.generator.compile_decoder
+
+
 def test_bundle_files_and_manifest(bundle, model):
     names = {p.relative_to(bundle).as_posix() for p in bundle.rglob("*") if p.is_file()}
     assert {

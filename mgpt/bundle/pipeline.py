@@ -94,6 +94,7 @@ class MotionGPT:
         vocab: MotionVocab,
         normalizer: Normalizer,
         spec: BundleSpec,
+        compile_decoder: bool = False,
     ):
         spec.check()
         if vq.codebook_size != spec.codebook_size or vocab.codebook_size != spec.codebook_size:
@@ -118,6 +119,7 @@ class MotionGPT:
             frames_per_code=spec.frames_per_code,
             max_source_len=spec.lm.max_source_len,
             completion=spec.lm.completion,
+            compile_decoder=compile_decoder,
         )
 
     # ---- loading and saving ---------------------------------------------------------------------
@@ -131,11 +133,13 @@ class MotionGPT:
         revision: str | None = None,
         cache_dir: str | Path | None = None,
         local_files_only: bool = False,
+        compile_decoder: bool = False,
     ) -> MotionGPT:
         """Load a bundle folder (see mgpt/bundle/spec.py) or a Hugging Face Hub repo id ('owner/name',
         at `revision`, through `cache_dir`; the local Hub cache serves it offline). `verify` checks
         every file against the sha256 of manifest.json first. `device`: "auto" (CUDA when
-        available), "cpu", "cuda:0"..."""
+        available), "cpu", "cuda:0"... `compile_decoder`: torch.compile the lean decoder's step
+        (pays over hundreds of answers, e.g. an evaluation; see MotionGenerator)."""
         device = resolve_device(device)  # a bad --device fails before anything is loaded
         quiet_library_bars()
         folder = resolve_bundle(
@@ -160,7 +164,7 @@ class MotionGPT:
             normalizer = Normalizer.from_file(folder / STATS_FILE)
         except (OSError, MotionError) as err:
             raise BundleError(f"cannot load the feature statistics {folder / STATS_FILE}: {err}") from None
-        return cls(vq, lm, vocab, normalizer, spec).to(device)
+        return cls(vq, lm, vocab, normalizer, spec, compile_decoder=compile_decoder).to(device)
 
     def save_pretrained(
         self,

@@ -72,6 +72,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tokenizer", help="stage=vqvae checkpoint or run folder: Table 8")
     p.add_argument("--name", default="MotionGPT", help="row label of the model (default: MotionGPT)")
     p.add_argument(
+        "--compile-decoder",
+        action="store_true",
+        help="torch.compile the lean decoder's step: a compile (tens of seconds on CPU) per batch size and "
+        "answer budget, then faster steps (benchmarks/bench_generate.py)",
+    )
+    p.add_argument(
         "--tasks",
         default=None,
         help=f"comma-separated subset of {','.join(TASKS)} "
@@ -192,7 +198,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     entries, uncaptioned = load_split(shard_set, args.split)
     generators, tokenizers = {}, {}
     if bundle_path is not None:
-        bundle = MotionGPT.from_pretrained(bundle_path, device=args.device)
+        bundle = MotionGPT.from_pretrained(bundle_path, device=args.device, compile_decoder=args.compile_decoder)
         decoding = {"mode": args.decoding} if args.decoding else {}
         generators[args.name] = BundleGenerator(
             bundle, batch_size=args.batch_size, show_progress=not args.no_progress, protocol=args.protocol, **decoding

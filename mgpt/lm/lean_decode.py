@@ -117,9 +117,9 @@ class LeanDecoder:
             v = attn.v(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2).contiguous()
             cross_kv.append((k, v))
         compiled = self._compiled_step is not None
-        # The compiled step attends over the whole cache (future positions masked), so its
-        # shapes do not change from step to step; its length is rounded up so that answers of
-        # similar budgets share one compiled graph.
+        # The compiled step attends over the whole cache (positions not yet written masked), so
+        # its shapes do not change from step to step; the length is rounded up so that answers
+        # of similar budgets share one compiled graph.
         length = -(-max_new_tokens // CACHE_BUCKET) * CACHE_BUCKET if compiled else max_new_tokens
         # Zeros, not empty: the compiled step multiplies the masked positions' values by zero
         # weights, which garbage (NaN, inf) would turn into NaN.
@@ -128,8 +128,11 @@ class LeanDecoder:
         self_v = alloc(len(blocks), batch, heads, length, d_kv, dtype=dtype, device=device)
         position_bias = blocks[0].layer[0].SelfAttention.compute_bias(length, length, device=device).to(dtype)
         if compiled:
-            future = torch.ones(length, length, dtype=torch.bool, device=device).triu(1)
-            position_bias = position_bias.masked_fill(future, torch.finfo(dtype).min)
+            # Query t sees cached keys < t through the cache and its own key apart, whose bias
+            # (relative position 0) is the diagonal's.
+            own_bias = position_bias[:, :, :1, :1]
+            not_yet = torch.ones(length, length, dtype=torch.bool, device=device).triu(0)
+            position_bias = position_bias.masked_fill(not_yet, torch.finfo(dtype).min)
             positions = torch.arange(length, device=device)
 
         rows, table = self._output_rows(constraint, motion)
@@ -141,8 +144,13 @@ class LeanDecoder:
         steps = 0
         for t in range(max_new_tokens):
             if compiled:
-                step_args = (out[:, t], positions[t : t + 1], self_k, self_v, cross_kv, cross_mask, position_bias)
-                hidden = self._compiled_step(model, *step_args)
+                position = positions[t : t + 1]
+                step_args = (out[:, t], position, self_k, self_v, cross_kv, cross_mask, position_bias, own_bias)
+                hidden, new_k, new_v = self._compiled_step(model, *step_args)
+                # Written here, not in the graph: a graph that mutates the cache copied all of it
+                # in and out at each step (inductor did not write it in place).
+                self_k.index_copy_(4, position, new_k)
+                self_v.index_copy_(3, position, new_v)
             else:
                 hidden = self._step(out[:, t], t, self_k, self_v, cross_kv, cross_mask, position_bias)
             logits = (hidden @ weight.T).float()
@@ -224,26 +232,33 @@ def _static_step(
     self_v: torch.Tensor,
     cross_kv: list[tuple[torch.Tensor, torch.Tensor]],
     cross_mask: torch.Tensor,
-    causal_bias: torch.Tensor,
-) -> torch.Tensor:
+    cached_bias: torch.Tensor,
+    own_bias: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """LeanDecoder._step with shapes that do not depend on the step, for torch.compile: the
-    position is a (1,) tensor, keys and values are written into the cache with index_copy_,
-    and attention runs over the whole cache with `causal_bias` (the position bias with the
-    dtype's minimum at future positions, whose softmax weights are exactly zero). A compiled
-    graph then serves every step of a (batch, cache length) instead of recompiling per step."""
+    position is a (1,) tensor, attention runs over the whole cache with `cached_bias` (the
+    position bias with the dtype's minimum at the positions not written yet, whose softmax
+    weights are exactly zero) plus the step's own key and value, and the cache is only read.
+    Returns the hidden states and the step's keys (L, B, H, d_kv, 1) and values (L, B, H, 1,
+    d_kv) for the caller to write at `position`. A compiled graph then serves every step of a
+    (batch, cache length) instead of recompiling per step."""
     cfg = model.config
     batch = tokens.shape[0]
     shape = (batch, 1, cfg.num_heads, cfg.d_kv)
     hidden = model.decoder.embed_tokens(tokens[:, None])
-    bias = causal_bias.index_select(2, position)
+    bias = cached_bias.index_select(2, position)
+    new_k, new_v = [], []
     for i, block in enumerate(model.decoder.block):
         self_layer, cross_layer, ff_layer = block.layer
         attn = self_layer.SelfAttention
         x = self_layer.layer_norm(hidden)
         q = attn.q(x).view(shape).transpose(1, 2)
-        self_k[i].index_copy_(3, position, attn.k(x).view(batch, cfg.num_heads, cfg.d_kv, 1))
-        self_v[i].index_copy_(2, position, attn.v(x).view(batch, cfg.num_heads, 1, cfg.d_kv))
-        a = _attend(q, self_k[i], self_v[i], bias)
+        k = attn.k(x).view(batch, cfg.num_heads, cfg.d_kv, 1)
+        v = attn.v(x).view(batch, cfg.num_heads, 1, cfg.d_kv)
+        weights = torch.softmax(torch.cat([q @ self_k[i] + bias, q @ k + own_bias], dim=-1), dim=-1)
+        a = weights[..., :-1] @ self_v[i] + weights[..., -1:] @ v
+        new_k.append(k)
+        new_v.append(v)
         hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
         attn = cross_layer.EncDecAttention
         x = cross_layer.layer_norm(hidden)
@@ -255,7 +270,7 @@ def _static_step(
     hidden = model.decoder.final_layer_norm(hidden)[:, 0]
     if cfg.scale_decoder_outputs:
         hidden = hidden * (cfg.d_model**-0.5)
-    return hidden
+    return hidden, torch.stack(new_k), torch.stack(new_v)
 
 
 def _attend(q: torch.Tensor, k_t: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
