@@ -1,8 +1,8 @@
 """One generation API for every task: prompts from the templates, batched decoding in greedy,
 sampling or beam mode under the task constraints of `constraints.py`, and results that always
 parse. Greedy and sampling run the lean decode loop of `lean_decode.py` (same tokens as
-transformers' `generate()`, 1.7x as fast at batch 1 on CPU: benchmarks/bench_generate.py); beam
-search runs `generate()`.
+transformers' `generate()`, 1.6x to 2x as fast at batch 1 on CPU, more with `compile_decoder`:
+benchmarks/bench_generate.py); beam search runs `generate()`.
 
 Each task is decoded with its own settings (`DecodingConfig.for_task`: by default motion answers
 sampled, text answers greedy, as the paper); requests of one call that decode differently are

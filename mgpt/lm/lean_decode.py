@@ -25,6 +25,13 @@ transformers' own temperature / top-k / top-p warpers in generate()'s order and 
 generate() does and draws the same tokens. Rows keep their place in the batch until every row
 has finished (finished rows take pad, as generate() pads them). Beam search stays with
 generate().
+
+`LeanDecoder(model, compile=True)` runs the decoder step through torch.compile instead: a variant
+of the step whose shapes do not change from step to step (`_static_step`: attention over the whole
+cache with the positions not written yet masked, cache length rounded up to CACHE_BUCKET), so one
+graph serves every step of a (batch size, cache length). On the 2-core development CPU it made a
+batch-1 step about 15 % faster and a batch-32 step no faster, for a compile of 15 to 80 s per
+shape (benchmarks/bench_generate.py, docs/performance.md); hence off by default.
 """
 
 from __future__ import annotations
@@ -41,8 +48,10 @@ from mgpt.lm.constraints import RowCounts, TaskConstraintProcessor
 # Use the subset of the output layer when it covers at most this share of the logits; beyond
 # it copying the rows costs more than it saves.
 SUBSET_SHARE = 0.5
-# The compiled step's self-attention cache length is a multiple of this many positions.
+# The compiled step's self-attention cache length and padded prompt length are multiples of
+# these many positions (each new shape compiles a graph).
 CACHE_BUCKET = 64
+PROMPT_BUCKET = 32
 
 
 class LeanDecodeError(ValueError):
@@ -102,9 +111,13 @@ class LeanDecoder:
 
         encoder_out = model.encoder(input_ids=input_ids, attention_mask=attention_mask).last_hidden_state
         dtype = encoder_out.dtype
+        compiled = self._compiled_step is not None
+        if compiled:  # padded to a bucket length, so prompts of similar lengths share a graph
+            pad = -(-input_ids.shape[1] // PROMPT_BUCKET) * PROMPT_BUCKET - input_ids.shape[1]
+            encoder_out, attention_mask = F.pad(encoder_out, (0, 0, 0, pad)), F.pad(attention_mask, (0, pad))
         # Additive cross-attention mask as transformers builds it for sdpa: 0 where the prompt
         # has a token, the dtype's minimum on padding.
-        cross_mask = torch.zeros(batch, 1, 1, input_ids.shape[1], dtype=dtype, device=device)
+        cross_mask = torch.zeros(batch, 1, 1, attention_mask.shape[1], dtype=dtype, device=device)
         cross_mask.masked_fill_(attention_mask[:, None, None, :] == 0, torch.finfo(dtype).min)
         blocks = model.decoder.block
         heads, d_kv = cfg.num_heads, cfg.d_kv
@@ -116,7 +129,6 @@ class LeanDecoder:
             k = attn.k(encoder_out).view(batch, -1, heads, d_kv).permute(0, 2, 3, 1).contiguous()
             v = attn.v(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2).contiguous()
             cross_kv.append((k, v))
-        compiled = self._compiled_step is not None
         # The compiled step attends over the whole cache (positions not yet written masked), so
         # its shapes do not change from step to step; the length is rounded up so that answers
         # of similar budgets share one compiled graph.
@@ -134,6 +146,9 @@ class LeanDecoder:
             not_yet = torch.ones(length, length, dtype=torch.bool, device=device).triu(0)
             position_bias = position_bias.masked_fill(not_yet, torch.finfo(dtype).min)
             positions = torch.arange(length, device=device)
+            # A graph is specialised on strides too, and out[:, t] has those of out (they change
+            # with the budget), so the step reads its tokens from one contiguous buffer.
+            step_tokens = torch.empty(batch, dtype=torch.long, device=device)
 
         rows, table = self._output_rows(constraint, motion)
         weight = model.lm_head.weight if rows is None else model.lm_head.weight[rows]
@@ -145,7 +160,16 @@ class LeanDecoder:
         for t in range(max_new_tokens):
             if compiled:
                 position = positions[t : t + 1]
-                step_args = (out[:, t], position, self_k, self_v, cross_kv, cross_mask, position_bias, own_bias)
+                step_args = (
+                    step_tokens.copy_(out[:, t]),
+                    position,
+                    self_k,
+                    self_v,
+                    cross_kv,
+                    cross_mask,
+                    position_bias,
+                    own_bias,
+                )
                 hidden, new_k, new_v = self._compiled_step(model, *step_args)
                 # Written here, not in the graph: a graph that mutates the cache copied all of it
                 # in and out at each step (inductor did not write it in place).
