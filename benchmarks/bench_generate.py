@@ -12,7 +12,8 @@ Three measurements on one randomly initialised model, side by side in one run:
    (the default here; MotionGenerator's default is off) the lean loop with its decoder step
    compiled by torch.compile is timed in the same rotation after one untimed call that
    compiles it: `compiled_ratio_bN` = plain time / its time, `compile_s_bN` = that first call's
-   time minus its steady time (what a user waits once per batch size and budget bucket).
+   time minus its steady time (what a user waits once per batch size and budget bucket). The
+   compiler's on-disk cache is a new empty folder in each run, so that is a cold compile.
 2. The paper's FPS definition: batch 1, one test caption at a time (the plain t2m task, sampled
    with the paper's top-k 50), generated frames (codes x 4) / wall time, load time excluded; lean,
    through generate(), and compiled lean (compile time excluded: its graph is the batch-1 one).
@@ -37,6 +38,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -145,6 +147,11 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
+    if args.compile:
+        # A warm inductor cache (from an earlier run) turns the compile into loading its graphs,
+        # and compile_s would then not be what a first use pays.
+        compiler_cache = tempfile.TemporaryDirectory(prefix="bench_generate_inductor_")
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = compiler_cache.name
 
     vocab = synthetic_vocab(args.text_vocab, args.codebook)
     dtype = getattr(torch, args.dtype)
