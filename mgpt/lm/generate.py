@@ -1,7 +1,7 @@
 """One generation API for every task: prompts from the templates, batched decoding in greedy,
 sampling or beam mode under the task constraints of `constraints.py`, and results that always
 parse. Greedy and sampling run the lean decode loop of `lean_decode.py` (same tokens as
-transformers' `generate()`, 1.6x to 2x as fast at batch 1 on CPU, more with `compile_decoder`:
+transformers' `generate()`, 1.6x to 1.8x as fast at batch 1 on CPU, about 2x with `compile_decoder`:
 benchmarks/bench_generate.py); beam search runs `generate()`.
 
 Each task is decoded with its own settings (`DecodingConfig.for_task`: by default motion answers

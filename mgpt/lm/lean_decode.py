@@ -29,9 +29,9 @@ generate().
 `LeanDecoder(model, compile=True)` runs the decoder step through torch.compile instead: a variant
 of the step whose shapes do not change from step to step (`_static_step`: attention over the whole
 cache with the positions not written yet masked, cache length rounded up to CACHE_BUCKET), so one
-graph serves every step of a (batch size, cache length). On the 2-core development CPU it made a
-batch-1 step about 15 % faster and a batch-32 step no faster, for a compile of 15 to 80 s per
-shape (benchmarks/bench_generate.py, docs/performance.md); hence off by default.
+graph serves every step of a (batch size, prompt bucket, cache length). On the 2-core development
+CPU it made a batch-1 step 12 to 23 % faster and a batch-32 step no faster, for a cold compile of
+30 to 80 s per shape (benchmarks/bench_generate.py, docs/performance.md); hence off by default.
 """
 
 from __future__ import annotations
