@@ -1,8 +1,8 @@
 """One generation API for every task: prompts from the templates, batched decoding in greedy,
 sampling or beam mode under the task constraints of `constraints.py`, and results that always
 parse. Greedy and sampling run the lean decode loop of `lean_decode.py` (same tokens as
-transformers' `generate()`, 1.7x as fast at batch 1 on CPU: benchmarks/bench_generate.py); beam
-search runs `generate()`.
+transformers' `generate()`, 1.6x to 1.8x as fast at batch 1 on CPU, about 2x with `compile_decoder`:
+benchmarks/bench_generate.py); beam search runs `generate()`.
 
 Each task is decoded with its own settings (`DecodingConfig.for_task`: by default motion answers
 sampled, text answers greedy, as the paper); requests of one call that decode differently are
@@ -90,10 +90,16 @@ class MotionGenerator:
         max_source_len: int = LMConfig.max_source_len,
         completion: CompletionConfig | None = None,
         decoder: str = "lean",
+        compile_decoder: bool = False,
     ):
         if decoder not in DECODERS:
             raise GenerationError(f"decoder must be one of {DECODERS}, got {decoder!r}")
         self.model, self.vocab, self.decoder = model, vocab, decoder
+        # torch.compile the lean loop's decoder step (lean_decode.py). Off by default: on CPU a
+        # compile costs tens of seconds per (batch size, answer budget bucket), which pays only
+        # over hundreds of answers (benchmarks/bench_generate.py, docs/performance.md).
+        self.compile_decoder = compile_decoder
+        self._lean: LeanDecoder | None = None  # made on first use, so its compiled graphs are kept
         self.decode_codes, self.skeleton = decode_codes, skeleton
         self.frames_per_code, self.max_source_len = frames_per_code, max_source_len
         self.completion = completion or CompletionConfig()
@@ -224,7 +230,9 @@ class MotionGenerator:
             sampling = None
             if decoding.mode == "sample":
                 sampling = Sampling(decoding.temperature, decoding.top_k, decoding.top_p)
-            out = LeanDecoder(self.model).decode(input_ids, attention_mask, processor, budget, sampling)
+            if self._lean is None:
+                self._lean = LeanDecoder(self.model, compile=self.compile_decoder)
+            out = self._lean.decode(input_ids, attention_mask, processor, budget, sampling)
         else:
             out = self.model.generate(
                 input_ids=input_ids,

@@ -25,6 +25,13 @@ transformers' own temperature / top-k / top-p warpers in generate()'s order and 
 generate() does and draws the same tokens. Rows keep their place in the batch until every row
 has finished (finished rows take pad, as generate() pads them). Beam search stays with
 generate().
+
+`LeanDecoder(model, compile=True)` runs the decoder step through torch.compile instead: a variant
+of the step whose shapes do not change from step to step (`_static_step`: attention over the whole
+cache with the positions not written yet masked, cache length rounded up to CACHE_BUCKET), so one
+graph serves every step of a (batch size, prompt bucket, cache length). On the 2-core development
+CPU it made a batch-1 step 12 to 23 % faster and a batch-32 step no faster, for a cold compile of
+30 to 80 s per shape (benchmarks/bench_generate.py, docs/performance.md); hence off by default.
 """
 
 from __future__ import annotations
@@ -41,6 +48,10 @@ from mgpt.lm.constraints import RowCounts, TaskConstraintProcessor
 # Use the subset of the output layer when it covers at most this share of the logits; beyond
 # it copying the rows costs more than it saves.
 SUBSET_SHARE = 0.5
+# The compiled step's self-attention cache length and padded prompt length are multiples of
+# these many positions (each new shape compiles a graph).
+CACHE_BUCKET = 64
+PROMPT_BUCKET = 32
 
 
 class LeanDecodeError(ValueError):
@@ -71,10 +82,13 @@ class LeanDecoder:
     """Decodes batches for one T5ForConditionalGeneration (weights read at each call, so a model
     trained further or moved to another device is decoded as it is then)."""
 
-    def __init__(self, model: T5ForConditionalGeneration):
+    def __init__(self, model: T5ForConditionalGeneration, compile: bool = False):
         if not isinstance(model, T5ForConditionalGeneration):
             raise LeanDecodeError(f"the lean decoder serves T5ForConditionalGeneration, got {type(model).__name__}")
         self.model = model
+        # torch.compile of the fixed-shape step (see _static_step); compiled on the first call
+        # of each (batch, cache length) and reused after.
+        self._compiled_step = torch.compile(_static_step, dynamic=False, fullgraph=True) if compile else None
 
     @torch.no_grad()
     def decode(
@@ -97,9 +111,13 @@ class LeanDecoder:
 
         encoder_out = model.encoder(input_ids=input_ids, attention_mask=attention_mask).last_hidden_state
         dtype = encoder_out.dtype
+        compiled = self._compiled_step is not None
+        if compiled:  # padded to a bucket length, so prompts of similar lengths share a graph
+            pad = -(-input_ids.shape[1] // PROMPT_BUCKET) * PROMPT_BUCKET - input_ids.shape[1]
+            encoder_out, attention_mask = F.pad(encoder_out, (0, 0, 0, pad)), F.pad(attention_mask, (0, pad))
         # Additive cross-attention mask as transformers builds it for sdpa: 0 where the prompt
         # has a token, the dtype's minimum on padding.
-        cross_mask = torch.zeros(batch, 1, 1, input_ids.shape[1], dtype=dtype, device=device)
+        cross_mask = torch.zeros(batch, 1, 1, attention_mask.shape[1], dtype=dtype, device=device)
         cross_mask.masked_fill_(attention_mask[:, None, None, :] == 0, torch.finfo(dtype).min)
         blocks = model.decoder.block
         heads, d_kv = cfg.num_heads, cfg.d_kv
@@ -111,10 +129,26 @@ class LeanDecoder:
             k = attn.k(encoder_out).view(batch, -1, heads, d_kv).permute(0, 2, 3, 1).contiguous()
             v = attn.v(encoder_out).view(batch, -1, heads, d_kv).transpose(1, 2).contiguous()
             cross_kv.append((k, v))
-        self_k = torch.empty(len(blocks), batch, heads, d_kv, max_new_tokens, dtype=dtype, device=device)
-        self_v = torch.empty(len(blocks), batch, heads, max_new_tokens, d_kv, dtype=dtype, device=device)
-        position_bias = blocks[0].layer[0].SelfAttention.compute_bias(max_new_tokens, max_new_tokens, device=device)
-        position_bias = position_bias.to(dtype)
+        # The compiled step attends over the whole cache (positions not yet written masked), so
+        # its shapes do not change from step to step; the length is rounded up so that answers
+        # of similar budgets share one compiled graph.
+        length = -(-max_new_tokens // CACHE_BUCKET) * CACHE_BUCKET if compiled else max_new_tokens
+        # Zeros, not empty: the compiled step multiplies the masked positions' values by zero
+        # weights, which garbage (NaN, inf) would turn into NaN.
+        alloc = torch.zeros if compiled else torch.empty
+        self_k = alloc(len(blocks), batch, heads, d_kv, length, dtype=dtype, device=device)
+        self_v = alloc(len(blocks), batch, heads, length, d_kv, dtype=dtype, device=device)
+        position_bias = blocks[0].layer[0].SelfAttention.compute_bias(length, length, device=device).to(dtype)
+        if compiled:
+            # Query t sees cached keys < t through the cache and its own key apart, whose bias
+            # (relative position 0) is the diagonal's.
+            own_bias = position_bias[:, :, :1, :1]
+            not_yet = torch.ones(length, length, dtype=torch.bool, device=device).triu(0)
+            position_bias = position_bias.masked_fill(not_yet, torch.finfo(dtype).min)
+            positions = torch.arange(length, device=device)
+            # A graph is specialised on strides too, and out[:, t] has those of out (they change
+            # with the budget), so the step reads its tokens from one contiguous buffer.
+            step_tokens = torch.empty(batch, dtype=torch.long, device=device)
 
         rows, table = self._output_rows(constraint, motion)
         weight = model.lm_head.weight if rows is None else model.lm_head.weight[rows]
@@ -124,7 +158,25 @@ class LeanDecoder:
         counts = RowCounts.empty(batch, device)
         steps = 0
         for t in range(max_new_tokens):
-            hidden = self._step(out[:, t], t, self_k, self_v, cross_kv, cross_mask, position_bias)
+            if compiled:
+                position = positions[t : t + 1]
+                step_args = (
+                    step_tokens.copy_(out[:, t]),
+                    position,
+                    self_k,
+                    self_v,
+                    cross_kv,
+                    cross_mask,
+                    position_bias,
+                    own_bias,
+                )
+                hidden, new_k, new_v = self._compiled_step(model, *step_args)
+                # Written here, not in the graph: a graph that mutates the cache copied all of it
+                # in and out at each step (inductor did not write it in place).
+                self_k.index_copy_(4, position, new_k)
+                self_v.index_copy_(3, position, new_v)
+            else:
+                hidden = self._step(out[:, t], t, self_k, self_v, cross_kv, cross_mask, position_bias)
             logits = (hidden @ weight.T).float()
             state = constraint.state_of(counts, motion, min_c, max_c, t)
             scores = logits.masked_fill_(~table[state], float("-inf"))
@@ -194,6 +246,55 @@ class LeanDecoder:
         if cfg.scale_decoder_outputs:
             hidden = hidden * (cfg.d_model**-0.5)
         return hidden
+
+
+def _static_step(
+    model: T5ForConditionalGeneration,
+    tokens: torch.Tensor,
+    position: torch.Tensor,
+    self_k: torch.Tensor,
+    self_v: torch.Tensor,
+    cross_kv: list[tuple[torch.Tensor, torch.Tensor]],
+    cross_mask: torch.Tensor,
+    cached_bias: torch.Tensor,
+    own_bias: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """LeanDecoder._step with shapes that do not depend on the step, for torch.compile: the
+    position is a (1,) tensor, attention runs over the whole cache with `cached_bias` (the
+    position bias with the dtype's minimum at the positions not written yet, whose softmax
+    weights are exactly zero) plus the step's own key and value, and the cache is only read.
+    Returns the hidden states and the step's keys (L, B, H, d_kv, 1) and values (L, B, H, 1,
+    d_kv) for the caller to write at `position`. A compiled graph then serves every step of a
+    (batch, cache length) instead of recompiling per step."""
+    cfg = model.config
+    batch = tokens.shape[0]
+    shape = (batch, 1, cfg.num_heads, cfg.d_kv)
+    hidden = model.decoder.embed_tokens(tokens[:, None])
+    bias = cached_bias.index_select(2, position)
+    new_k, new_v = [], []
+    for i, block in enumerate(model.decoder.block):
+        self_layer, cross_layer, ff_layer = block.layer
+        attn = self_layer.SelfAttention
+        x = self_layer.layer_norm(hidden)
+        q = attn.q(x).view(shape).transpose(1, 2)
+        k = attn.k(x).view(batch, cfg.num_heads, cfg.d_kv, 1)
+        v = attn.v(x).view(batch, cfg.num_heads, 1, cfg.d_kv)
+        weights = torch.softmax(torch.cat([q @ self_k[i] + bias, q @ k + own_bias], dim=-1), dim=-1)
+        a = weights[..., :-1] @ self_v[i] + weights[..., -1:] @ v
+        new_k.append(k)
+        new_v.append(v)
+        hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
+        attn = cross_layer.EncDecAttention
+        x = cross_layer.layer_norm(hidden)
+        q = attn.q(x).view(shape).transpose(1, 2)
+        k, v = cross_kv[i]
+        a = _attend(q, k, v, cross_mask)
+        hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
+        hidden = ff_layer(hidden)
+    hidden = model.decoder.final_layer_norm(hidden)[:, 0]
+    if cfg.scale_decoder_outputs:
+        hidden = hidden * (cfg.d_model**-0.5)
+    return hidden, torch.stack(new_k), torch.stack(new_v)
 
 
 def _attend(q: torch.Tensor, k_t: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
