@@ -41,10 +41,11 @@ for folder in "$@"; do SOURCES+=(--source "bvh:$folder"); done
 
 echo "== 1/9 motion shards from $# BVH folder(s), held out by performance"
 # Takes shorter than 24 frames (1.2 s, KIT-ML's minimum) are quarantined; 40 would reject 7 % of
-# Bandai's; long takes are cut into 9.6 s windows. Group key: the file name without its take
-# number (dataset-1_bow_active_001 -> dataset-1_bow_active).
+# Bandai's; long takes are cut into 9.6 s windows. Group key: the performance, the file name
+# without its set prefix and take number (dataset-1_walk_active_001 and dataset-2_walk_active_002
+# -> walk_active), so a content x style pair recorded in both sets is on one side.
 python -m data_pipelines.build_motion_shards "${SOURCES[@]}" --out "$OUT/shards" --overwrite --mirror \
-  --min-frames 24 --split-ratios "$SPLIT_RATIOS" --split-group '(.+)_[0-9]+' --seed 0
+  --min-frames 24 --split-ratios "$SPLIT_RATIOS" --split-group 'dataset-[0-9]+_(.+)_[0-9]+' --seed 0
 
 train_tiny_stages
 

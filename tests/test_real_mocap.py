@@ -51,7 +51,7 @@ def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
     out = tmp_path / "rm"
     manifest = json.loads((out / "shards" / "manifest.json").read_text())
     rule = manifest["source"]["split_rule"]
-    assert rule["rule"] == "hash" and rule["group_pattern"] == "(.+)_[0-9]+"
+    assert rule["rule"] == "hash" and rule["group_pattern"] == "dataset-[0-9]+_(.+)_[0-9]+"
     # Held out by performance: no content x style pair has takes (or windows, or mirrors) on both sides.
     groups: dict[str, set[str]] = {}
     for sample_id, sample in read_samples(out / "shards").items():
