@@ -1,15 +1,17 @@
 # Stages 2-7 of the pipeline at tiny size, shared by quickstart.sh and real_mocap.sh (sourced, not
 # run): tokenizer, token shards, LM pre-training, instruction tuning, evaluator and bundle, from the
 # motion shards in $OUT/shards. Reads OUT, VQ_STEPS, PRETRAIN_STEPS, INSTRUCT_STEPS,
-# EVALUATOR_STEPS and PROGRESS from the calling script.
+# EVALUATOR_STEPS, PROGRESS and VQ_ARGS (more overrides of the tokenizer stage, a list of
+# key=value words; empty by default) from the calling script.
 train_tiny_stages() {
   local train="mgpt-train experiment=quickstart trainer.enable_progress_bar=${PROGRESS:-true}"
   # A tiny LM on a thousand motions underfits long before it overfits: no dropout.
   local lm_tiny="model.lm.dropout_rate=0.0"
 
   echo "== 2/9 motion tokenizer (VQ-VAE)"
+  # shellcheck disable=SC2086  # VQ_ARGS is a list of overrides
   $train stage=vqvae data.shards="$OUT/shards" data.batch_size=64 optim.lr=2e-3 \
-    trainer.max_steps="$VQ_STEPS" trainer.val_every_steps="$VQ_STEPS" hydra.run.dir="$OUT/vqvae"
+    trainer.max_steps="$VQ_STEPS" trainer.val_every_steps="$VQ_STEPS" hydra.run.dir="$OUT/vqvae" ${VQ_ARGS:-}
 
   echo "== 3/9 token shards"
   python -m data_pipelines.build_token_shards --motion-shards "$OUT/shards" --tokenizer "$OUT/vqvae" --out "$OUT/tokens" --overwrite

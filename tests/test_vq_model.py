@@ -8,7 +8,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from mgpt.vq.config import VQConfig, vq_config_from_preset
+from mgpt.vq.config import VQConfig, as_vq_config, vq_config_from_preset
 from mgpt.vq.errors import VQConfigError, VQInputError, VQStateError
 from mgpt.vq.losses import VQLoss, joint_position_slice
 from mgpt.vq.model import PAD_CODE, MotionVQVAE, codes_to_list, pad_codes
@@ -204,6 +204,17 @@ def test_losses_ignore_padded_frames_and_follow_the_weights():
     # smooth L1 of 0.5 is 0.5 * 0.5**2 = 0.125 on every valid element.
     assert clean["loss_features"].item() == pytest.approx(0.125)
     assert clean["loss"].item() == pytest.approx(0.125 + 0.5 * 0.125 + 0.02 * 2.0)
+    # The heading term reads dim 0 (the root's angular velocity) only, with its own weight.
+    heading = VQLoss(VQConfig(feature_dim=263, w_heading=3.0))
+    turned, posed = target.clone(), target.clone()
+    turned[..., 0] = 1.0
+    posed[..., 1:] = 1.0
+    assert heading(posed, target, mask, commit)["loss_heading"] == 0
+    turned_terms = heading(turned, target, mask, commit)
+    assert turned_terms["loss_heading"].item() == pytest.approx(0.5)  # smooth L1 of 1 is 0.5
+    assert turned_terms["loss"].item() == pytest.approx(0.5 / 263 + 3.0 * 0.5 + 0.02 * 2.0)
+    with pytest.raises(VQConfigError, match="w_heading"):
+        VQLoss(as_vq_config({"feature_dim": 263, "w_heading": -1.0}))
 
 
 def test_yaml_merged_into_the_structured_config_builds_the_model():

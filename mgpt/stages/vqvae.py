@@ -80,7 +80,7 @@ class VQVAETask(L.LightningModule):
         _, out = self.model(batch["features"], batch["mask"])
         size = int(batch["features"].shape[0])
         self.log("train/loss", out["loss"], prog_bar=True, batch_size=size)
-        for name in ("loss_features", "loss_joints", "loss_commit", "perplexity"):
+        for name in ("loss_features", "loss_joints", "loss_heading", "loss_commit", "perplexity"):
             self.log(f"train/{name}", out[name], batch_size=size)
         for name in ("used_codes", "active_codes", "reset_codes"):
             self.log(f"train/{name}", out[name].float(), batch_size=size)

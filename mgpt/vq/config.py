@@ -66,6 +66,10 @@ class VQConfig:
     w_features: float = 1.0
     w_joints: float = 0.5
     w_commit: float = 0.02
+    # Extra smooth-L1 on the root's angular velocity (feature dim 0). The heading is its running
+    # sum, so an error there turns every later pose of a clip; in the features term it is one
+    # dim of 263.
+    w_heading: float = 0.0
 
     @property
     def frames_per_code(self) -> int:
@@ -123,7 +127,7 @@ def validate_vq_config(cfg: VQConfig) -> None:
         ("reset_policy", RESET_POLICIES),
     ):
         _require(values[name] in allowed, f"VQConfig.{name}={values[name]!r}; use one of {allowed}")
-    for name in ("w_features", "w_joints", "w_commit"):
+    for name in ("w_features", "w_joints", "w_commit", "w_heading"):
         _require(values[name] >= 0.0, f"VQConfig.{name} must be >= 0, got {values[name]}")
     _require(cfg.quantizer in QUANTIZERS, f"VQConfig.quantizer={cfg.quantizer!r}; use one of {QUANTIZERS}")
     for name, minimum in (("fsq_levels", 2), ("rvq_codebook_sizes", 1)):

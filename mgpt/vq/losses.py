@@ -1,5 +1,6 @@
-"""Training losses of the tokenizer: masked smooth-L1 reconstruction, a joint-position term and
-the commitment term (the codebook itself learns by EMA, so there is no embedding loss).
+"""Training losses of the tokenizer: masked smooth-L1 reconstruction, a joint-position term, a
+heading term and the commitment term (the codebook itself learns by EMA, so there is no embedding
+loss).
 """
 
 from __future__ import annotations
@@ -42,12 +43,17 @@ def masked_smooth_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tenso
     return (per_element * weights).sum() / denominator
 
 
+# The root's angular velocity in every HumanML3D-style layout (mgpt.motion's features).
+HEADING = slice(0, 1)
+
+
 class VQLoss:
-    """Weighted sum of the three terms; returns every term so the task can log them."""
+    """Weighted sum of the four terms; returns every term so the task can log them."""
 
     def __init__(self, cfg: VQConfig) -> None:
         self.w_features = cfg.w_features
         self.w_joints = cfg.w_joints
+        self.w_heading = cfg.w_heading
         self.w_commit = cfg.w_commit
         self.joints = joint_position_slice(cfg.feature_dim) if cfg.w_joints > 0 else None
 
@@ -63,10 +69,17 @@ class VQLoss:
             loss_joints = masked_smooth_l1(recon[..., self.joints], target[..., self.joints], mask)
         else:
             loss_joints = loss_features.new_zeros(())
-        loss = self.w_features * loss_features + self.w_joints * loss_joints + self.w_commit * commit_loss
+        loss_heading = masked_smooth_l1(recon[..., HEADING], target[..., HEADING], mask)
+        loss = (
+            self.w_features * loss_features
+            + self.w_joints * loss_joints
+            + self.w_heading * loss_heading
+            + self.w_commit * commit_loss
+        )
         return {
             "loss": loss,
             "loss_features": loss_features.detach(),
             "loss_joints": loss_joints.detach(),
+            "loss_heading": loss_heading.detach(),
             "loss_commit": commit_loss.detach(),
         }

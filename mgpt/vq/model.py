@@ -101,7 +101,7 @@ class MotionVQVAE(nn.Module):
 
         The mask must be a prefix mask (valid frames first). Returns recon (B, T4, D) with
         T4 = (T // f) * f, zero past each clip's cropped length, and a dict with: loss,
-        loss_features, loss_joints, loss_commit (scalars), indices (B, T4 // f, PAD_CODE past
+        loss_features, loss_joints, loss_heading, loss_commit (scalars), indices (B, T4 // f, PAD_CODE past
         each end), code_lengths (B,), mask (B, T4) (valid frames after cropping), perplexity,
         used_codes (this rank's batch), active_codes (EMA usage >= threshold, identical on all
         ranks) and reset_codes (codes revived by this step).
