@@ -27,6 +27,12 @@ PRETRAIN_STEPS=${PRETRAIN_STEPS:-800}
 INSTRUCT_STEPS=${INSTRUCT_STEPS:-1200}
 EVALUATOR_STEPS=${EVALUATOR_STEPS:-800}
 REPLICATIONS=${REPLICATIONS:-3}
+# Tokenizer settings for real motion (README, "Real mocap end to end": held-out MPJPE of each at
+# 1,000 steps). 512 codes instead of the tiny preset's 128: the held-out performances need more
+# poses than 128 codes place. The heading term: the root's angular velocity is one feature of 263,
+# but its running sum turns every later pose of a take, and its errors made 9 mm of 56; weight 0.3
+# beat 1.0, which took accuracy from the poses (PA-MPJPE).
+VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=512 model.vq.w_heading=0.3}
 SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the performances
 # The held-out split holds about 60 clips (30 takes and their mirrors): R-Precision in groups of
 # 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.
