@@ -31,7 +31,8 @@ REPLICATIONS=${REPLICATIONS:-3}
 # 1,000 steps). 512 codes instead of the tiny preset's 128: the held-out performances need more
 # poses than 128 codes place. The heading term: the root's angular velocity is one feature of 263,
 # but its running sum turns every later pose of a take, and its errors made 9 mm of 56; weight 0.3
-# beat 1.0, which took accuracy from the poses (PA-MPJPE).
+# beat 1.0, which took accuracy from the poses (PA-MPJPE). The price of 512 codes: a lower t2m
+# R@3 of the tiny LM, which has four times the motion vocabulary to learn from the same clips.
 VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=512 model.vq.w_heading=0.3}
 SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the performances
 # The held-out split holds about 60 clips (30 takes and their mirrors): R-Precision in groups of
