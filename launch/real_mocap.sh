@@ -27,6 +27,13 @@ PRETRAIN_STEPS=${PRETRAIN_STEPS:-800}
 INSTRUCT_STEPS=${INSTRUCT_STEPS:-1200}
 EVALUATOR_STEPS=${EVALUATOR_STEPS:-800}
 REPLICATIONS=${REPLICATIONS:-3}
+# Tokenizer settings for real motion (README, "Real mocap end to end": held-out MPJPE of each at
+# 1,000 steps). 512 codes instead of the tiny preset's 128: the held-out performances need more
+# poses than 128 codes place. The heading term: the root's angular velocity is one feature of 263,
+# but its running sum turns every later pose of a take, and its errors made 9 mm of 56; weight 0.3
+# beat 1.0, which took accuracy from the poses (PA-MPJPE). The price of 512 codes: a lower t2m
+# R@3 of the tiny LM, which has four times the motion vocabulary to learn from the same clips.
+VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=512 model.vq.w_heading=0.3}
 SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the performances
 # The held-out split holds about 60 clips (30 takes and their mirrors): R-Precision in groups of
 # 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.
@@ -41,10 +48,11 @@ for folder in "$@"; do SOURCES+=(--source "bvh:$folder"); done
 
 echo "== 1/9 motion shards from $# BVH folder(s), held out by performance"
 # Takes shorter than 24 frames (1.2 s, KIT-ML's minimum) are quarantined; 40 would reject 7 % of
-# Bandai's; long takes are cut into 9.6 s windows. Group key: the file name without its take
-# number (dataset-1_bow_active_001 -> dataset-1_bow_active).
+# Bandai's; long takes are cut into 9.6 s windows. Group key: the performance, the file name
+# without its set prefix and take number (dataset-1_walk_active_001 and dataset-2_walk_active_002
+# -> walk_active), so a content x style pair recorded in both sets is on one side.
 python -m data_pipelines.build_motion_shards "${SOURCES[@]}" --out "$OUT/shards" --overwrite --mirror \
-  --min-frames 24 --split-ratios "$SPLIT_RATIOS" --split-group '(.+)_[0-9]+' --seed 0
+  --min-frames 24 --split-ratios "$SPLIT_RATIOS" --split-group 'dataset-[0-9]+_(.+)_[0-9]+' --seed 0
 
 train_tiny_stages
 
