@@ -235,17 +235,8 @@ class LeanDecoder:
             self_v[i, :, :, t] = attn.v(x).view(batch, cfg.num_heads, cfg.d_kv)
             a = _attend(q, self_k[i, :, :, :, : t + 1], self_v[i, :, :, : t + 1], bias)
             hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
-            attn = cross_layer.EncDecAttention
-            x = cross_layer.layer_norm(hidden)
-            q = attn.q(x).view(shape).transpose(1, 2)
-            k, v = cross_kv[i]
-            a = _attend(q, k, v, cross_mask)
-            hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
-            hidden = ff_layer(hidden)
-        hidden = model.decoder.final_layer_norm(hidden)[:, 0]
-        if cfg.scale_decoder_outputs:
-            hidden = hidden * (cfg.d_model**-0.5)
-        return hidden
+            hidden = _cross_attend_and_feed_forward(cross_layer, ff_layer, hidden, cross_kv[i], cross_mask, shape)
+        return _output_hidden(model, hidden)
 
 
 def _static_step(
@@ -284,17 +275,33 @@ def _static_step(
         new_k.append(k)
         new_v.append(v)
         hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
-        attn = cross_layer.EncDecAttention
-        x = cross_layer.layer_norm(hidden)
-        q = attn.q(x).view(shape).transpose(1, 2)
-        k, v = cross_kv[i]
-        a = _attend(q, k, v, cross_mask)
-        hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
-        hidden = ff_layer(hidden)
+        hidden = _cross_attend_and_feed_forward(cross_layer, ff_layer, hidden, cross_kv[i], cross_mask, shape)
+    return _output_hidden(model, hidden), torch.stack(new_k), torch.stack(new_v)
+
+
+def _cross_attend_and_feed_forward(
+    cross_layer: torch.nn.Module,
+    ff_layer: torch.nn.Module,
+    hidden: torch.Tensor,
+    cross_kv: tuple[torch.Tensor, torch.Tensor],
+    cross_mask: torch.Tensor,
+    shape: tuple[int, int, int, int],
+) -> torch.Tensor:
+    """The second half of a decoder block for one step: cross-attention over the encoder's
+    precomputed keys and values, then the feed-forward layer (with its own norm and residual)."""
+    attn = cross_layer.EncDecAttention
+    q = attn.q(cross_layer.layer_norm(hidden)).view(shape).transpose(1, 2)
+    a = _attend(q, cross_kv[0], cross_kv[1], cross_mask)
+    hidden = hidden + attn.o(a.transpose(1, 2).reshape(shape[0], 1, -1))
+    return ff_layer(hidden)
+
+
+def _output_hidden(model: T5ForConditionalGeneration, hidden: torch.Tensor) -> torch.Tensor:
+    """The decoder's final norm, and T5 v1.0's rescaling before a tied output layer."""
     hidden = model.decoder.final_layer_norm(hidden)[:, 0]
-    if cfg.scale_decoder_outputs:
-        hidden = hidden * (cfg.d_model**-0.5)
-    return hidden, torch.stack(new_k), torch.stack(new_v)
+    if model.config.scale_decoder_outputs:
+        hidden = hidden * (model.config.d_model**-0.5)
+    return hidden
 
 
 def _attend(q: torch.Tensor, k_t: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
