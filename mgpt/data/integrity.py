@@ -79,7 +79,10 @@ def check_entries(root: Path, manifest: dict[str, Any], error: type[ValueError])
                 raise error(f"{root / MANIFEST}: malformed shard entry in split {split!r}: {entry!r:.120}")
     extras = manifest.get("extras", {})
     plain = isinstance(extras, dict) and all(
-        isinstance(info, dict) and PurePosixPath(name).name == name and not name.startswith(".")
+        isinstance(info, dict)
+        and isinstance(info.get("sha256"), str)
+        and PurePosixPath(name).name == name
+        and not name.startswith(".")
         for name, info in extras.items()
     )
     if not plain:

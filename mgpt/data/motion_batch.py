@@ -44,19 +44,24 @@ class Draws(Protocol):
     def random(self) -> float: ...
 
 
+def keyed_bits(*key: int) -> int:
+    """64 pseudo-random bits fixed by the integers of `key` alone: the BLAKE2b hash of them. About
+    2 us, where seeding a numpy Generator (or SeedSequence) per item costs 20 to 25 us, which was
+    the largest per-sample cost of the stage loaders once their reads got cheap."""
+    return int.from_bytes(hashlib.blake2b(b",".join(b"%d" % k for k in key), digest_size=8).digest(), "little")
+
+
 class KeyedDraws:
-    """Uniform floats in [0, 1), the k-th one from 53 bits of the BLAKE2b hash of (key, k): a
-    stream fixed by its key alone. About 2 us a draw, where seeding a numpy Generator per item
-    costs 20 us, which was the largest per-sample cost of the evaluator's loader once its reads
-    got cheap."""
+    """Uniform floats in [0, 1), the k-th one from 53 of the `keyed_bits` of (key, k): a stream
+    fixed by its key alone."""
 
     def __init__(self, *key: int) -> None:
-        self.key, self.drawn = b",".join(b"%d" % k for k in key), 0
+        self.key, self.drawn = key, 0
 
     def random(self) -> float:
-        digest = hashlib.blake2b(b"%s,%d" % (self.key, self.drawn), digest_size=8).digest()
+        bits = keyed_bits(*self.key, self.drawn)
         self.drawn += 1
-        return (int.from_bytes(digest, "little") >> 11) * 2.0**-53
+        return (bits >> 11) * 2.0**-53
 
 
 def below(rng: Draws, n: int) -> int:

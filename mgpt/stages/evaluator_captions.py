@@ -24,7 +24,6 @@ otherwise, and for a set built without them, it works everything out as before a
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 from collections import Counter
@@ -33,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mgpt.data.integrity import read_verified
 from mgpt.data.loader import ShardSet
 from mgpt.data.records import Caption
 from mgpt.data.schema import decode_json
@@ -138,14 +138,7 @@ class CaptionSummaryError(ValueError):
 
 
 def _checked_bytes(shard_set: ShardSet, name: str) -> bytes:
-    entry = shard_set.manifest["extras"][name]
-    data = (shard_set.root / name).read_bytes()
-    if hashlib.sha256(data).hexdigest() != entry.get("sha256"):
-        raise CaptionSummaryError(
-            f"{shard_set.root / name} is damaged: its SHA-256 differs from the one in the manifest "
-            "(restore the file or rebuild the shard set)"
-        )
-    return data
+    return read_verified(shard_set.root / name, shard_set.manifest["extras"][name]["sha256"], CaptionSummaryError)
 
 
 def _unusable(shard_set: ShardSet, why: str) -> None:

@@ -36,8 +36,14 @@ from mgpt.data.sampler import split_key
 from mgpt.data.schema import decode_motion_sample
 from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.evaluator.pos_tagger import CaptionTagger
-from mgpt.evaluator.words import END, START, UNKNOWN, WordFileError, WordVocabulary, encode_caption, pad_encoded
-from mgpt.stages.evaluator_captions import StoredCaptions, fit_tagger, learned_vocabulary, stored_captions
+from mgpt.evaluator.words import WordFileError, WordVocabulary, encode_caption, pad_encoded
+from mgpt.stages.evaluator_captions import (
+    StoredCaptions,
+    caption_tokens,
+    fit_tagger,
+    learned_vocabulary,
+    stored_captions,
+)
 
 WORD_FILES = ("our_vab_words.pkl", "our_vab_idx.pkl")
 _KEPT_CAPTIONS = 500_000  # more than HumanML3D's training captions with their mirrors
@@ -210,11 +216,10 @@ class EvaluatorData:
         """What the shard builder stores in evaluator_captions.json, worked out here (one read of
         every sample of both splits, and the tagger fit)."""
         train_items, train_captions = _captioned(train)
-        val_items, _ = _captioned(val)
+        val_items = train_items if val is train else _captioned(val)[0]
         if self.evaluator_cfg.tagger is not None:
             tagger = CaptionTagger.load(self.evaluator_cfg.tagger)
         else:
             tagger, _ = fit_tagger(train_captions, self.cfg.seed)
-        encoder = CaptionEncoder(WordVocabulary([START, END, UNKNOWN]), tagger, self.evaluator_cfg.max_words)
-        vocabulary = learned_vocabulary([encoder.tokens(c.text, c.tokens) for c in train_captions])
+        vocabulary = learned_vocabulary(caption_tokens(c, tagger) for c in train_captions)
         return StoredCaptions({self.cfg.train_split: train_items, self.cfg.val_split: val_items}, tagger, vocabulary)

@@ -15,7 +15,6 @@ is a collective per batch, so ranks may hold different counts; the metrics are r
 from __future__ import annotations
 
 import functools
-import hashlib
 from typing import Any
 
 import numpy as np
@@ -24,7 +23,7 @@ from torch.utils.data import Dataset
 from mgpt.data.config import DataConfig
 from mgpt.data.datamodule import StageDataModule
 from mgpt.data.loader import ShardSet, make_loader, split_seed
-from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats
+from mgpt.data.motion_batch import ExampleSpec, collate_examples, float32_stats, keyed_bits
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.sampler import split_key
 
@@ -40,12 +39,9 @@ def _example(sample_id: str, features: np.ndarray) -> dict[str, Any]:
 
 
 def window_start(seed: int, epoch: int, index: int, starts: int) -> int:
-    """The first frame of draw (seed, epoch, index)'s window, one of `starts`: 64 bits of the
-    BLAKE2b hash of the three (a pseudo-random function of them), 1.8 us against 25 us for a
-    numpy SeedSequence of them, which was a quarter of the window loader's time per sample once
-    the reads got cheap. The modulo bias is below starts / 2**64."""
-    key = b"%d,%d,%d" % (seed, epoch, index)
-    return int.from_bytes(hashlib.blake2b(key, digest_size=8).digest(), "little") % starts
+    """The first frame of draw (seed, epoch, index)'s window, one of `starts` (the modulo bias is
+    below starts / 2**64)."""
+    return keyed_bits(seed, epoch, index) % starts
 
 
 class WindowDataset(Dataset):
