@@ -140,3 +140,34 @@ def test_compiled_step_gives_generates_tokens(vocab):
     ):
         lean = [r.token_ids for r in compiled.generate(requests, cfg)]
         assert lean == [r.token_ids for r in reference.generate(requests, cfg)], cfg
+
+
+def test_a_changed_model_is_decoded_as_it_is_now(vocab):
+    """The decoder keeps its laid-out copy of the weights between calls and makes it again when
+    a weight changed: in place (an optimizer step, load_state_dict), or through `.data` after
+    forget_weights()."""
+    model = _model(vocab, "tiny", seed=8)
+    requests = [r for r in _requests(copies=1, seed=9) if r.task in ("t2m", "m2t", "prediction")]
+    cfg = DecodingConfig(mode="greedy", max_new_tokens=10, max_motion_codes=9)
+    lean = MotionGenerator(model, vocab, decoder="lean")
+    reference = MotionGenerator(model, vocab, decoder="generate")
+
+    def answers(generator):
+        return [r.token_ids for r in generator.generate(requests, cfg)]
+
+    before = answers(lean)
+    laid_out = lean._lean._weights
+    assert answers(lean) == before and lean._lean._weights is laid_out  # nothing changed: reused
+
+    with torch.no_grad():
+        model.lm_head.weight.mul_(-1.0)  # every logit negated
+    after = answers(lean)
+    assert after != before and after == answers(reference)
+
+    model.load_state_dict(_model(vocab, "tiny", seed=10).state_dict())
+    assert answers(lean) == answers(reference) != after
+
+    changed = answers(reference)
+    model.lm_head.weight.data.mul_(-1.0)  # invisible to the version counter ...
+    lean._lean.forget_weights()  # ... hence forgotten by hand
+    assert answers(lean) == answers(reference) != changed

@@ -3,16 +3,17 @@
 transformers' `generate()` spends most of a decoding step on machinery around the arithmetic: per
 step it rebuilds attention masks, recomputes the relative position bias, grows its cache by
 concatenation, runs the logits-processor list and the stopping criteria, and always computes the
-logits of the whole vocabulary. This loop calls the model's own modules (embeddings, layer norms,
-projections, feed-forward blocks, so any T5 / Flan-T5 checkpoint works unchanged) in a loop
-written for this model: the encoder runs once; the cross-attention keys and values of every layer
-are computed once; the self-attention keys and values go into a cache allocated once for the
-longest answer; the position bias of every (query, key) pair is computed once. The task grammar
-(`constraints.py`) is a table of allowed tokens per grammar state, and each row's state follows
-from running counts (codes so far, boundary tokens seen), so no processor re-reads the ids. When
-no row of the batch can answer text, only the logits of the tokens a motion answer may hold
-(codes, boundaries, eos, pad: a few hundred of Flan-T5's 32k rows) are computed, which the mask
-would otherwise throw away.
+logits of the whole vocabulary. This loop runs the model's encoder module once and the decoder
+from the model's own weights (embeddings, norms, projections, plain or gated feed-forward, so any
+T5 / Flan-T5 checkpoint works unchanged), copied once into a layout made for one token per row
+(`_BlockWeights` says which and why) and kept until a weight changes. The cross-attention keys and
+values of every layer are computed once; the self-attention keys and values go into a cache
+allocated once for the longest answer; the position bias of every (query, key) pair is computed
+once. The task grammar (`constraints.py`) is a table of allowed tokens per grammar state, and each
+row's state follows from running counts (codes so far, boundary tokens seen), so no processor
+re-reads the ids. When no row of the batch can answer text, only the logits of the tokens a motion
+answer may hold (codes, boundaries, eos, pad: a few hundred of Flan-T5's 32k rows) are computed,
+which the mask would otherwise throw away.
 
 It is written by hand rather than on transformers' StaticCache because generate() with a static
 cache still runs the per-step machinery above and the full-vocabulary output layer, which is
@@ -37,10 +38,12 @@ CPU it made a batch-1 step 12 to 23 % faster and a batch-32 step no faster, for 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 from transformers import LogitsProcessorList, T5ForConditionalGeneration
+from transformers.activations import ACT2FN
 from transformers.generation.logits_process import TemperatureLogitsWarper, TopKLogitsWarper, TopPLogitsWarper
 
 from mgpt.lm.constraints import RowCounts, TaskConstraintProcessor
@@ -79,8 +82,9 @@ class Sampling:
 
 
 class LeanDecoder:
-    """Decodes batches for one T5ForConditionalGeneration (weights read at each call, so a model
-    trained further or moved to another device is decoded as it is then)."""
+    """Decodes batches for one T5ForConditionalGeneration as its weights are at each call: a
+    model trained further, loaded again or moved to another device is laid out again (see
+    `_laid_out_weights`)."""
 
     def __init__(self, model: T5ForConditionalGeneration, compile: bool = False):
         if not isinstance(model, T5ForConditionalGeneration):
@@ -89,6 +93,8 @@ class LeanDecoder:
         # torch.compile of the fixed-shape step (see _static_step); compiled on the first call
         # of each (batch, cache length) and reused after.
         self._compiled_step = torch.compile(_static_step, dynamic=False, fullgraph=True) if compile else None
+        self._weights: _DecoderWeights | None = None
+        self._weights_of: tuple | None = None
 
     @torch.no_grad()
     def decode(
@@ -150,8 +156,9 @@ class LeanDecoder:
             # with the budget), so the step reads its tokens from one contiguous buffer.
             step_tokens = torch.empty(batch, dtype=torch.long, device=device)
 
+        layout, weights = _DecoderLayout.of(model), self._laid_out_weights()
         rows, table = self._output_rows(constraint, motion)
-        weight = model.lm_head.weight if rows is None else model.lm_head.weight[rows]
+        output = weights.output if rows is None else weights.output.index_select(1, rows)
         warpers = sampling.warpers() if sampling is not None else None
         out = torch.full((batch, 1 + max_new_tokens), cfg.pad_token_id, dtype=torch.long, device=device)
         out[:, 0] = cfg.decoder_start_token_id
@@ -170,14 +177,14 @@ class LeanDecoder:
                     position_bias,
                     own_bias,
                 )
-                hidden, new_k, new_v = self._compiled_step(model, *step_args)
+                hidden, new_k, new_v = self._compiled_step(layout, weights, *step_args)
                 # Written here, not in the graph: a graph that mutates the cache copied all of it
                 # in and out at each step (inductor did not write it in place).
                 self_k.index_copy_(4, position, new_k)
                 self_v.index_copy_(3, position, new_v)
             else:
-                hidden = self._step(out[:, t], t, self_k, self_v, cross_kv, cross_mask, position_bias)
-            logits = (hidden @ weight.T).float()
+                hidden = _step(layout, weights, out[:, t], t, self_k, self_v, cross_kv, cross_mask, position_bias)
+            logits = (hidden @ output).float()
             state = constraint.state_of(counts, motion, min_c, max_c, t)
             scores = logits.masked_fill_(~table[state], float("-inf"))
             if warpers is None:
@@ -195,6 +202,24 @@ class LeanDecoder:
                 break
         return out[:, : 1 + steps]
 
+    def _laid_out_weights(self) -> _DecoderWeights:
+        """The decoder's weights in the step's layout, made again whenever a weight changed since
+        the last call. A change is seen through each tensor's storage and version counter, which
+        every in-place write bumps (optimizer steps, load_state_dict, `with torch.no_grad(): w.add_()`)
+        except writes through `.data`, which bypass it; after those call `forget_weights()`."""
+        tensors = [*self.model.decoder.parameters(), self.model.lm_head.weight]
+        try:
+            key = tuple((t.data_ptr(), t._version, t.dtype, t.device) for t in tensors)
+        except RuntimeError:  # inference-mode tensors keep no version counter: never reuse
+            key = None
+        if key is None or key != self._weights_of:
+            self._weights, self._weights_of = _decoder_weights(self.model), key
+        return self._weights
+
+    def forget_weights(self) -> None:
+        """Drop the laid-out weights (after writing a weight through `.data`)."""
+        self._weights = self._weights_of = None
+
     def _output_rows(
         self, constraint: TaskConstraintProcessor, motion: torch.Tensor
     ) -> tuple[torch.Tensor | None, torch.Tensor]:
@@ -209,38 +234,121 @@ class LeanDecoder:
             return None, constraint.table
         return needed, constraint.table[:, needed]
 
-    def _step(
-        self,
-        tokens: torch.Tensor,
-        t: int,
-        self_k: torch.Tensor,
-        self_v: torch.Tensor,
-        cross_kv: list[tuple[torch.Tensor, torch.Tensor]],
-        cross_mask: torch.Tensor,
-        position_bias: torch.Tensor,
-    ) -> torch.Tensor:
-        """The decoder at position t for one token per row: (B, d_model) final hidden states,
-        scaled as T5ForConditionalGeneration scales them before its output layer."""
-        model, cfg = self.model, self.model.config
-        batch = tokens.shape[0]
-        shape = (batch, 1, cfg.num_heads, cfg.d_kv)
-        hidden = model.decoder.embed_tokens(tokens[:, None])
-        bias = position_bias[:, :, t : t + 1, : t + 1]
-        for i, block in enumerate(model.decoder.block):
-            self_layer, cross_layer, ff_layer = block.layer
-            attn = self_layer.SelfAttention
-            x = self_layer.layer_norm(hidden)
-            q = attn.q(x).view(shape).transpose(1, 2)
-            self_k[i, :, :, :, t] = attn.k(x).view(batch, cfg.num_heads, cfg.d_kv)
-            self_v[i, :, :, t] = attn.v(x).view(batch, cfg.num_heads, cfg.d_kv)
-            a = _attend(q, self_k[i, :, :, :, : t + 1], self_v[i, :, :, : t + 1], bias)
-            hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
-            hidden = _cross_attend_and_feed_forward(cross_layer, ff_layer, hidden, cross_kv[i], cross_mask, shape)
-        return _output_hidden(model, hidden)
+
+class _DecoderLayout(NamedTuple):
+    """The decoder's sizes and settings a step needs (constants of a compiled graph)."""
+
+    heads: int
+    d_kv: int
+    d_ff: int
+    eps: float
+    gated: bool
+    act: str
+    scale_output: bool
+
+    @classmethod
+    def of(cls, model: T5ForConditionalGeneration) -> _DecoderLayout:
+        cfg = model.config
+        return cls(
+            cfg.num_heads,
+            cfg.d_kv,
+            cfg.d_ff,
+            cfg.layer_norm_epsilon,
+            cfg.is_gated_act,
+            cfg.dense_act_fn,
+            cfg.scale_decoder_outputs,
+        )
+
+
+class _BlockWeights(NamedTuple):
+    """One decoder block's weights as a one-token step reads them. The self-attention's q, k, v
+    projections are one input-major (d_model, 3 * inner) matrix and the feed-forward input
+    projection(s) likewise (d_model, d_ff) or (d_model, 2 * d_ff) when gated: a (1, d_model) row
+    times an input-major matrix streamed the weights about 1.5x faster than nn.Linear's (out, in)
+    layout on the development CPU (12 vs 18 GB/s; a batch-1 step is bound by reading its
+    weights), and one product instead of three saves the calls. The other projections keep their
+    own layout, which reads as fast."""
+
+    self_norm: torch.Tensor
+    qkv: torch.Tensor
+    self_o: torch.Tensor
+    cross_norm: torch.Tensor
+    cross_q: torch.Tensor
+    cross_o: torch.Tensor
+    ff_norm: torch.Tensor
+    wi: torch.Tensor
+    wo: torch.Tensor
+
+
+class _DecoderWeights(NamedTuple):
+    """The decoder's weights for one-token steps; `output` is the output layer input-major,
+    (d_model, vocab), for the reason _BlockWeights gives."""
+
+    embedding: torch.Tensor
+    blocks: list[_BlockWeights]
+    final_norm: torch.Tensor
+    output: torch.Tensor
+
+
+def _decoder_weights(model: T5ForConditionalGeneration) -> _DecoderWeights:
+    """The decoder's weights laid out for one-token steps: a copy of the projections named in
+    _BlockWeights and of the output layer (about 110 MB for t5-small, 40 ms on the development
+    CPU, hence kept between calls by LeanDecoder)."""
+    out = []
+    for block in model.decoder.block:
+        self_layer, cross_layer, ff_layer = block.layer
+        attn, cross, ff = self_layer.SelfAttention, cross_layer.EncDecAttention, ff_layer.DenseReluDense
+        wi = [ff.wi_0.weight, ff.wi_1.weight] if model.config.is_gated_act else [ff.wi.weight]
+        out.append(
+            _BlockWeights(
+                self_layer.layer_norm.weight,
+                torch.cat([attn.q.weight, attn.k.weight, attn.v.weight]).t().contiguous(),
+                attn.o.weight,
+                cross_layer.layer_norm.weight,
+                cross.q.weight,
+                cross.o.weight,
+                ff_layer.layer_norm.weight,
+                torch.cat(wi).t().contiguous(),
+                ff.wo.weight,
+            )
+        )
+    return _DecoderWeights(
+        model.decoder.embed_tokens.weight,
+        out,
+        model.decoder.final_layer_norm.weight,
+        model.lm_head.weight.t().contiguous(),
+    )
+
+
+def _step(
+    layout: _DecoderLayout,
+    weights: _DecoderWeights,
+    tokens: torch.Tensor,
+    t: int,
+    self_k: torch.Tensor,
+    self_v: torch.Tensor,
+    cross_kv: list[tuple[torch.Tensor, torch.Tensor]],
+    cross_mask: torch.Tensor,
+    position_bias: torch.Tensor,
+) -> torch.Tensor:
+    """The decoder at position t for one token per row: (B, d_model) final hidden states,
+    scaled as T5ForConditionalGeneration scales them before its output layer."""
+    batch = tokens.shape[0]
+    hidden = F.embedding(tokens[:, None], weights.embedding)
+    bias = position_bias[:, :, t : t + 1, : t + 1]
+    for i, w in enumerate(weights.blocks):
+        q, k, v = _self_qkv(layout, w, hidden)
+        self_k[i, :, :, :, t] = k
+        self_v[i, :, :, t] = v
+        a = _attend(q, self_k[i, :, :, :, : t + 1], self_v[i, :, :, : t + 1], bias)
+        hidden = hidden + F.linear(a.transpose(1, 2).reshape(batch, 1, -1), w.self_o)
+        hidden = _cross_attend_and_feed_forward(layout, w, hidden, cross_kv[i], cross_mask)
+    return _output_hidden(layout, hidden, weights.final_norm)
 
 
 def _static_step(
-    model: T5ForConditionalGeneration,
+    layout: _DecoderLayout,
+    weights: _DecoderWeights,
     tokens: torch.Tensor,
     position: torch.Tensor,
     self_k: torch.Tensor,
@@ -250,57 +358,77 @@ def _static_step(
     cached_bias: torch.Tensor,
     own_bias: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """LeanDecoder._step with shapes that do not depend on the step, for torch.compile: the
-    position is a (1,) tensor, attention runs over the whole cache with `cached_bias` (the
-    position bias with the dtype's minimum at the positions not written yet, whose softmax
-    weights are exactly zero) plus the step's own key and value, and the cache is only read.
-    Returns the hidden states and the step's keys (L, B, H, d_kv, 1) and values (L, B, H, 1,
-    d_kv) for the caller to write at `position`. A compiled graph then serves every step of a
-    (batch, cache length) instead of recompiling per step."""
-    cfg = model.config
+    """_step with shapes that do not depend on the step, for torch.compile: the position is a
+    (1,) tensor, attention runs over the whole cache with `cached_bias` (the position bias with
+    the dtype's minimum at the positions not written yet, whose softmax weights are exactly zero)
+    plus the step's own key and value, and the cache is only read. Returns the hidden states and
+    the step's keys (L, B, H, d_kv, 1) and values (L, B, H, 1, d_kv) for the caller to write at
+    `position`. A compiled graph then serves every step of a (batch, cache length) instead of
+    recompiling per step."""
     batch = tokens.shape[0]
-    shape = (batch, 1, cfg.num_heads, cfg.d_kv)
-    hidden = model.decoder.embed_tokens(tokens[:, None])
+    hidden = F.embedding(tokens[:, None], weights.embedding)
     bias = cached_bias.index_select(2, position)
     new_k, new_v = [], []
-    for i, block in enumerate(model.decoder.block):
-        self_layer, cross_layer, ff_layer = block.layer
-        attn = self_layer.SelfAttention
-        x = self_layer.layer_norm(hidden)
-        q = attn.q(x).view(shape).transpose(1, 2)
-        k = attn.k(x).view(batch, cfg.num_heads, cfg.d_kv, 1)
-        v = attn.v(x).view(batch, cfg.num_heads, 1, cfg.d_kv)
-        weights = torch.softmax(torch.cat([q @ self_k[i] + bias, q @ k + own_bias], dim=-1), dim=-1)
-        a = weights[..., :-1] @ self_v[i] + weights[..., -1:] @ v
+    for i, w in enumerate(weights.blocks):
+        q, k, v = _self_qkv(layout, w, hidden)
+        k, v = k[..., None], v[:, :, None]
+        scores = torch.cat([q @ self_k[i] + bias, q @ k + own_bias], dim=-1)
+        attention = torch.softmax(scores, dim=-1)
+        a = attention[..., :-1] @ self_v[i] + attention[..., -1:] @ v
         new_k.append(k)
         new_v.append(v)
-        hidden = hidden + attn.o(a.transpose(1, 2).reshape(batch, 1, -1))
-        hidden = _cross_attend_and_feed_forward(cross_layer, ff_layer, hidden, cross_kv[i], cross_mask, shape)
-    return _output_hidden(model, hidden), torch.stack(new_k), torch.stack(new_v)
+        hidden = hidden + F.linear(a.transpose(1, 2).reshape(batch, 1, -1), w.self_o)
+        hidden = _cross_attend_and_feed_forward(layout, w, hidden, cross_kv[i], cross_mask)
+    return _output_hidden(layout, hidden, weights.final_norm), torch.stack(new_k), torch.stack(new_v)
+
+
+def _self_qkv(
+    layout: _DecoderLayout, w: _BlockWeights, hidden: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The self-attention's query (B, H, 1, d_kv), key and value (B, H, d_kv) of one step."""
+    batch = hidden.shape[0]
+    qkv = (_rms_norm(hidden, w.self_norm, layout.eps) @ w.qkv).view(batch, 3, layout.heads, layout.d_kv)
+    return qkv[:, 0, :, None], qkv[:, 1], qkv[:, 2]
 
 
 def _cross_attend_and_feed_forward(
-    cross_layer: torch.nn.Module,
-    ff_layer: torch.nn.Module,
+    layout: _DecoderLayout,
+    w: _BlockWeights,
     hidden: torch.Tensor,
     cross_kv: tuple[torch.Tensor, torch.Tensor],
     cross_mask: torch.Tensor,
-    shape: tuple[int, int, int, int],
 ) -> torch.Tensor:
     """The second half of a decoder block for one step: cross-attention over the encoder's
-    precomputed keys and values, then the feed-forward layer (with its own norm and residual)."""
-    attn = cross_layer.EncDecAttention
-    q = attn.q(cross_layer.layer_norm(hidden)).view(shape).transpose(1, 2)
-    a = _attend(q, cross_kv[0], cross_kv[1], cross_mask)
-    hidden = hidden + attn.o(a.transpose(1, 2).reshape(shape[0], 1, -1))
-    return ff_layer(hidden)
+    precomputed keys and values, then the feed-forward layer (each with its norm and residual).
+    Dropout is left out: the loop decodes as the model in eval mode does."""
+    batch = hidden.shape[0]
+    q = F.linear(_rms_norm(hidden, w.cross_norm, layout.eps), w.cross_q)
+    a = _attend(q.view(batch, 1, layout.heads, layout.d_kv).transpose(1, 2), cross_kv[0], cross_kv[1], cross_mask)
+    hidden = hidden + F.linear(a.transpose(1, 2).reshape(batch, 1, -1), w.cross_o)
+    h = _rms_norm(hidden, w.ff_norm, layout.eps) @ w.wi
+    act = ACT2FN[layout.act]
+    h = act(h[..., : layout.d_ff]) * h[..., layout.d_ff :] if layout.gated else act(h)
+    # Flan-T5 keeps wo in float32 when the rest is half precision; T5's own layer casts so too.
+    return hidden + F.linear(h.to(w.wo.dtype), w.wo)
 
 
-def _output_hidden(model: T5ForConditionalGeneration, hidden: torch.Tensor) -> torch.Tensor:
+def _rms_norm(hidden: torch.Tensor, weight: torch.Tensor, eps: float) -> torch.Tensor:
+    """T5LayerNorm's arithmetic: the mean square in float32, no mean subtracted, no bias."""
+    if hidden.dtype == weight.dtype == torch.float32:
+        # One fused call instead of six (a step makes 19 norms); the equality tests hold with it.
+        return torch.rms_norm(hidden, weight.shape, weight, eps)
+    variance = hidden.to(torch.float32).pow(2).mean(-1, keepdim=True)
+    hidden = hidden * torch.rsqrt(variance + eps)
+    if weight.dtype in (torch.float16, torch.bfloat16):
+        hidden = hidden.to(weight.dtype)
+    return weight * hidden
+
+
+def _output_hidden(layout: _DecoderLayout, hidden: torch.Tensor, final_norm: torch.Tensor) -> torch.Tensor:
     """The decoder's final norm, and T5 v1.0's rescaling before a tied output layer."""
-    hidden = model.decoder.final_layer_norm(hidden)[:, 0]
-    if model.config.scale_decoder_outputs:
-        hidden = hidden * (model.config.d_model**-0.5)
+    hidden = _rms_norm(hidden, final_norm, layout.eps)[:, 0]
+    if layout.scale_output:
+        hidden = hidden * (hidden.shape[-1] ** -0.5)
     return hidden
 
 
