@@ -13,7 +13,15 @@ Stage loaders, each against the same two baselines in the same run:
   loader giving whole motions with a caption, encoded by the same function (`encode_captions`,
   with a vocabulary learned from the folder's captions at start-up);
 - stream: the streaming shard loader (`make_loader`), which the tokenizer stage trains from when
-  `data.shards` is a URL (read here from the folder, whole motions).
+  `data.shards` is a URL (read here from the folder, whole motions);
+- pretrain, instruct: the LM stages' train loaders (the pre-training mixture and the instruction
+  templates filled from token shards, batch 32 as in the quickstart), against a per-file folder
+  of codes and captions; see benchmarks/token_loaders.py for how their data is built and what
+  their baselines do.
+
+Loader workers: the stages' default (`data.num_workers` automatic, mgpt.data.config.loader_workers:
+none on a machine of 2 CPUs) unless --workers gives a count; every loader, baselines included,
+runs with the same count, printed with the result.
 
 Baselines. Both read the HumanML3D-layout folder at start-up, one np.load per motion and a parse
 of its caption file (caption sub-clips become their own entries), hold everything in memory and
@@ -26,7 +34,8 @@ normalise each item in __getitem__:
   motion in memory and shares our collate is the bound a reader from disk can at best approach.
 
 Each loader is timed as a training process meets it: the first batch (counted from building the
-data module, shard checks and the evaluator's caption summary included, or the folder dataset),
+data module, shard checks and the evaluator's caption summary included, the LM stages' token
+shards read and their dataset built, or the folder dataset),
 then a first pass over the data (12,872 samples here: every sample read, checked and decoded for
 the first time in the process), then `--steady-batches` batches more: the steady state, which is
 what every later epoch of a training costs (the stages' samplers are endless, so loader workers
@@ -37,8 +46,8 @@ existed: pass --rebuild-shards). Both read from a warm page cache. Each loader r
 interleaved; the best first-batch time and rates are kept.
 
 Last line: ``bench_loader: first_batch_speedup=X steady_ratio=Y steady_ratio_same_collate=Z
-first_pass_ratio=.. shard_samples_per_s=.. folder_samples_per_s=.. eval_... stream_...`` (the
-unprefixed fields: the tokenizer stage's loader; speedup = eager time to first batch / stage
+first_pass_ratio=.. shard_samples_per_s=.. folder_samples_per_s=.. eval_... stream_... pretrain_...
+instruct_...`` (the unprefixed fields: the tokenizer stage's loader; speedup = eager time to first batch / stage
 time; ratio = stage samples/s / baseline samples/s, steady or over the first pass).
 """
 
@@ -57,9 +66,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from token_loaders import LM_BATCH, build_tokens, lm_loaders
 from torch.utils.data import DataLoader, Dataset
 
-from mgpt.data.config import DataConfig
+from mgpt.data.config import DataConfig, loader_workers, usable_cpus
 from mgpt.data.integrity import _VERIFIED
 from mgpt.data.loader import ShardSet, make_loader
 from mgpt.data.motion_batch import collate_examples
@@ -204,10 +214,14 @@ def endless(loader) -> Iterator:
         yield from loader
 
 
+def batch_len(batch: dict) -> int:
+    return len(batch["ids"] if "ids" in batch else batch["input_ids"])
+
+
 def rate(it: Iterator, samples: int) -> float:
     done, t0 = 0, time.perf_counter()
     while done < samples:
-        done += len(next(it)["ids"])
+        done += batch_len(next(it))
     return done / max(time.perf_counter() - t0, 1e-9)
 
 
@@ -218,7 +232,7 @@ def measure(loader, pass_samples: int, steady_batches: int, batch: int) -> Readi
     it = endless(loader())
     first = next(it)
     first_s = time.perf_counter() - start
-    first_pass = rate(it, pass_samples - len(first["ids"]))
+    first_pass = rate(it, pass_samples - batch_len(first))
     return Reading(first_s, first_pass, rate(it, steady_batches * batch))
 
 
@@ -228,11 +242,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", choices=("procedural", "synthetic"), default="procedural")
     p.add_argument("--work-dir", default=None, help="keep the folder and shards here (reused when present)")
     p.add_argument("--batch-size", type=int, default=64)
-    p.add_argument("--workers", type=int, default=0, help="loader workers for both loaders")
+    p.add_argument("--workers", type=int, default=None, help="loader workers of every loader (default: the stages')")
     p.add_argument("--steady-batches", type=int, default=100)
     p.add_argument("--repeats", type=int, default=3, help="interleaved runs of each loader; the best is kept")
     p.add_argument("--rebuild-shards", action="store_true", help="rebuild the shards even when present")
-    p.add_argument("--stages", default="tokenizer,evaluator,stream", help="which stage loaders to compare")
+    p.add_argument(
+        "--stages", default="tokenizer,evaluator,stream,pretrain,instruct", help="which stage loaders to compare"
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
 
@@ -258,15 +274,17 @@ def main(argv: list[str] | None = None) -> int:
         train_split="train",
         val_split="train",
         batch_size=args.batch_size,
-        num_workers=args.workers,
+        num_workers=args.workers,  # None: the stages' automatic count
         window=WINDOW,
     )
+
+    workers = loader_workers(args.workers)
 
     def folder(window: int | None, collate, captions: bool = False):
         ds = EagerFolderDataset(folder_root, "train", window=window)
         if captions:  # the evaluator's batches: captions encoded as the stage's collate does
             collate = WithCaptions(collate, learned_vocabulary(t for _, _, caps in ds.items for _, t in caps))
-        return DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=args.workers, collate_fn=collate)
+        return DataLoader(ds, batch_size=args.batch_size, shuffle=True, num_workers=workers, collate_fn=collate)
 
     def tokenizer_loader():
         return tokenizer_datamodule(data, ShardSet(shards)).train_dataloader()
@@ -276,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def stream_loader():
         return make_loader(
-            shards, "train", batch_size=args.batch_size, num_workers=args.workers, max_frames=196, rank=0, world_size=1
+            shards, "train", batch_size=args.batch_size, num_workers=workers, max_frames=196, rank=0, world_size=1
         )
 
     stage_loaders = {
@@ -286,13 +304,22 @@ def main(argv: list[str] | None = None) -> int:
     }
     pass_samples = ShardSet(shards).manifest["splits"]["train"]["samples"]
     results: dict[str, dict[str, Reading]] = {}
-    for name in args.stages.split(","):
-        shard_loader, window = stage_loaders[name]
-        loaders = {
-            "stage": shard_loader,
-            "eager": lambda w=window, c=name == "evaluator": folder(w, per_item_collate, c),
-            "same_collate": lambda w=window, c=name == "evaluator": folder(w, collate_examples, c),
-        }
+    stages = args.stages.split(",")
+    if {"pretrain", "instruct"} & set(stages):
+        t = time.perf_counter()
+        tokens = build_tokens(shards, work)
+        print(f"token shards ready in {time.perf_counter() - t:.1f} s (offline, not compared)")
+    for name in stages:
+        if name in ("pretrain", "instruct"):
+            loaders, lm_workers = lm_loaders(name, tokens, work / "token_folder", args.workers)
+            assert lm_workers == workers, (lm_workers, workers)
+        else:
+            shard_loader, window = stage_loaders[name]
+            loaders = {
+                "stage": shard_loader,
+                "eager": lambda w=window, c=name == "evaluator": folder(w, per_item_collate, c),
+                "same_collate": lambda w=window, c=name == "evaluator": folder(w, collate_examples, c),
+            }
         # Interleaved repeats, best of each: on a shared machine the best run is the least disturbed.
         runs: dict[str, list[Reading]] = {k: [] for k in loaders}
         for _ in range(args.repeats):
@@ -311,7 +338,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.work_dir:
         shutil.rmtree(work, ignore_errors=True)
     parts = []
-    for name, prefix in (("tokenizer", ""), ("evaluator", "eval_"), ("stream", "stream_")):
+    prefixes = ("tokenizer", ""), ("evaluator", "eval_"), ("stream", "stream_")
+    for name, prefix in (*prefixes, ("pretrain", "pretrain_"), ("instruct", "instruct_")):
         if name not in results:
             continue
         r = results[name]
@@ -326,7 +354,11 @@ def main(argv: list[str] | None = None) -> int:
                 f"shard_samples_per_s={r['stage'].steady:.0f}",
                 f"folder_samples_per_s={r['eager'].steady:.0f}",
             ]
-    print(f"load_average={os.getloadavg()[0]:.2f} workers={args.workers} batch={args.batch_size}")
+    how = "--workers" if args.workers is not None else "the stages' automatic data.num_workers"
+    print(
+        f"load_average={os.getloadavg()[0]:.2f} workers={workers} ({how}, {usable_cpus()} usable CPUs) "
+        f"batch={args.batch_size} (LM stages: {LM_BATCH})"
+    )
     print("bench_loader: " + " ".join(parts))
     return 0
 

@@ -69,6 +69,7 @@ def test_a_run_logged_to_a_file_has_each_line_once_and_no_escape_codes(tmp_path)
         "devices: 1 cpu device(s) x 1 node(s) = world size 1",
         "batch: data.batch_size=8 (global) -> global batch 8 = 8 per device x 1 device(s) x 1 accumulation",
         "precision: 32-true",
+        "loader workers: 0 per training process (data.num_workers)",
         f"run folder: {tmp_path / 'run'}",
     ):
         assert f"\n  {row}" in block, row

@@ -252,7 +252,7 @@ def test_the_evaluator_stage_trains_and_resumes_from_motion_shard_urls(motion_sh
     for rank in (0, 1):
         batches = []
         for module in (remote, local):
-            module.trainer = SimpleNamespace(global_rank=rank, world_size=2)
+            module.trainer = SimpleNamespace(global_rank=rank, world_size=2, num_devices=2, current_epoch=0)
             batches.append([b["ids"] for b in itertools.islice(module.train_dataloader(), 8)])
         assert batches[0] == batches[1]
         assert [len(ids) for ids in batches[0]] == [4] * 8

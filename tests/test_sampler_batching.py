@@ -99,6 +99,6 @@ def test_the_stage_datamodule_resumes_its_position_and_refuses_another_kind_of_p
         streamed.train_dataloader()
     # Every stage's validation split goes through StridedSampler and its clear error.
     tiny_val = module(val=[0])
-    tiny_val.trainer = SimpleNamespace(global_rank=1, world_size=2)
+    tiny_val.trainer = SimpleNamespace(global_rank=1, world_size=2, num_devices=2)
     with pytest.raises(ValueError, match="fewer than the 2 ranks"):
         tiny_val.val_dataloader()

@@ -23,12 +23,12 @@ import lightning as L
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from mgpt.data.config import DataConfig
+from mgpt.data.config import DataConfig, loader_workers
 from mgpt.data.remote import is_remote
 from mgpt.data.sampler import EpochTaggedSampler, ResumableDistributedSampler, StridedSampler
 from mgpt.devices import rank_world
 
-# (batch_size=, rank=, world_size=, epoch_fn=) -> a DataLoader with advance/state_dict/load_state_dict
+# (batch_size=, rank=, world_size=, epoch_fn=, num_workers=) -> a DataLoader with advance/state_dict/load_state_dict
 StreamFactory = Callable[..., DataLoader]
 
 
@@ -70,6 +70,12 @@ class StageDataModule(L.LightningDataModule):
     def micro_batch(self) -> int:
         return int(self.cfg.micro_batch_size or self.cfg.batch_size)
 
+    @property
+    def num_workers(self) -> int:
+        """data.num_workers, or the automatic count for this machine and its training processes."""
+        per_node = int(self.trainer.num_devices) if self.trainer is not None else 1
+        return loader_workers(self.cfg.num_workers, per_node)
+
     def _current_epoch(self) -> int:
         return int(self.trainer.current_epoch) if self.trainer is not None else 0
 
@@ -77,7 +83,7 @@ class StageDataModule(L.LightningDataModule):
         return DataLoader(
             dataset,
             batch_size=self.micro_batch,
-            num_workers=int(self.cfg.num_workers),
+            num_workers=self.num_workers,
             collate_fn=self.collate_fn,
             pin_memory=bool(self.cfg.pin_memory),
             **kwargs,
@@ -87,7 +93,11 @@ class StageDataModule(L.LightningDataModule):
         rank, world = rank_world(self.trainer)
         if callable(self.train_set):  # a StreamFactory (a dataset is indexed, not called)
             loader = position = self.train_set(
-                batch_size=self.micro_batch, rank=rank, world_size=world, epoch_fn=self._current_epoch
+                batch_size=self.micro_batch,
+                rank=rank,
+                world_size=world,
+                epoch_fn=self._current_epoch,
+                num_workers=self.num_workers,
             )
         else:
             seed = int(self.cfg.seed)

@@ -36,7 +36,9 @@ def _plain(node: Any) -> Any:
     return OmegaConf.to_container(node) if OmegaConf.is_config(node) else node
 
 
-def _datasets(cfg: Any, vocab, lm):
+def datasets(cfg: Any, vocab, lm):
+    """The training data and the per-task validation set (benchmarks/bench_loader.py times the
+    training one as the stage builds it)."""
     tasks = _plain(cfg.data.tasks)
     sampling, weights = str(cfg.instruct.sampling), dict(_plain(cfg.instruct.task_weights) or {})
     seed = int(cfg.data.seed)
@@ -82,7 +84,7 @@ def build(cfg: Any):
         codebook_size = token_codebook_size(cfg)
         captions = [c.text for item in load_items(cfg, cfg.data.train_split, codebook_size) for c in item.captions]
         vocab = build_stage_vocab(lm, codebook_size, captions, cfg.pretrain.vocab)
-    train_set, val_set = _datasets(cfg, vocab, lm)
+    train_set, val_set = datasets(cfg, vocab, lm)
     module = LMTask(build_model(lm, vocab), vocab, train_set.tasks, cfg.optim, int(cfg.trainer.max_steps))
     if cfg.init_from:
         init_model(cfg.init_from, module, lm, vocab, bool(cfg.trainer.verify_checkpoint_sha256))

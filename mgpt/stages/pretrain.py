@@ -17,11 +17,32 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
+from mgpt.data.datamodule import FixedExamples
+from mgpt.lm.config import LMConfig
 from mgpt.lm.model import build_model, check_precision, check_start
 from mgpt.lm.stage_vocab import build_stage_vocab
+from mgpt.lm.vocab import MotionVocab
 from mgpt.stages.lm_module import LMTask
 from mgpt.stages.lm_setup import datamodule, lm_config, load_items, report_unused, token_codebook_size
 from mgpt.stages.pretrain_data import PretrainMixture
+from mgpt.stages.token_data import TokenItem
+
+
+def datasets(
+    cfg: Any, vocab: MotionVocab, lm: LMConfig, train_items: list[TokenItem], val_items: list[TokenItem] | None
+) -> tuple[PretrainMixture, FixedExamples | None]:
+    """The training mixture and the per-objective validation set (benchmarks/bench_loader.py
+    times the training one as the stage builds it)."""
+    mixture = (
+        OmegaConf.to_container(cfg.pretrain.mixture)
+        if OmegaConf.is_config(cfg.pretrain.mixture)
+        else dict(cfg.pretrain.mixture)
+    )
+    seed = int(cfg.data.seed)
+    train_set = PretrainMixture(train_items, vocab, lm, mixture, seed=seed)
+    report_unused("pretrain", train_set.unusable, len(train_items))
+    val_set = PretrainMixture(val_items, vocab, lm, mixture, seed=seed).validation_set(seed) if val_items else None
+    return train_set, val_set
 
 
 def build(cfg: Any):
@@ -33,15 +54,7 @@ def build(cfg: Any):
     val_items = load_items(cfg, cfg.data.val_split, codebook_size, required=False)
     captions = [c.text for item in train_items for c in item.captions]
     vocab = build_stage_vocab(lm, codebook_size, captions, cfg.pretrain.vocab)
-    mixture = (
-        OmegaConf.to_container(cfg.pretrain.mixture)
-        if OmegaConf.is_config(cfg.pretrain.mixture)
-        else dict(cfg.pretrain.mixture)
-    )
-    seed = int(cfg.data.seed)
-    train_set = PretrainMixture(train_items, vocab, lm, mixture, seed=seed)
-    report_unused("pretrain", train_set.unusable, len(train_items))
-    val_set = PretrainMixture(val_items, vocab, lm, mixture, seed=seed).validation_set(seed) if val_items else None
+    train_set, val_set = datasets(cfg, vocab, lm, train_items, val_items)
     module = LMTask(build_model(lm, vocab), vocab, train_set.objectives, cfg.optim, int(cfg.trainer.max_steps))
     module.start = start
     return module, datamodule(cfg, train_set, val_set, vocab.pad_id)

@@ -105,7 +105,6 @@ def tokenizer_datamodule(cfg: DataConfig, shard_set: ShardSet) -> StageDataModul
             window=cfg.window,
             seed=split_seed(cfg.seed, cfg.train_split),
             shuffle_buffer=cfg.shuffle_buffer,
-            num_workers=cfg.num_workers,
             pin_memory=cfg.pin_memory,
         )
         val_view = _index(shard_set, cfg.val_split)

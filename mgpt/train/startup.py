@@ -9,6 +9,7 @@ from pathlib import Path
 import lightning as L
 from omegaconf import DictConfig
 
+from mgpt.data.config import loader_workers, usable_cpus
 from mgpt.data.datamodule import resolve_path
 from mgpt.train.batching import Batching
 
@@ -34,6 +35,12 @@ def _data_line(shards: str) -> str:
         if isinstance(info, dict)
     )
     return f"{path} ({manifest.get('kind', 'shards')}; samples: {splits})"
+
+
+def _workers_line(configured: int | None, processes_per_node: int) -> str:
+    workers = loader_workers(configured, processes_per_node)
+    how = "data.num_workers" if configured is not None else f"automatic, {usable_cpus()} usable CPU(s)"
+    return f"{workers} per training process ({how})"
 
 
 def _model_line(module: L.LightningModule | None) -> str:
@@ -64,6 +71,7 @@ def startup_summary(
             f"{trainer.num_devices} {kind} device(s) x {trainer.num_nodes} node(s) = world size "
             f"{batching.world_size}, {strategy}",
         ),
+        ("loader workers", _workers_line(cfg.data.num_workers, trainer.num_devices)),
         ("batch", batching.describe(int(cfg.data.batch_size), bool(cfg.data.batch_per_device)).removeprefix("batch: ")),
         ("precision", str(trainer.precision)),
         (
