@@ -16,7 +16,8 @@ same one, and building it is the model's set-up, not the loader's).
 Baseline ("eager"): the folder a user would write from the same data, one `codes/<id>.npy` and
 one `texts/<id>.txt` (HumanML3D caption lines) per motion and a `train.txt` of ids and frame
 counts; read completely at start-up, one file at a time; each item's example drawn by the same
-dataset class, its text tokenized with the transformers tokenizer's call per text, each batch
+dataset class, its texts (motion strings included) tokenized with the transformers tokenizer's
+call per text, each batch
 padded one item at a time. "same_collate": the same folder with the stage's own tokenization and
 collate, so only the reads differ.
 """
@@ -129,6 +130,9 @@ class CallTokenizedVocab:
 
     def encode(self, text: str, add_eos: bool = True) -> list[int]:
         return self._vocab.tokenizer(text, add_special_tokens=add_eos)["input_ids"]
+
+    def motion_ids(self, codes: Any) -> list[int]:
+        return self.encode(self._vocab.motion_to_string(codes), add_eos=False)  # the motion string tokenized
 
 
 def per_item_pad(examples: list, pad_id: int) -> dict[str, Any]:

@@ -18,7 +18,6 @@
 
 from __future__ import annotations
 
-import gc
 import hashlib
 import json
 import mmap
@@ -26,6 +25,7 @@ import time
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+from mgpt.data.collector import collector_paused
 from mgpt.data.schema import SCHEMA_VERSION
 from mgpt.hashing import sha256_file
 
@@ -191,15 +191,11 @@ def _parse_index(path: Path, data: bytes, samples: int, error: type[ValueError])
     # The collector off while parsing: an index makes ~10 container objects per sample, and with
     # torch loaded the collections they trigger cost 4x the parse (0.23 s against 0.05 s for
     # the 256 indexes of 12,872 samples), which the evaluator's first batch waited for.
-    collecting = gc.isenabled()
-    gc.disable()
     try:
-        rows = json.loads(data)
+        with collector_paused():
+            rows = json.loads(data)
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise error(f"{path} is not a valid shard index: {err}") from None
-    finally:
-        if collecting:
-            gc.enable()
     if not isinstance(rows, list):
         raise error(f"{path} is not a shard index (not a list)")
     if len(rows) != samples:

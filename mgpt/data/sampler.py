@@ -127,3 +127,18 @@ def split_key(key: Any) -> tuple[int, int]:
 
 def example_rng(seed: int, epoch: int, index: int, salt: int = 0) -> np.random.Generator:
     return np.random.default_rng([seed, salt, epoch, index])
+
+
+def choice_cdf(p: np.ndarray) -> np.ndarray:
+    """The cumulative table `Generator.choice(len(p), p=p)` draws from (normalised by its last
+    entry, as numpy normalises it)."""
+    cdf = np.cumsum(p)
+    return cdf / cdf[-1]
+
+
+def choice_from_cdf(rng: np.random.Generator, cdf: np.ndarray) -> int:
+    """The index `rng.choice(len(p), p=p)` draws, leaving `rng` in the same state: numpy's draw is
+    one `rng.random()` looked up in the cdf. Without choice's checks of `p` on every call (38 us
+    against 4 us here), which the LM datasets would pay per example; tests/test_lm_stage_data.py
+    checks the draws against rng.choice."""
+    return int(cdf.searchsorted(rng.random(), side="right"))

@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from mgpt.data.collector import collector_paused
 from mgpt.data.integrity import ShardSetError, read_shard_manifest
 from mgpt.data.remote import UrlRoot, is_remote, read_remote_manifest
 from mgpt.data.schema import TokenSample, decode_token_sample
@@ -70,4 +71,7 @@ class TokenShardSet:
             yield from read_shard_samples(path, entry.get("sha256"), int(entry["samples"]), self.error)
 
     def read_split(self, split: str) -> list[TokenSample]:
-        return [decode_token_sample(members) for members in self.iter_members(split)]
+        # ~10 objects per sample, all kept; in a profile of 12,872 samples the decoding took
+        # 2.9 s with the collections and 1.3 s without.
+        with collector_paused():
+            return [decode_token_sample(members) for members in self.iter_members(split)]

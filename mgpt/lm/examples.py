@@ -8,6 +8,7 @@ ExampleTooLongError (the caller counts or filters them); nothing is truncated si
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -90,28 +91,30 @@ def span_corruption_example(
     """Span corruption of the motion string, the caption, or the caption followed by the motion."""
     if source not in SPAN_SOURCES:
         raise ValueError(f"source must be one of {SPAN_SOURCES}, got {source!r}")
-    parts = []
-    if source in ("text", "mixed"):
-        parts.append(sample.caption.strip())
-    if source in ("motion", "mixed"):
-        parts.append(vocab.motion_to_string(sample.codes))
-    ids = vocab.encode(" ".join(parts), add_eos=False)
+    if source == "motion":  # added tokens only: their ids, without a pass through the tokenizer
+        ids = vocab.motion_ids(sample.codes)
+    else:
+        parts = [sample.caption.strip()] + ([vocab.motion_to_string(sample.codes)] if source == "mixed" else [])
+        ids = vocab.encode(" ".join(parts), add_eos=False)
     pair = corrupt(ids, vocab.sentinel_ids, span_cfg or cfg.span_corruption, rng)
     example = Seq2SeqExample(pair.inputs + [vocab.eos_id], pair.targets + [vocab.eos_id], f"span_{source}")
     return _checked(example, cfg)
 
 
+def _padded(rows: Sequence[Sequence[int]], fill: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rows right-padded with `fill` into one (B, longest) long tensor, and the mask of real
+    entries: one copy of all the ids into the batch instead of a tensor per row."""
+    lengths = np.fromiter(map(len, rows), dtype=np.int64, count=len(rows))
+    mask = np.arange(int(lengths.max())) < lengths[:, None]
+    out = np.full(mask.shape, fill, dtype=np.int64)
+    out[mask] = np.fromiter(itertools.chain.from_iterable(rows), dtype=np.int64, count=int(lengths.sum()))
+    return torch.from_numpy(out), torch.from_numpy(mask.astype(np.int64))
+
+
 def collate(examples: Sequence[Seq2SeqExample], pad_id: int) -> dict[str, torch.Tensor]:
     """Right-padded input_ids / attention_mask, and labels with IGNORE_INDEX on padding."""
-    width_in = max(len(e.input_ids) for e in examples)
-    width_out = max(len(e.labels) for e in examples)
-    input_ids = torch.full((len(examples), width_in), pad_id, dtype=torch.long)
-    attention_mask = torch.zeros((len(examples), width_in), dtype=torch.long)
-    labels = torch.full((len(examples), width_out), IGNORE_INDEX, dtype=torch.long)
-    for row, e in enumerate(examples):
-        input_ids[row, : len(e.input_ids)] = torch.tensor(e.input_ids)
-        attention_mask[row, : len(e.input_ids)] = 1
-        labels[row, : len(e.labels)] = torch.tensor(e.labels)
+    input_ids, attention_mask = _padded([e.input_ids for e in examples], pad_id)
+    labels, _ = _padded([e.labels for e in examples], IGNORE_INDEX)
     return {"input_ids": input_ids, "attention_mask": attention_mask, "labels": labels}
 
 

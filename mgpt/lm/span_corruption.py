@@ -73,8 +73,7 @@ def corrupt(
     cfg = cfg or SpanCorruptionConfig()
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     arr = np.asarray(list(ids), dtype=np.int64)
-    sentinels = set(int(s) for s in sentinel_ids)
-    if sentinels & set(arr.tolist()):
+    if not set(map(int, sentinel_ids)).isdisjoint(arr.tolist()):
         raise SpanCorruptionError("the sequence already contains sentinel ids")
     mask = noise_mask(len(arr), cfg, rng)
     starts = np.flatnonzero(mask & ~np.concatenate([[False], mask[:-1]]))

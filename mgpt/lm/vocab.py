@@ -210,11 +210,17 @@ class MotionVocab:
     def motion_to_string(self, codes: Sequence[int] | np.ndarray | torch.Tensor) -> str:
         """`<motion_start><motion_id_a>...<motion_end>`; MASKED_CODE entries become the mask token."""
         arr = _as_int_array(codes, "codes")
-        tokens = [MOTION_MASK if c == MASKED_CODE else None for c in arr.tolist()]
-        real = [c for c, t in zip(arr.tolist(), tokens) if t is None]
-        real_tokens = iter(self.tokenizer.convert_ids_to_tokens(self.codes_to_ids(real)))
-        body = "".join(t if t is not None else next(real_tokens) for t in tokens)
+        real = arr[arr != MASKED_CODE]
+        self.codes_to_ids(real)  # the range check
+        # The token names themselves: _check_layout made sure code c is `motion_token(c)` on id
+        # motion_offset + c, so no lookup through the tokenizer is needed.
+        body = "".join(MOTION_MASK if c == MASKED_CODE else motion_token(c) for c in arr.tolist())
         return f"{MOTION_START}{body}{MOTION_END}"
+
+    def motion_ids(self, codes: Sequence[int] | np.ndarray | torch.Tensor) -> list[int]:
+        """The ids `encode(motion_to_string(codes), add_eos=False)` gives (a string of added
+        tokens only), without the tokenizer: boundary ids around the codes' ids."""
+        return [self.motion_start_id, *self.codes_to_ids(codes), self.motion_end_id]
 
     def encode(self, text: str, add_eos: bool = True) -> list[int]:
         # The Rust tokenizer directly: the same ids as calling the transformers tokenizer (a test

@@ -20,7 +20,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from mgpt.data.datamodule import FixedExamples
-from mgpt.data.sampler import example_rng, split_key
+from mgpt.data.sampler import choice_cdf, choice_from_cdf, example_rng, split_key
 from mgpt.data.schema import PairSample
 from mgpt.lm.config import LMConfig
 from mgpt.lm.examples import ExampleTooLongError, Seq2SeqExample, instruction_example
@@ -74,6 +74,7 @@ class InstructFromTokens(Dataset):
         self.pool = np.array(sorted(set().union(*self.serves.values())))
         self.unusable = len(self.items) - len(self.pool)
         self.probs = task_probabilities(self.tasks, sampling, dict(task_weights or {}))
+        self.task_cdf = choice_cdf(self.probs) if self.probs is not None else None
 
     def __len__(self) -> int:
         return len(self.pool)
@@ -86,7 +87,7 @@ class InstructFromTokens(Dataset):
             choices = [t for t in self.tasks if row in self.serves[t]]
             task = choices[int(rng.integers(len(choices)))]
         else:
-            task = self.tasks[int(rng.choice(len(self.tasks), p=self.probs))]
+            task = self.tasks[choice_from_cdf(rng, self.task_cdf)]
             if row not in self.serves[task]:  # another motion that serves the drawn task
                 row = int(self.eligible[task][int(rng.integers(len(self.eligible[task])))])
         return self.example(row, task, rng)
@@ -146,6 +147,7 @@ class InstructFromPairs(Dataset):
             raise TokenDataError(f"data.tasks asks for {sorted(set(wanted) - present)}, absent from the pair shards")
         self.by_task = {t: [i for i, p in enumerate(self.pairs) if p.task == t] for t in self.tasks}
         self.probs = task_probabilities(self.tasks, sampling, dict(task_weights or {}))
+        self.task_cdf = choice_cdf(self.probs) if self.probs is not None else None
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -155,7 +157,7 @@ class InstructFromPairs(Dataset):
         if self.probs is None:
             return pair_example(self.pairs[index], self.vocab, self.lm)
         rng = example_rng(self.seed, epoch, index)
-        task = self.tasks[int(rng.choice(len(self.tasks), p=self.probs))]
+        task = self.tasks[choice_from_cdf(rng, self.task_cdf)]
         rows = self.by_task[task]
         # The index walks the task's pairs; the epoch shifts the walk so small tasks cycle through
         # all their pairs over the passes.

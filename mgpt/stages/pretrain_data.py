@@ -21,8 +21,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from torch.utils.data import Dataset
 
+from mgpt.data.collector import collector_paused
 from mgpt.data.datamodule import FixedExamples
-from mgpt.data.sampler import example_rng, split_key
+from mgpt.data.sampler import choice_cdf, choice_from_cdf, example_rng, split_key
 from mgpt.lm.config import LMConfig
 from mgpt.lm.examples import Seq2SeqExample, instruction_example, span_corruption_example
 from mgpt.lm.span_corruption import SpanCorruptionError
@@ -69,7 +70,8 @@ class PretrainMixture(Dataset):
         self.weights = check_mixture(mixture)
         self.objectives = list(self.weights)
         # Per motion, the objectives it can serve (a boolean row per motion).
-        self.serves = np.array([[_can_serve(item, o) for o in self.objectives] for item in self.items], dtype=bool)
+        with collector_paused():  # a sample view per caption and objective, none kept
+            self.serves = np.array([[_can_serve(item, o) for o in self.objectives] for item in self.items], dtype=bool)
         if not self.serves.any():
             raise MixtureError(
                 "no motion can serve any objective of the mixture (no codes, or no captions "
@@ -77,6 +79,7 @@ class PretrainMixture(Dataset):
             )
         self.unusable = int((~self.serves.any(axis=1)).sum())
         self.pool = np.flatnonzero(self.serves.any(axis=1))
+        self._cdfs: dict[bytes, np.ndarray] = {}
 
     def __len__(self) -> int:
         return len(self.pool)
@@ -85,9 +88,17 @@ class PretrainMixture(Dataset):
         index, epoch = split_key(key)
         rng = example_rng(self.seed, epoch, index)
         row = int(self.pool[index])
-        w = np.array([self.weights[o] for o in self.objectives]) * self.serves[row]
-        objective = self.objectives[int(rng.choice(len(w), p=w / w.sum()))]
+        objective = self.objectives[choice_from_cdf(rng, self._objective_cdf(row))]
         return self.example(row, objective, rng)
+
+    def _objective_cdf(self, row: int) -> np.ndarray:
+        """The draw table of the objectives motion `row` can serve, one per pattern of them."""
+        serves = self.serves[row]
+        key = serves.tobytes()
+        if key not in self._cdfs:
+            w = np.array([self.weights[o] for o in self.objectives]) * serves
+            self._cdfs[key] = choice_cdf(w / w.sum())
+        return self._cdfs[key]
 
     def example(self, row: int, objective: str, rng: np.random.Generator) -> Seq2SeqExample:
         item = self.items[row]

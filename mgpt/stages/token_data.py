@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mgpt.data.collector import collector_paused
 from mgpt.data.records import Caption
 from mgpt.data.schema import PairSample, decode_pair_sample
 from mgpt.data.token_shards import PAIR_SHARDS_KIND, TOKEN_SHARDS_KIND, TokenShardSet
@@ -139,16 +140,20 @@ def fits(task: str, placeholders: frozenset[str], sample: TemplateSample) -> boo
         return False
     if placeholders & LENGTH_PLACEHOLDERS and sample.num_frames <= 0:
         return False
-    if "motion" in placeholders:
-        if len(sample.codes) == 0:
-            return False
-        try:
-            source, target = split_for_task(task, sample.codes)
-        except TemplateError:
-            return False
-        if not source or not target:
-            return False
-    return True
+    return "motion" not in placeholders or _splits(task, len(sample.codes))
+
+
+@lru_cache(maxsize=4096)
+def _splits(task: str, num_codes: int) -> bool:
+    """Whether `split_for_task` gives `task` a non-empty input and target from this many codes
+    (without an rng it looks at the number of codes only)."""
+    if num_codes == 0:
+        return False
+    try:
+        source, target = split_for_task(task, [0] * num_codes)
+    except TemplateError:
+        return False
+    return bool(source) and bool(target)
 
 
 @lru_cache(maxsize=64)
@@ -177,7 +182,8 @@ class Eligibility:
 
     @classmethod
     def of(cls, items: Sequence[TokenItem], tasks: Sequence[str]) -> Eligibility:
-        return cls({task: [i for i, item in enumerate(items) if can_serve(item, task)] for task in tasks})
+        with collector_paused():  # a sample view per caption and task, none kept
+            return cls({task: [i for i, item in enumerate(items) if can_serve(item, task)] for task in tasks})
 
     def usable_tasks(self) -> list[str]:
         return [t for t, idx in self.by_task.items() if idx]

@@ -1,0 +1,103 @@
+"""The LM stages' per-example shortcuts give exactly what the plain computations give: the
+vectorised collate, the objective/task draw from a precomputed table, motion strings and motion
+ids built without the tokenizer (so the stages train on the same batches as before)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from lm_testing import CODEBOOK, tiny_vocab
+
+from mgpt.data.sampler import choice_cdf, choice_from_cdf
+from mgpt.lm.config import LMConfig
+from mgpt.lm.examples import IGNORE_INDEX, Seq2SeqExample, collate, span_corruption_example
+from mgpt.lm.span_corruption import corrupt
+from mgpt.lm.templates import TemplateError, TemplateSample, split_for_task
+from mgpt.lm.vocab import MASKED_CODE, MOTION_END, MOTION_START, VocabError
+from mgpt.stages.token_data import _splits, known_tasks
+
+
+@pytest.fixture(scope="module")
+def vocab():
+    return tiny_vocab()
+
+
+def per_row_collate(examples, pad_id):
+    """The plain collate: a tensor per row copied into the padded batch."""
+    width_in, width_out = max(len(e.input_ids) for e in examples), max(len(e.labels) for e in examples)
+    input_ids = torch.full((len(examples), width_in), pad_id, dtype=torch.long)
+    attention_mask = torch.zeros((len(examples), width_in), dtype=torch.long)
+    labels = torch.full((len(examples), width_out), IGNORE_INDEX, dtype=torch.long)
+    for row, e in enumerate(examples):
+        input_ids[row, : len(e.input_ids)] = torch.tensor(e.input_ids)
+        attention_mask[row, : len(e.input_ids)] = 1
+        labels[row, : len(e.labels)] = torch.tensor(e.labels)
+    return {"input_ids": input_ids, "attention_mask": attention_mask, "labels": labels}
+
+
+def test_the_collate_equals_padding_row_by_row():
+    rng = np.random.default_rng(0)
+    for size in (1, 2, 7, 32):
+        examples = [
+            Seq2SeqExample(
+                rng.integers(3, 500, int(rng.integers(1, 40))).tolist(),
+                rng.integers(3, 500, int(rng.integers(1, 25))).tolist(),
+                "t2m",
+            )
+            for _ in range(size)
+        ]
+        got, want = collate(examples, pad_id=0), per_row_collate(examples, pad_id=0)
+        for key in want:
+            assert got[key].dtype == torch.long and torch.equal(got[key], want[key]), key
+
+
+def test_the_table_draw_is_generator_choice_draw_for_draw():
+    for p in ([1.0], [0.2, 0.8], [1, 1, 1, 0, 1], [3, 0, 0, 1, 2, 5, 0.5]):
+        probs = np.asarray(p, dtype=float) / np.sum(p)
+        cdf = choice_cdf(probs)
+        for seed in range(2000):
+            plain, table = np.random.default_rng([seed, 1, 2]), np.random.default_rng([seed, 1, 2])
+            assert choice_from_cdf(table, cdf) == int(plain.choice(len(probs), p=probs))
+            assert table.random() == plain.random()  # the generator is left in the same state
+
+
+def test_motion_strings_and_ids_are_the_tokenizers(vocab):
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        codes = rng.integers(0, CODEBOOK, int(rng.integers(0, 40)))
+        tokens = vocab.tokenizer.convert_ids_to_tokens(vocab.codes_to_ids(codes))
+        assert vocab.motion_to_string(codes) == MOTION_START + "".join(tokens) + MOTION_END
+        assert vocab.motion_ids(codes) == vocab.encode(vocab.motion_to_string(codes), add_eos=False)
+    masked = vocab.motion_to_string([3, MASKED_CODE, 4])
+    start, end, (three, four) = vocab.motion_start_id, vocab.motion_end_id, vocab.codes_to_ids([3, 4])
+    assert vocab.encode(masked, add_eos=False) == [start, three, vocab.mask_id, four, end]
+    for bad in ([CODEBOOK], [0, -2]):
+        with pytest.raises(VocabError, match="outside"):
+            vocab.motion_to_string(bad)
+        with pytest.raises(VocabError, match="outside"):
+            vocab.motion_ids(bad)
+
+
+def test_span_corruption_of_the_motion_corrupts_the_tokenized_motion_string(vocab):
+    lm = LMConfig(preset="tiny")
+    codes = np.random.default_rng(2).integers(0, CODEBOOK, 30)
+    sample = TemplateSample(caption="a person waves", codes=codes, num_frames=120, fps=20.0, frames_per_code=4)
+    for seed in range(20):
+        got = span_corruption_example(sample, vocab, lm, np.random.default_rng(seed), source="motion")
+        ids = vocab.encode(vocab.motion_to_string(codes), add_eos=False)
+        want = corrupt(ids, vocab.sentinel_ids, lm.span_corruption, np.random.default_rng(seed))
+        assert got.input_ids == want.inputs + [vocab.eos_id] and got.labels == want.targets + [vocab.eos_id]
+
+
+def test_whether_a_task_splits_the_codes_depends_on_their_number_only():
+    rng = np.random.default_rng(3)
+    for task in known_tasks():
+        for n in range(0, 12):
+            codes = rng.integers(0, CODEBOOK, n).tolist()
+            try:
+                source, target = split_for_task(task, codes)
+                plain = n > 0 and bool(source) and bool(target)
+            except TemplateError:
+                plain = False
+            assert _splits(task, n) == plain, (task, n)
