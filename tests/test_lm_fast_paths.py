@@ -10,7 +10,7 @@ import torch
 from lm_testing import CODEBOOK, tiny_vocab
 
 from mgpt.data.sampler import choice_cdf, choice_from_cdf
-from mgpt.lm.config import LMConfig
+from mgpt.lm.config import LMConfig, SpanCorruptionConfig
 from mgpt.lm.examples import IGNORE_INDEX, Seq2SeqExample, collate, span_corruption_example
 from mgpt.lm.span_corruption import corrupt
 from mgpt.lm.templates import TemplateError, TemplateSample, split_for_task
@@ -101,3 +101,38 @@ def test_whether_a_task_splits_the_codes_depends_on_their_number_only():
             except TemplateError:
                 plain = False
             assert _splits(task, n) == plain, (task, n)
+
+
+def numpy_corrupt(ids, sentinel_ids, cfg, rng):
+    """The array version of span corruption (the plain computation the list version replaced)."""
+
+    def partition(total, parts):
+        cuts = np.sort(rng.choice(np.arange(1, total), size=parts - 1, replace=False)) if parts > 1 else np.zeros(0)
+        return np.diff(np.concatenate([[0], cuts, [total]])).astype(int)
+
+    arr = np.asarray(ids, dtype=np.int64)
+    num_noise = int(min(max(round(len(arr) * cfg.noise_density), 1), len(arr) - 1))
+    num_spans = min(max(1, int(round(num_noise / cfg.mean_span_length))), num_noise, len(arr) - num_noise)
+    noise, clean = partition(num_noise, num_spans), partition(len(arr) - num_noise, num_spans)
+    mask = np.repeat(np.tile([False, True], num_spans), np.stack([clean, noise], axis=1).reshape(-1))
+    mask = np.roll(mask, -(int(rng.integers(0, clean[0])) if clean[0] > 1 else 0))
+    starts = np.flatnonzero(mask & ~np.concatenate([[False], mask[:-1]]))
+    is_start = np.zeros(len(arr), dtype=bool)
+    is_start[starts] = True
+    span_sentinel = np.asarray(sentinel_ids, dtype=np.int64)[np.cumsum(is_start) - 1]
+    inputs = np.where(is_start, span_sentinel, arr)[~mask | is_start].tolist()
+    targets = np.insert(arr[mask], (np.cumsum(mask) - 1)[starts], span_sentinel[starts]).tolist()
+    return inputs, targets + [int(sentinel_ids[len(starts)])], mask
+
+
+def test_span_corruption_equals_the_array_computation_draw_for_draw():
+    sentinels = list(range(1000, 1100))
+    for density, span in ((0.15, 3.0), (0.5, 1.0), (0.3, 5.0)):
+        cfg = SpanCorruptionConfig(noise_density=density, mean_span_length=span)
+        for length in (2, 3, 5, 17, 60, 150):
+            for seed in range(30):
+                ids = np.random.default_rng(seed).integers(3, 900, length).tolist()
+                got = corrupt(ids, sentinels, cfg, np.random.default_rng([seed, length]))
+                inputs, targets, mask = numpy_corrupt(ids, sentinels, cfg, np.random.default_rng([seed, length]))
+                assert (got.inputs, got.targets) == (inputs, targets)
+                assert np.array_equal(got.noise_mask, mask)

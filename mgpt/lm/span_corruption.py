@@ -31,16 +31,23 @@ class CorruptedPair:
         return int(np.count_nonzero(np.diff(np.concatenate([[0], self.noise_mask.astype(np.int8)])) == 1))
 
 
-def _random_partition(total: int, parts: int, rng: np.random.Generator) -> np.ndarray:
+def _random_partition(total: int, parts: int, rng: np.random.Generator) -> list[int]:
     """`total` items split into `parts` non-empty runs, uniformly over compositions."""
-    cuts = np.sort(rng.choice(np.arange(1, total), size=parts - 1, replace=False)) if parts > 1 else np.zeros(0, int)
-    bounds = np.concatenate([[0], cuts, [total]])
-    return np.diff(bounds)
+    # Python lists, not arrays, past the draw: for a few dozen tokens each numpy call costs more
+    # than the work (a third of a pre-training example's time went to them). The draws are
+    # rng.choice's over 1..total-1 (drawn over 0..total-2, plus one).
+    cuts = sorted((rng.choice(total - 1, size=parts - 1, replace=False) + 1).tolist()) if parts > 1 else []
+    bounds = [0, *cuts, total]
+    return [b - a for a, b in zip(bounds, bounds[1:])]
 
 
 def noise_mask(length: int, cfg: SpanCorruptionConfig, rng: np.random.Generator) -> np.ndarray:
     """(length,) bool mask of noise tokens: round(length * density) tokens (at least 1, at most
     length - 1) in round(noise / mean_span_length) spans (at least 1), never starting at 0."""
+    return np.array(_noise_flags(length, cfg, rng), dtype=bool)
+
+
+def _noise_flags(length: int, cfg: SpanCorruptionConfig, rng: np.random.Generator) -> list[bool]:
     if length < 2:
         raise SpanCorruptionError(f"span corruption needs at least 2 tokens, got {length}")
     if not 0.0 < cfg.noise_density < 1.0 or cfg.mean_span_length < 1.0:
@@ -55,12 +62,12 @@ def noise_mask(length: int, cfg: SpanCorruptionConfig, rng: np.random.Generator)
     noise_lengths = _random_partition(num_noise, num_spans, rng)
     clean_lengths = _random_partition(num_clean, num_spans, rng)
     # Interleave clean, noise, clean, noise, ...: the sequence always starts with clean tokens.
-    runs = np.stack([clean_lengths, noise_lengths], axis=1).reshape(-1)
-    flags = np.tile([False, True], num_spans)
-    mask = np.repeat(flags, runs)
+    flags: list[bool] = []
+    for clean, noise in zip(clean_lengths, noise_lengths):
+        flags += [False] * clean + [True] * noise
     # A random rotation moves the spans around so the end of the sequence can be clean too.
     shift = int(rng.integers(0, clean_lengths[0])) if clean_lengths[0] > 1 else 0
-    return np.roll(mask, -shift)
+    return flags[shift:] + flags[:shift]
 
 
 def corrupt(
@@ -72,26 +79,32 @@ def corrupt(
     """Span-corrupt one sequence. `rng`: a numpy Generator or a seed (seeded, reproducible)."""
     cfg = cfg or SpanCorruptionConfig()
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-    arr = np.asarray(list(ids), dtype=np.int64)
-    if not set(map(int, sentinel_ids)).isdisjoint(arr.tolist()):
+    tokens = [int(t) for t in ids]
+    if not set(map(int, sentinel_ids)).isdisjoint(tokens):
         raise SpanCorruptionError("the sequence already contains sentinel ids")
-    mask = noise_mask(len(arr), cfg, rng)
-    starts = np.flatnonzero(mask & ~np.concatenate([[False], mask[:-1]]))
-    if len(starts) + 1 > len(sentinel_ids):
+    flags = _noise_flags(len(tokens), cfg, rng)
+    starts = sum(1 for i, noisy in enumerate(flags) if noisy and (i == 0 or not flags[i - 1]))
+    if starts + 1 > len(sentinel_ids):
         raise SpanCorruptionError(
-            f"{len(starts)} spans need {len(starts) + 1} sentinels but only {len(sentinel_ids)} exist; "
-            "shorten the sequence"
+            f"{starts} spans need {starts + 1} sentinels but only {len(sentinel_ids)} exist; shorten the sequence"
         )
-    is_start = np.zeros(len(arr), dtype=bool)
-    is_start[starts] = True
-    span_sentinel = np.asarray(sentinel_ids, dtype=np.int64)[np.cumsum(is_start) - 1]
-    # Inputs: clean tokens, and each span's first position turned into its sentinel.
-    inputs = np.where(is_start, span_sentinel, arr)[~mask | is_start].tolist()
-    # Targets: the noise tokens with each span's sentinel in front, then a closing sentinel.
-    noise_index_of_start = (np.cumsum(mask) - 1)[starts]
-    targets = np.insert(arr[mask], noise_index_of_start, span_sentinel[starts]).tolist()
-    targets.append(int(sentinel_ids[len(starts)]))
-    return CorruptedPair(inputs, targets, mask)
+    # Inputs: clean tokens, and each span's first position turned into its sentinel. Targets: the
+    # noise tokens with each span's sentinel in front, then a closing sentinel.
+    inputs: list[int] = []
+    targets: list[int] = []
+    span = 0
+    for i, (token, noisy) in enumerate(zip(tokens, flags)):
+        if not noisy:
+            inputs.append(token)
+            continue
+        if i == 0 or not flags[i - 1]:
+            sentinel = int(sentinel_ids[span])
+            span += 1
+            inputs.append(sentinel)
+            targets.append(sentinel)
+        targets.append(token)
+    targets.append(int(sentinel_ids[span]))
+    return CorruptedPair(inputs, targets, np.array(flags, dtype=bool))
 
 
 def reconstruct(inputs: Sequence[int], targets: Sequence[int], sentinel_ids: Sequence[int]) -> list[int]:
