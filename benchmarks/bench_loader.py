@@ -354,6 +354,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"shard_samples_per_s={r['stage'].steady:.0f}",
                 f"folder_samples_per_s={r['eager'].steady:.0f}",
             ]
+        if name in ("pretrain", "instruct"):  # what the LM stages' loaders can feed (benchmarks/gpu_check.sh)
+            parts.append(f"{prefix}samples_per_s={r['stage'].steady:.0f}")
     how = "--workers" if args.workers is not None else "the stages' automatic data.num_workers"
     print(
         f"load_average={os.getloadavg()[0]:.2f} workers={workers} ({how}, {usable_cpus()} usable CPUs) "

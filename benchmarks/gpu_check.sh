@@ -7,9 +7,9 @@
 #
 # Fields: tokenizer base training windows/s (bf16), LM flan-t5-base pre-training samples/s (bf16)
 # and peak GiB, generation FPS of flan-t5-base at batch 1 and 64 (lean decoder and plain
-# generate(), bf16) and the paper FPS (batch 1, test captions, sampled), the shard loader's
-# samples/s with its workers against what the LM consumes (loader_feeds_lm > 1: the GPU is not
-# waiting on data). Goals on one H100: fps_b1 >= 5000, fps_b64 >= 200000. The generation part runs
+# generate(), bf16) and the paper FPS (batch 1, test captions, sampled), the tokenizer stage's
+# window loader's samples/s, and the pre-training stage's loader's samples/s with its workers
+# against what the LM consumes (loader_feeds_lm > 1: the GPU is not waiting on data). Goals on one H100: fps_b1 >= 5000, fps_b64 >= 200000. The generation part runs
 # without the compiled decoder step (--no-compile): its compiles would not fit the 5 minutes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -25,12 +25,12 @@ if [ "$SMOKE" = 1 ]; then
   export OMP_NUM_THREADS=1  # CI machines are small and shared: one thread per process does not thrash
   TRAIN=(--device cpu --smoke)
   GEN=(--device cpu --preset flan-t5-tiny --text-vocab 2000 --codebook 64 --new-tokens 8 --batches 1,4 --repeats 1 --paper-captions 2 --no-compile)
-  LOADER=(--motions 200 --batch-size 16 --steady-batches 5 --repeats 1 --workers 0 --stages tokenizer)
+  LOADER=(--motions 200 --batch-size 16 --steady-batches 5 --repeats 1 --workers 0 --stages tokenizer,pretrain)
 else
   DEVICE=cuda
   TRAIN=(--device cuda)
   GEN=(--device cuda --preset flan-t5-base --dtype bfloat16 --new-tokens 50 --batches 1,64 --repeats 3 --paper-captions 50 --threads 4 --no-compile)
-  LOADER=(--motions 2000 --batch-size 64 --steady-batches 60 --repeats 1 --workers 4 --stages tokenizer)
+  LOADER=(--motions 2000 --batch-size 64 --steady-batches 60 --repeats 1 --workers 4 --stages tokenizer,pretrain)
 fi
 
 last_line() { # command... -> its last line, failing loudly with its output when it fails
@@ -71,7 +71,8 @@ out = {
     "lm_peak_mem_gib": values["gpu_train_rates.lm_peak_mem_gib"],
     **{k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("bench_generate.")},
     "loader_samples_per_s": values["bench_loader.shard_samples_per_s"],
-    "loader_feeds_lm": values["bench_loader.shard_samples_per_s"] / lm_rate,
+    "lm_loader_samples_per_s": values["bench_loader.pretrain_samples_per_s"],
+    "loader_feeds_lm": values["bench_loader.pretrain_samples_per_s"] / lm_rate,
     "seconds": round(time.time() - float(start), 1),
 }
 print(json.dumps(out))

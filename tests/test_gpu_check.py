@@ -31,6 +31,7 @@ def test_gpu_check_smoke_prints_one_json_line_of_positive_readings():
         "paper_fps",
         "paper_fps_generate",
         "loader_samples_per_s",
+        "lm_loader_samples_per_s",
         "loader_feeds_lm",
     ):
         assert result[key] > 0, key
