@@ -54,6 +54,7 @@ time; ratio = stage samples/s / baseline samples/s, steady or over the first pas
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import shutil
@@ -226,8 +227,10 @@ def rate(it: Iterator, samples: int) -> float:
 
 
 def measure(loader, pass_samples: int, steady_batches: int, batch: int) -> Reading:
-    """Every run starts as a new training process would: no shard or sample counted as checked."""
+    """Every run starts as a new training process would: no shard or sample counted as checked,
+    and nothing of the loaders timed before it left for the collector to walk or free."""
     _VERIFIED.clear()
+    gc.collect()
     start = time.perf_counter()
     it = endless(loader())
     first = next(it)
