@@ -47,6 +47,7 @@ from mgpt.lm.examples import IGNORE_INDEX, collate_with_tasks
 from mgpt.lm.stage_vocab import build_stage_vocab
 from mgpt.lm.vocab import MotionVocab
 from mgpt.stages import instruct, pretrain
+from mgpt.stages.instruct_data import InstructFromTokens
 from mgpt.stages.lm_setup import datamodule, lm_config, load_items, token_codebook_size
 from mgpt.stages.token_data import TokenItem, load_token_split
 from mgpt.vq.checkpoint import TOKENIZER_FILE, tokenizer_description
@@ -126,6 +127,8 @@ class CallTokenizedVocab:
         self._vocab = vocab
 
     def __getattr__(self, name: str) -> Any:
+        if name == "_vocab":  # not set yet (a copy being unpickled in a loader worker)
+            raise AttributeError(name)
         return getattr(self._vocab, name)
 
     def encode(self, text: str, add_eos: bool = True) -> list[int]:
@@ -187,7 +190,7 @@ def lm_loaders(stage: str, tokens: Path, folder: Path, workers: int | None) -> t
         if items is None:
             return instruct.datasets(cfg, vocab_, lm)[0]
         sampling, weights = str(cfg.instruct.sampling), dict(cfg.instruct.task_weights or {})
-        return instruct.InstructFromTokens(items, vocab_, lm, None, sampling, weights, int(cfg.data.seed))
+        return InstructFromTokens(items, vocab_, lm, None, sampling, weights, int(cfg.data.seed))
 
     def stage_loader() -> DataLoader:
         return datamodule(cfg, train_set(None, vocab), None, vocab.pad_id).train_dataloader()

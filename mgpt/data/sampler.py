@@ -139,6 +139,6 @@ def choice_cdf(p: np.ndarray) -> np.ndarray:
 def choice_from_cdf(rng: np.random.Generator, cdf: np.ndarray) -> int:
     """The index `rng.choice(len(p), p=p)` draws, leaving `rng` in the same state: numpy's draw is
     one `rng.random()` looked up in the cdf. Without choice's checks of `p` on every call (38 us
-    against 4 us here), which the LM datasets would pay per example; tests/test_lm_stage_data.py
+    against 4 us here), which the LM datasets would pay per example; tests/test_lm_fast_paths.py
     checks the draws against rng.choice."""
     return int(cdf.searchsorted(rng.random(), side="right"))
