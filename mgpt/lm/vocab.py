@@ -78,6 +78,7 @@ class MotionVocab:
         self.pad_id = int(tokenizer.pad_token_id)
         self.eos_id = int(tokenizer.eos_token_id)
         self._check_layout()
+        self._motion_names = [motion_token(c) for c in range(self.codebook_size)]
 
     # ---- building -------------------------------------------------------------------------
 
@@ -189,10 +190,15 @@ class MotionVocab:
     def codes_to_ids(self, codes: Sequence[int] | np.ndarray | torch.Tensor) -> list[int]:
         """Motion codes (0..K-1) -> vocabulary ids. Raises VocabError on any code out of range."""
         arr = _as_int_array(codes, "codes")
-        bad = (arr < 0) | (arr >= self.codebook_size)
-        if bad.any():
-            raise VocabError(f"motion code(s) {sorted(set(arr[bad].tolist()))[:8]} outside 0..{self.codebook_size - 1}")
+        self._check_codes(arr)
         return (arr + self.motion_offset).tolist()
+
+    def _check_codes(self, codes: np.ndarray) -> None:
+        bad = (codes < 0) | (codes >= self.codebook_size)
+        if bad.any():
+            raise VocabError(
+                f"motion code(s) {sorted(set(codes[bad].tolist()))[:8]} outside 0..{self.codebook_size - 1}"
+            )
 
     def ids_to_codes(self, ids: Sequence[int] | np.ndarray | torch.Tensor) -> list[int]:
         """Vocabulary ids of motion tokens -> codes. Raises VocabError on any id that is not one."""
@@ -210,11 +216,11 @@ class MotionVocab:
     def motion_to_string(self, codes: Sequence[int] | np.ndarray | torch.Tensor) -> str:
         """`<motion_start><motion_id_a>...<motion_end>`; MASKED_CODE entries become the mask token."""
         arr = _as_int_array(codes, "codes")
-        real = arr[arr != MASKED_CODE]
-        self.codes_to_ids(real)  # the range check
+        self._check_codes(arr[arr != MASKED_CODE])
         # The token names themselves: _check_layout made sure code c is `motion_token(c)` on id
         # motion_offset + c, so no lookup through the tokenizer is needed.
-        body = "".join(MOTION_MASK if c == MASKED_CODE else motion_token(c) for c in arr.tolist())
+        names = self._motion_names
+        body = "".join([MOTION_MASK if c == MASKED_CODE else names[c] for c in arr.tolist()])
         return f"{MOTION_START}{body}{MOTION_END}"
 
     def motion_ids(self, codes: Sequence[int] | np.ndarray | torch.Tensor) -> list[int]:
