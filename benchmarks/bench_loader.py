@@ -33,11 +33,11 @@ normalise each item in __getitem__:
   reads. Reported as `*_steady_ratio_same_collate` and never left out: a loader that keeps every
   motion in memory and shares our collate is the bound a reader from disk can at best approach.
 
-Each loader is timed as a training process meets it: the first batch (counted from building the
-data module, shard checks and the evaluator's caption summary included, the LM stages' token
-shards read and their dataset built, or the folder dataset),
-then a first pass over the data (12,872 samples here: every sample read, checked and decoded for
-the first time in the process), then `--steady-batches` batches more: the steady state, which is
+Each loader is timed as a training process meets it, after a collection (nothing of the loaders
+timed before it left for the collector): the first batch (counted from building the data module,
+shard checks and the evaluator's caption summary included, the LM stages' token shards read and
+their dataset built, or the folder dataset), then a first pass over the data (12,872 samples
+here: every sample read, checked and decoded for the first time in the process), then `--steady-batches` batches more: the steady state, which is
 what every later epoch of a training costs (the stages' samplers are endless, so loader workers
 and what they checked live on across epochs). Shards are built once beforehand, as
 data_pipelines/build_motion_shards.py builds them (with the evaluator's caption summary); that
@@ -47,8 +47,9 @@ interleaved; the best first-batch time and rates are kept.
 
 Last line: ``bench_loader: first_batch_speedup=X steady_ratio=Y steady_ratio_same_collate=Z
 first_pass_ratio=.. shard_samples_per_s=.. folder_samples_per_s=.. eval_... stream_... pretrain_...
-instruct_...`` (the unprefixed fields: the tokenizer stage's loader; speedup = eager time to first batch / stage
-time; ratio = stage samples/s / baseline samples/s, steady or over the first pass).
+instruct_...`` (the unprefixed fields: the tokenizer stage's loader; speedup = eager time to first
+batch / stage time; ratio = stage samples/s / baseline samples/s, steady or over the first pass;
+pretrain_samples_per_s / instruct_samples_per_s: the LM stage loaders' steady rates).
 """
 
 from __future__ import annotations
