@@ -23,19 +23,24 @@ if [ "${SIZE:-full}" = smoke ]; then
   : "${REPORT_SIZES:=--gifs 1 --prompts 1 --captions 6}"
 fi
 VQ_STEPS=${VQ_STEPS:-2000}
-PRETRAIN_STEPS=${PRETRAIN_STEPS:-800}
-INSTRUCT_STEPS=${INSTRUCT_STEPS:-1200}
+# Sizes for real motion, each setting measured on the val split (README, "Real mocap end to
+# end"). The tiny LM needs longer schedules than the quickstart's to learn the motion vocabulary
+# from 310 clips: 128 codes with 1,600 + 3,600 LM steps gave t2m R@3 0.443 (65 % of the Real row)
+# and captions naming the action 97 % of the time on val, where the previous settings (512 codes,
+# 800 + 1,200 steps) gave 0.302 (44 %) and 83 %, and 512 codes with the long schedule 0.297 and 91 %.
+PRETRAIN_STEPS=${PRETRAIN_STEPS:-1600}
+INSTRUCT_STEPS=${INSTRUCT_STEPS:-3600}
 EVALUATOR_STEPS=${EVALUATOR_STEPS:-800}
 REPLICATIONS=${REPLICATIONS:-3}
-# Tokenizer settings for real motion (README, "Real mocap end to end": held-out MPJPE of each at
-# 1,000 steps). 512 codes instead of the tiny preset's 128: the held-out performances need more
-# poses than 128 codes place. The heading term: the root's angular velocity is one feature of 263,
-# but its running sum turns every later pose of a take, and its errors made 9 mm of 56; weight 0.3
-# beat 1.0, which took accuracy from the poses (PA-MPJPE). The price of 512 codes: a lower t2m
-# R@3 of the tiny LM, which has four times the motion vocabulary to learn from the same clips.
-VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=512 model.vq.w_heading=0.3}
+# Tokenizer settings for real motion: the tiny preset's 128 codes and a heading term. The heading
+# is the running sum of the root's angular velocity, one feature of 263, so its errors turn every
+# later pose of a take; weight 0.3 beat 1.0, which took accuracy from the poses (PA-MPJPE). 512
+# codes reconstruct better (val MPJPE 43.5 against 48.8 mm at 2,000 steps) but the tiny LM does
+# not learn four times the vocabulary from the same clips: with the long LM schedule above, t2m
+# R@3 on val stayed at 0.297 (44 % of Real) with 512 codes against 0.443 (65 %) with 128.
+VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=128 model.vq.w_heading=0.3}
 SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the performances
-# The held-out split holds about 60 clips (30 takes and their mirrors): R-Precision in groups of
+# The held-out split holds 112 motions (56 takes and their mirrors): R-Precision in groups of
 # 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.
 EVAL_SIZES=${EVAL_SIZES:---diversity-pairs 50 --mm-captions 10 --mm-generations 10 --mm-pairs 5}
 REPORT_SIZES=${REPORT_SIZES:---gifs 4 --prompts 4}
