@@ -31,8 +31,8 @@ generate().
 of the step whose shapes do not change from step to step (`_static_step`: attention over the whole
 cache with the positions not written yet masked, cache length rounded up to CACHE_BUCKET), so one
 graph serves every step of a (batch size, prompt bucket, cache length). On the 2-core development
-CPU it made a batch-1 step 12 to 23 % faster and a batch-32 step no faster, for a cold compile of
-30 to 80 s per shape (benchmarks/bench_generate.py, docs/performance.md); hence off by default.
+CPU it made a batch-1 step 13 % faster and a batch-32 step no faster, for a cold compile of 28 to
+40 s per shape (benchmarks/bench_generate.py, docs/performance.md); hence off by default.
 """
 
 from __future__ import annotations
