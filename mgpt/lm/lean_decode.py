@@ -95,6 +95,7 @@ class LeanDecoder:
         self._compiled_step = torch.compile(_static_step, dynamic=False, fullgraph=True) if compile else None
         self._weights: _DecoderWeights | None = None
         self._weights_of: tuple | None = None
+        self._output: torch.Tensor | None = None
 
     @torch.no_grad()
     def decode(
@@ -158,7 +159,7 @@ class LeanDecoder:
 
         layout, weights = _DecoderLayout.of(model), self._laid_out_weights()
         rows, table = self._output_rows(constraint, motion)
-        output = weights.output if rows is None else weights.output.index_select(1, rows)
+        output = self._output_layer(rows)
         warpers = sampling.warpers() if sampling is not None else None
         out = torch.full((batch, 1 + max_new_tokens), cfg.pad_token_id, dtype=torch.long, device=device)
         out[:, 0] = cfg.decoder_start_token_id
@@ -213,12 +214,24 @@ class LeanDecoder:
         except RuntimeError:  # inference-mode tensors keep no version counter: never reuse
             key = None
         if key is None or key != self._weights_of:
+            self._weights = self._output = None  # the old copy goes before the new one is made
             self._weights, self._weights_of = _decoder_weights(self.model), key
         return self._weights
 
+    def _output_layer(self, rows: torch.Tensor | None) -> torch.Tensor:
+        """The output layer input-major, (d_model, rows or vocab), for the reason _BlockWeights
+        gives. A few hundred motion rows are copied at each call; the whole layer (67 MB for
+        t5-small) only once a batch answers text, and then kept with the laid-out weights."""
+        weight = self.model.lm_head.weight
+        if rows is not None:
+            return weight[rows].t().contiguous()
+        if self._output is None:
+            self._output = weight.t().contiguous()
+        return self._output
+
     def forget_weights(self) -> None:
         """Drop the laid-out weights (after writing a weight through `.data`)."""
-        self._weights = self._weights_of = None
+        self._weights = self._weights_of = self._output = None
 
     def _output_rows(
         self, constraint: TaskConstraintProcessor, motion: torch.Tensor
@@ -265,8 +278,8 @@ class _BlockWeights(NamedTuple):
     projections are one input-major (d_model, 3 * inner) matrix and the feed-forward input
     projection(s) likewise (d_model, d_ff) or (d_model, 2 * d_ff) when gated: a (1, d_model) row
     times an input-major matrix streamed the weights about 1.5x faster than nn.Linear's (out, in)
-    layout on the development CPU (12 vs 18 GB/s; a batch-1 step is bound by reading its
-    weights), and one product instead of three saves the calls. The other projections keep their
+    layout on the development CPU (benchmarks/bench_weight_layout.py; a batch-1 step is bound by
+    reading its weights), and one product instead of three saves the calls. The other projections keep their
     own layout, which reads as fast."""
 
     self_norm: torch.Tensor
@@ -281,19 +294,17 @@ class _BlockWeights(NamedTuple):
 
 
 class _DecoderWeights(NamedTuple):
-    """The decoder's weights for one-token steps; `output` is the output layer input-major,
-    (d_model, vocab), for the reason _BlockWeights gives."""
+    """The decoder's weights for one-token steps (the output layer apart: LeanDecoder._output_layer)."""
 
     embedding: torch.Tensor
     blocks: list[_BlockWeights]
     final_norm: torch.Tensor
-    output: torch.Tensor
 
 
 def _decoder_weights(model: T5ForConditionalGeneration) -> _DecoderWeights:
     """The decoder's weights laid out for one-token steps: a copy of the projections named in
-    _BlockWeights and of the output layer (about 110 MB for t5-small, 40 ms on the development
-    CPU, hence kept between calls by LeanDecoder)."""
+    _BlockWeights (44 MB for t5-small, about 30 ms on the development CPU, hence kept between
+    calls by LeanDecoder)."""
     out = []
     for block in model.decoder.block:
         self_layer, cross_layer, ff_layer = block.layer
@@ -312,12 +323,7 @@ def _decoder_weights(model: T5ForConditionalGeneration) -> _DecoderWeights:
                 ff.wo.weight,
             )
         )
-    return _DecoderWeights(
-        model.decoder.embed_tokens.weight,
-        out,
-        model.decoder.final_layer_norm.weight,
-        model.lm_head.weight.t().contiguous(),
-    )
+    return _DecoderWeights(model.decoder.embed_tokens.weight, out, model.decoder.final_layer_norm.weight)
 
 
 def _step(
