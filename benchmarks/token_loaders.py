@@ -179,7 +179,7 @@ def lm_loaders(stage: str, tokens: Path, folder: Path, workers: int | None) -> t
     cfg = stage_config(stage, tokens, workers)
     lm = lm_config(cfg)
     codebook_size = token_codebook_size(cfg)
-    captions = [c.text for item in load_token_split(tokens, "train") for c in item.captions]
+    captions = load_token_split(tokens, "train").caption_texts()
     vocab = build_stage_vocab(lm, codebook_size, captions, None)
     resolved = loader_workers(cfg.data.num_workers)
 

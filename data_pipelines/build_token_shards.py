@@ -6,7 +6,8 @@ trained tokenizer, into token shards.
     torchrun --nproc-per-node 8 -m data_pipelines.build_token_shards ...   (one shard set, 8 ranks)
 
 Each motion shard gives one token shard with the same samples in the same order (so the shard-count
-rule of the motion shards carries over). Under torchrun rank r encodes shards r, r + W, ... of the
+rule of the motion shards carries over), and each split is also written as columns
+(token_columns-<split>.tar, what the LM stages read; mgpt/data/token_columns.py). Under torchrun rank r encodes shards r, r + W, ... of the
 flat list of all splits' shards, on its own GPU when there is one; rank 0 writes the manifest once
 every rank is done. In one process the motions go through the model in batches of --batch-size.
 The features are normalised with the statistics stored with the tokenizer (those it was trained
@@ -42,10 +43,12 @@ from mgpt.data.schema import (
     TokenMeta,
     TokenSample,
     decode_motion_sample,
+    decode_token_sample,
     encode_token_sample,
 )
 from mgpt.data.shards import file_entry
-from mgpt.data.tario import iter_samples, write_tar
+from mgpt.data.tario import iter_samples, read_shard_samples, write_tar
+from mgpt.data.token_columns import TokenColumns, columns_file
 from mgpt.data.token_shards import TOKEN_SHARDS_KIND
 from mgpt.devices import DeviceError, rank_world, resolve_device
 from mgpt.hashing import folder_sha256, sha256_file
@@ -119,6 +122,22 @@ def _tokenise_shard(
     }
 
 
+def _write_columns(staging: Path, splits: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Each split as columns (mgpt/data/token_columns.py), from the token shards as written (every
+    rank's), for the manifest's extras."""
+    extras = {}
+    for split, info in splits.items():
+        samples = [
+            decode_token_sample(members)
+            for entry in info["shards"]
+            for members in read_shard_samples(staging / entry["path"], entry["sha256"], entry["samples"])
+        ]
+        name = columns_file(split)
+        TokenColumns.from_samples(samples).write(staging / name)
+        extras[name] = {"bytes": (staging / name).stat().st_size, "sha256": sha256_file(staging / name)}
+    return extras
+
+
 def _barrier() -> None:
     if dist.is_available() and dist.is_initialized():
         dist.barrier()
@@ -182,6 +201,7 @@ def build_token_shards(
         manifest = None
         if output is not None:
             manifest = _manifest(source, loaded, jobs, done, command)
+            manifest["extras"] = _write_columns(staging, manifest["splits"])
             (staging / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
             output.commit()
         _barrier()

@@ -1,5 +1,6 @@
 """Tiny token shards (random codes + captions) for the LM stage tests, written with the schema's
-encoders and the deterministic tar writer."""
+encoders and the deterministic tar writer, with each split's columns file as the builder writes
+it (columns=False: a set built before columns files existed)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from mgpt.data.records import Caption
 from mgpt.data.schema import SCHEMA_VERSION, TokenMeta, TokenSample, encode_token_sample
 from mgpt.data.shards import file_entry
 from mgpt.data.tario import write_tar
+from mgpt.data.token_columns import TokenColumns, columns_file
+from mgpt.hashing import sha256_file
 from mgpt.stages.token_data import TOKEN_KIND
 
 CODEBOOK = 32
@@ -43,10 +46,14 @@ def fake_token_sample(
 
 
 def write_token_shards(
-    out: Path, samples: dict[str, list[TokenSample]], codebook: int = CODEBOOK, shards_per_split: int = 2
+    out: Path,
+    samples: dict[str, list[TokenSample]],
+    codebook: int = CODEBOOK,
+    shards_per_split: int = 2,
+    columns: bool = True,
 ) -> Path:
     out.mkdir(parents=True, exist_ok=True)
-    splits = {}
+    splits, extras = {}, {}
     for split, items in samples.items():
         (out / split).mkdir()
         n = min(shards_per_split, len(items))
@@ -57,11 +64,16 @@ def write_token_shards(
             write_tar(out / rel, (encode_token_sample(x) for x in chunk))
             shards.append({"path": rel, "samples": len(chunk), **file_entry(out, rel)})
         splits[split] = {"samples": len(items), "shards": shards}
+        if columns:
+            name = columns_file(split)
+            TokenColumns.from_samples(items).write(out / name)
+            extras[name] = {"bytes": (out / name).stat().st_size, "sha256": sha256_file(out / name)}
     manifest = {
         "kind": TOKEN_KIND,
         "schema_version": SCHEMA_VERSION,
         "splits": splits,
         "tokenizer": {"codebook_size": codebook, "frames_per_code": 4},
+        **({"extras": extras} if columns else {}),
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
     return out

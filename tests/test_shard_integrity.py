@@ -23,6 +23,8 @@ from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.schema import decode_motion_sample, encode_npy
 from mgpt.data.shards import file_entry
 from mgpt.data.tario import iter_samples, write_tar
+from mgpt.data.token_columns import TokenColumns, columns_file
+from mgpt.data.token_shards import TokenShardSet
 from mgpt.stages.pair_shards import build_pairs, write_pair_shards
 from mgpt.stages.token_data import TokenDataError, load_pair_split, load_token_split
 from mgpt.stages.vqvae_data import tokenizer_datamodule
@@ -168,6 +170,17 @@ def test_an_unusable_manifest_is_one_clear_line(shards, text, message, capsys):
     assert message in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize(
+    "field, value", [("path", "../outside.tar"), ("path", "/etc/x.tar"), ("index", "../../x.json")]
+)
+def test_a_manifest_entry_pointing_outside_the_set_is_refused(shards, field, value):
+    manifest = json.loads((shards / "manifest.json").read_text())
+    manifest["splits"]["train"]["shards"][0][field] = value
+    (shards / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ShardSetError, match="malformed shard entry in split 'train'"):
+        ShardSet(shards)
+
+
 def test_damaged_statistics_are_refused(shards):
     std = np.load(shards / "Std.npy")
     np.save(shards / "Std.npy", std * 2)
@@ -175,24 +188,54 @@ def test_damaged_statistics_are_refused(shards):
         ShardSet(shards).normalizer()
 
 
-def test_token_and_pair_shards_are_checked_on_read(tmp_path):
-    """(Each set is damaged before this process first reads it: a shard verified once is trusted.)"""
+def test_token_and_pair_shards_are_checked_on_read(tmp_path, capsys):
+    """(Each set is damaged before this process first reads it: a file verified once is trusted.)
+    The LM stages read a token set's columns file, not its shards; a damaged token shard is named
+    by `mgpt verify`, a missing one when the set opens."""
     items = load_token_split(tiny_token_set(tmp_path / "source"), "train")
     tokens = tiny_token_set(tmp_path / "tok")
     pairs_root = tmp_path / "pairs"
     write_pair_shards(
         {"train": build_pairs(items, 32, seed=0, draws_per_motion=2)}, pairs_root, seed=0, shards_per_split=2
     )
-    for root, load in ((tokens, load_token_split), (pairs_root, load_pair_split)):
-        path = root / _entry(root, 1)["path"]
+    for path in (
+        tokens / columns_file("train"),
+        tokens / _entry(tokens, 1)["path"],
+        pairs_root / _entry(pairs_root, 1)["path"],
+    ):
         data = bytearray(path.read_bytes())
         data[700] ^= 0x01
         path.write_bytes(bytes(data))
-        with pytest.raises(TokenDataError, match=r"shard-000001\.tar is damaged"):
-            load(root, "train")
-        path.unlink()
+    with pytest.raises(TokenDataError, match=r"token_columns-train\.tar is damaged"):
+        load_token_split(tokens, "train")
+    with pytest.raises(TokenDataError, match=r"shard-000001\.tar is damaged"):
+        load_pair_split(pairs_root, "train")
+    assert mgpt_main(["verify", str(tokens)]) == 2
+    err = capsys.readouterr().err
+    assert "train/shard-000001.tar: SHA-256 differs" in err and "token_columns-train.tar: missing or its SHA-256" in err
+    for root, load in ((tokens, load_token_split), (pairs_root, load_pair_split)):
+        (root / _entry(root, 1)["path"]).unlink()
         with pytest.raises(TokenDataError, match=r"missing: train/shard-000001\.tar"):
             load(root, "train")
+
+
+def test_verify_names_token_columns_that_do_not_hold_what_the_shards_hold(tmp_path, capsys):
+    tokens = tiny_token_set(tmp_path / "tok")
+    assert mgpt_main(["verify", str(tokens)]) == 0
+    samples = TokenShardSet(tokens).read_split("train")
+    samples[3].captions[0].text = "someone else entirely"
+    path = tokens / columns_file("train")
+    TokenColumns.from_samples(samples).write(path)  # a columns file of other data, recorded as good
+    manifest = json.loads((tokens / "manifest.json").read_text())
+    manifest["extras"][path.name] = {
+        "bytes": path.stat().st_size,
+        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+    }
+    (tokens / "manifest.json").write_text(json.dumps(manifest))
+    capsys.readouterr()
+    assert mgpt_main(["verify", str(tokens)]) == 2
+    err = capsys.readouterr().err
+    assert "token_columns-train.tar: does not hold what the split's shards hold (differs in ['captions.jsonl'" in err
 
 
 def test_streaming_a_remote_shard_verifies_it_at_its_end(shards):

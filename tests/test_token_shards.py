@@ -20,6 +20,7 @@ from data_pipelines.build_token_shards import main as build_token_shards_main
 from mgpt.data.loader import ShardSet
 from mgpt.data.schema import decode_motion_sample
 from mgpt.data.tario import iter_samples, open_shard
+from mgpt.data.token_columns import columns_file
 from mgpt.data.token_shards import TokenShardError, TokenShardSet
 from mgpt.hashing import folder_sha256
 from mgpt.stages.token_data import load_token_split
@@ -94,8 +95,21 @@ def test_every_motion_is_tokenised_and_reads_back(trained, tmp_path):
     assert manifest["tokenizer"]["checkpoint"] == str(checkpoint.resolve())
     assert manifest["source"]["path"] == str(shards.resolve())
     assert manifest["source"]["manifest_sha256"] == hashlib.sha256((shards / "manifest.json").read_bytes()).hexdigest()
-    # The LM stages' reader takes the same folder.
-    assert [i.id for i in load_token_split(tmp_path / "tok", "train")] == [s.id for s in tokens.read_split("train")]
+    # The LM stages read each split's columns file, which holds what they use of every sample.
+    for split in tokens.splits:
+        assert columns_file(split) in manifest["extras"]
+        items, samples = load_token_split(tmp_path / "tok", split), tokens.read_split(split)
+        assert len(items) == len(samples)
+        for item, sample in zip(items, samples):
+            assert item.id == sample.id and np.array_equal(item.codes, sample.codes.astype(np.int64))
+            assert (item.num_frames, item.fps, item.downsample) == (
+                sample.meta.num_frames,
+                sample.meta.fps,
+                sample.meta.downsample,
+            )
+            assert [(c.text, c.start, c.end) for c in item.captions] == [
+                (c.text, c.start, c.end) for c in sample.captions
+            ]
 
 
 def test_a_second_run_is_byte_identical(trained, tmp_path):

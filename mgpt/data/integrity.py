@@ -21,8 +21,9 @@ from __future__ import annotations
 import hashlib
 import json
 import mmap
+import os
 import time
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
 
 from mgpt.data.collector import collector_paused
@@ -64,6 +65,12 @@ def read_manifest_file(path: Path, error: type[ValueError] = ShardSetError) -> d
     return data
 
 
+def _inside(rel: Any) -> bool:
+    """A relative path that stays inside the set's folder (string tests: a set lists thousands of
+    entries, and a PurePosixPath for each cost 20 ms on a 10,000-motion token set's open)."""
+    return isinstance(rel, str) and bool(rel) and not rel.startswith("/") and ".." not in rel.split("/")
+
+
 def check_entries(root: Path, manifest: dict[str, Any], error: type[ValueError]) -> None:
     splits = manifest.get("splits")
     if not isinstance(splits, dict):
@@ -73,16 +80,18 @@ def check_entries(root: Path, manifest: dict[str, Any], error: type[ValueError])
         if not isinstance(shards, list):
             raise error(f"{root / MANIFEST}: split {split!r} has no shard list")
         for entry in shards:
-            rel = entry.get("path") if isinstance(entry, dict) else None
-            ok = isinstance(rel, str) and isinstance(entry.get("samples"), int) and entry["samples"] >= 0
-            if not ok or PurePosixPath(rel).is_absolute() or ".." in PurePosixPath(rel).parts:
+            ok = (
+                isinstance(entry, dict)
+                and _inside(entry.get("path"))
+                and isinstance(entry.get("samples"), int)
+                and entry["samples"] >= 0
+                and ("index" not in entry or _inside(entry["index"]))
+            )
+            if not ok:
                 raise error(f"{root / MANIFEST}: malformed shard entry in split {split!r}: {entry!r:.120}")
     extras = manifest.get("extras", {})
     plain = isinstance(extras, dict) and all(
-        isinstance(info, dict)
-        and isinstance(info.get("sha256"), str)
-        and PurePosixPath(name).name == name
-        and not name.startswith(".")
+        isinstance(info, dict) and isinstance(info.get("sha256"), str) and "/" not in name and not name.startswith(".")
         for name, info in extras.items()
     )
     if not plain:
@@ -103,10 +112,12 @@ def _listed_files(manifest: dict[str, Any]) -> list[tuple[str, int | None]]:
 def check_present(root: Path, manifest: dict[str, Any], error: type[ValueError] = ShardSetError) -> None:
     """Every shard, index and extra file the manifest lists exists, with the recorded size."""
     missing, resized = [], []
+    # os.stat on joined strings: a set lists thousands of files, and building a Path for each cost
+    # more than the stat itself (30 of 50 ms for the 1,536 files of a 10,000-motion token set).
+    base = str(root)
     for rel, size in _listed_files(manifest):
-        path = root / rel
         try:
-            actual = path.stat().st_size
+            actual = os.stat(os.path.join(base, rel)).st_size
         except FileNotFoundError:
             missing.append(rel)
             continue
@@ -239,6 +250,41 @@ def _index_problems(root: Path, entry: dict[str, Any]) -> list[str]:
     return []
 
 
+def _columns_problems(root: Path, manifest: dict[str, Any]) -> list[str]:
+    """A token set's columns files hold what its shards hold: each is compared, member for member,
+    with the columns made afresh from the split's samples (the build writes exactly those)."""
+    from mgpt.data.schema import decode_token_sample  # see _count_samples
+    from mgpt.data.tario import iter_samples
+    from mgpt.data.token_columns import TokenColumns, columns_file
+
+    problems = []
+    extras = manifest.get("extras") or {}
+    for split, info in manifest["splits"].items():
+        name = columns_file(split)
+        if name not in extras:
+            continue
+        try:
+            with collector_paused():
+                samples = [
+                    decode_token_sample(members)
+                    for entry in info["shards"]
+                    for members in iter_samples(memoryview((root / entry["path"]).read_bytes()))
+                ]
+                expected = TokenColumns.from_samples(samples).encode()
+        except ValueError as err:  # a sample that does not decode (SchemaError, ShardFormatError)
+            problems.append(f"split {split!r}: {err}")
+            continue
+        found = list(iter_samples(memoryview((root / name).read_bytes())))
+        differ = sorted(
+            member
+            for member in set(expected) | (set(found[0]) if found else set())
+            if member != "__key__" and (not found or bytes(found[0].get(member, b"")) != expected.get(member))
+        )
+        if len(found) != 1 or differ:
+            problems.append(f"{name}: does not hold what the split's shards hold (differs in {differ or 'layout'})")
+    return problems
+
+
 def verify_shard_set(root: str | Path) -> dict[str, Any]:
     """Check every file of a shard folder of any kind against its manifest, hashing everything.
 
@@ -278,6 +324,8 @@ def verify_shard_set(root: str | Path) -> dict[str, Any]:
     for name, digest in digests.items():
         if not (root / name).is_file() or sha256_file(root / name) != digest:
             problems.append(f"{name}: missing or its SHA-256 differs from the manifest (damaged)")
+    if kind == "token_shards" and not problems:
+        problems += _columns_problems(root, manifest)
     return {
         "kind": kind,
         "shards": shards,

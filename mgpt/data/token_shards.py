@@ -4,20 +4,25 @@ data_pipelines/build_token_shards.py) and instruction-pair shards (data_pipeline
 Layout: <root>/manifest.json (kind "token_shards", the tokenizer and the source motion shards
 with their hashes, splits with their shard lists) and <root>/<split>/shard-XXXXXX.tar (+ .index.json),
 one token shard per motion shard, same samples in the same order. Samples follow
-mgpt/data/schema.py (codes int16, captions with timing, meta).
+mgpt/data/schema.py (codes int16, captions with timing, meta). Token sets also hold each split as
+columns (<root>/token_columns-<split>.tar, mgpt/data/token_columns.py), which the LM stages read.
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from mgpt.data.collector import collector_paused
-from mgpt.data.integrity import ShardSetError, read_shard_manifest
+from mgpt.data.integrity import ShardSetError, check_count, read_shard_manifest, read_verified
 from mgpt.data.remote import UrlRoot, is_remote, read_remote_manifest
-from mgpt.data.schema import TokenSample, decode_token_sample
+from mgpt.data.schema import SchemaError, TokenSample, decode_token_sample
 from mgpt.data.tario import read_shard_samples
+from mgpt.data.token_columns import TokenColumns, columns_file
+
+log = logging.getLogger(__name__)
 
 TOKEN_SHARDS_KIND = "token_shards"
 PAIR_SHARDS_KIND = "pair_shards"
@@ -75,3 +80,27 @@ class TokenShardSet:
         # 2.9 s with the collections and 1.3 s without.
         with collector_paused():
             return [decode_token_sample(members) for members in self.iter_members(split)]
+
+    def columns(self, split: str) -> TokenColumns:
+        """The split as columns: the columns file when the set has one (checked against the
+        manifest's SHA-256 and sample count), else every sample decoded (a set built before the
+        file existed), with a log line saying so."""
+        self.shard_paths(split)  # an unknown split fails here, naming the splits there are
+        entry = (self.manifest.get("extras") or {}).get(columns_file(split))
+        if entry is None:
+            log.info(
+                "%s has no %s (built before it existed): decoding every sample of split %r before the "
+                "first batch; rebuild the token shards to skip this",
+                self.root,
+                columns_file(split),
+                split,
+            )
+            with collector_paused():
+                return TokenColumns.from_samples(self.read_split(split))
+        path = self.root / columns_file(split)
+        try:
+            columns = TokenColumns.decode(read_verified(path, entry["sha256"], self.error), str(path))
+        except SchemaError as err:
+            raise self.error(str(err)) from None
+        check_count(path, len(columns), int(self.manifest["splits"][split]["samples"]), self.error)
+        return columns

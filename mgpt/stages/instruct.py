@@ -82,7 +82,7 @@ def build(cfg: Any):
     else:
         start = check_start(lm)
         codebook_size = token_codebook_size(cfg)
-        captions = [c.text for item in load_items(cfg, cfg.data.train_split, codebook_size) for c in item.captions]
+        captions = load_items(cfg, cfg.data.train_split, codebook_size).caption_texts()
         vocab = build_stage_vocab(lm, codebook_size, captions, cfg.pretrain.vocab)
     train_set, val_set = datasets(cfg, vocab, lm)
     module = LMTask(build_model(lm, vocab), vocab, train_set.tasks, cfg.optim, int(cfg.trainer.max_steps))

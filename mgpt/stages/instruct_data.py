@@ -26,7 +26,13 @@ from mgpt.lm.config import LMConfig
 from mgpt.lm.examples import ExampleTooLongError, Seq2SeqExample, instruction_example
 from mgpt.lm.stage_config import TASK_SAMPLING
 from mgpt.lm.vocab import MotionVocab
-from mgpt.stages.token_data import Eligibility, TokenDataError, TokenItem, check_tasks, draw_template_sample
+from mgpt.stages.token_data import (
+    TokenDataError,
+    TokenItem,
+    TokenSplit,
+    check_tasks,
+    draw_template_sample,
+)
 
 
 def task_probabilities(tasks: Sequence[str], sampling: str, task_weights: Mapping[str, float]) -> np.ndarray | None:
@@ -60,18 +66,18 @@ class InstructFromTokens(Dataset):
         seed: int = 0,
         require_all: bool = True,
     ) -> None:
-        self.items, self.vocab, self.lm, self.seed = list(items), vocab, lm, seed
+        self.items, self.vocab, self.lm, self.seed = TokenSplit.of(items), vocab, lm, seed
         wanted = check_tasks(tasks)
-        eligibility = Eligibility.of(self.items, wanted)
-        self.missing_tasks = [t for t in wanted if not eligibility.by_task[t]]
-        self.tasks = eligibility.usable_tasks()
+        serves = {t: self.items.serves(t) for t in wanted}  # per task, a boolean per motion
+        self.missing_tasks = [t for t in wanted if not serves[t].any()]
+        self.tasks = [t for t in wanted if serves[t].any()]
         if not self.tasks:
             raise TokenDataError(f"no motion can serve any of the tasks {wanted} (captions or codes missing)")
         if tasks is not None and require_all and self.missing_tasks:
             raise TokenDataError(f"data.tasks asks for {self.missing_tasks}, which no motion of the data can serve")
-        self.eligible = {t: np.asarray(eligibility.by_task[t]) for t in self.tasks}
-        self.serves = {t: set(eligibility.by_task[t]) for t in self.tasks}
-        self.pool = np.array(sorted(set().union(*self.serves.values())))
+        self.serves = {t: serves[t] for t in self.tasks}
+        self.eligible = {t: np.flatnonzero(serves[t]) for t in self.tasks}
+        self.pool = np.flatnonzero(np.logical_or.reduce(list(self.serves.values())))
         self.unusable = len(self.items) - len(self.pool)
         self.probs = task_probabilities(self.tasks, sampling, dict(task_weights or {}))
         self.task_cdf = choice_cdf(self.probs) if self.probs is not None else None
@@ -84,11 +90,11 @@ class InstructFromTokens(Dataset):
         rng = example_rng(self.seed, epoch, index)
         row = int(self.pool[index])
         if self.probs is None:
-            choices = [t for t in self.tasks if row in self.serves[t]]
+            choices = [t for t in self.tasks if self.serves[t][row]]
             task = choices[int(rng.integers(len(choices)))]
         else:
             task = self.tasks[choice_from_cdf(rng, self.task_cdf)]
-            if row not in self.serves[task]:  # another motion that serves the drawn task
+            if not self.serves[task][row]:  # another motion that serves the drawn task
                 row = int(self.eligible[task][int(rng.integers(len(self.eligible[task])))])
         return self.example(row, task, rng)
 
@@ -102,7 +108,7 @@ class InstructFromTokens(Dataset):
             (row, task, d)
             for row in range(len(self.items))
             for task in self.tasks
-            if row in self.serves[task]
+            if self.serves[task][row]
             for d in range(draws_per_motion)
         ]
         return FixedExamples(keys, functools.partial(self._fixed_example, seed))

@@ -7,6 +7,7 @@ import functools
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from lightning.pytorch.utilities import rank_zero_warn
 from omegaconf import OmegaConf
 from torch.utils.data import Dataset
@@ -24,9 +25,10 @@ from mgpt.lm.vocab import MotionVocab
 from mgpt.stages.token_data import (
     TOKEN_KIND,
     TokenDataError,
-    TokenItem,
+    TokenSplit,
     codebook_size_of,
     load_token_split,
+    open_token_set,
     read_manifest,
 )
 
@@ -50,21 +52,23 @@ def token_codebook_size(cfg: Any) -> int:
     return int(recorded if recorded is not None else cfg.model.vq.codebook_size)
 
 
-def load_items(cfg: Any, split: str, codebook_size: int, required: bool = True) -> list[TokenItem] | None:
+def load_items(cfg: Any, split: str, codebook_size: int, required: bool = True) -> TokenSplit | None:
     """The split's motions; None for a missing optional split. Codes outside the codebook raise."""
     root = token_root(cfg)
-    manifest = read_manifest(root, TOKEN_KIND)
-    if split not in manifest.get("splits", {}):
+    shard_set = open_token_set(root)
+    if split not in shard_set.splits:
         if required:
-            raise TokenDataError(f"{root} has no {split!r} split (has {', '.join(sorted(manifest.get('splits', {})))})")
+            raise TokenDataError(f"{root} has no {split!r} split (has {', '.join(shard_set.splits)})")
         return None
-    items = load_token_split(root, split)
-    for item in items:
-        if len(item.codes) and (item.codes.min() < 0 or item.codes.max() >= codebook_size):
-            raise TokenDataError(
-                f"{root}: motion {item.id} has codes outside 0..{codebook_size - 1} "
-                "(token shards of another tokenizer?)"
-            )
+    items = load_token_split(shard_set, split)
+    columns = items.columns
+    outside = np.flatnonzero((columns.codes < 0) | (columns.codes >= codebook_size))
+    if len(outside):
+        motion = int(np.searchsorted(columns.code_offsets, outside[0], side="right")) - 1
+        raise TokenDataError(
+            f"{root}: motion {columns.ids[motion]} has codes outside 0..{codebook_size - 1} "
+            "(token shards of another tokenizer?)"
+        )
     return items
 
 

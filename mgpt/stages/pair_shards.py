@@ -28,7 +28,14 @@ from mgpt.data.tario import write_tar
 from mgpt.lm.templates import fill
 from mgpt.lm.vocab import MASKED_CODE, MOTION_END, MOTION_MASK, MOTION_START, VocabError, motion_token
 from mgpt.progress import progress
-from mgpt.stages.token_data import PAIR_KIND, TokenDataError, TokenItem, can_serve, check_tasks, draw_template_sample
+from mgpt.stages.token_data import (
+    PAIR_KIND,
+    TokenDataError,
+    TokenItem,
+    TokenSplit,
+    check_tasks,
+    draw_template_sample,
+)
 
 
 class MotionStringer:
@@ -58,13 +65,19 @@ def build_pairs(
         raise TokenDataError(f"draws_per_motion must be at least 1, got {draws_per_motion}")
     wanted = check_tasks(tasks)
     stringer = MotionStringer(codebook_size)
+    split = TokenSplit.of(items)
+    serves = {t: split.serves(t) for t in wanted}
     pairs = []
-    for item in progress(
-        sorted(items, key=lambda it: it.id), desc="build_instruction_pairs", unit="motions", leave=False
+    for row in progress(
+        sorted(range(len(split)), key=lambda i: split.columns.ids[i]),
+        desc="build_instruction_pairs",
+        unit="motions",
+        leave=False,
     ):
-        served = [t for t in wanted if can_serve(item, t)]
+        served = [t for t in wanted if serves[t][row]]
         if not served:
             continue
+        item = split[row]
         for draw in range(draws_per_motion):
             rng = np.random.default_rng([seed, zlib.crc32(item.id.encode()), draw])
             task = served[int(rng.integers(len(served)))]

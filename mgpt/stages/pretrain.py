@@ -25,11 +25,11 @@ from mgpt.lm.vocab import MotionVocab
 from mgpt.stages.lm_module import LMTask
 from mgpt.stages.lm_setup import datamodule, lm_config, load_items, report_unused, token_codebook_size
 from mgpt.stages.pretrain_data import PretrainMixture
-from mgpt.stages.token_data import TokenItem
+from mgpt.stages.token_data import TokenSplit
 
 
 def datasets(
-    cfg: Any, vocab: MotionVocab, lm: LMConfig, train_items: list[TokenItem], val_items: list[TokenItem] | None
+    cfg: Any, vocab: MotionVocab, lm: LMConfig, train_items: TokenSplit, val_items: TokenSplit | None
 ) -> tuple[PretrainMixture, FixedExamples | None]:
     """The training mixture and the per-objective validation set (benchmarks/bench_loader.py
     times the training one as the stage builds it)."""
@@ -52,7 +52,7 @@ def build(cfg: Any):
     codebook_size = token_codebook_size(cfg)
     train_items = load_items(cfg, cfg.data.train_split, codebook_size)
     val_items = load_items(cfg, cfg.data.val_split, codebook_size, required=False)
-    captions = [c.text for item in train_items for c in item.captions]
+    captions = train_items.caption_texts()
     vocab = build_stage_vocab(lm, codebook_size, captions, cfg.pretrain.vocab)
     train_set, val_set = datasets(cfg, vocab, lm, train_items, val_items)
     module = LMTask(build_model(lm, vocab), vocab, train_set.objectives, cfg.optim, int(cfg.trainer.max_steps))

@@ -21,7 +21,6 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from torch.utils.data import Dataset
 
-from mgpt.data.collector import collector_paused
 from mgpt.data.datamodule import FixedExamples
 from mgpt.data.sampler import choice_cdf, choice_from_cdf, example_rng, split_key
 from mgpt.lm.config import LMConfig
@@ -29,7 +28,7 @@ from mgpt.lm.examples import Seq2SeqExample, instruction_example, span_corruptio
 from mgpt.lm.span_corruption import SpanCorruptionError
 from mgpt.lm.stage_config import PRETRAIN_OBJECTIVES
 from mgpt.lm.vocab import MotionVocab
-from mgpt.stages.token_data import TokenItem, can_serve, draw_template_sample
+from mgpt.stages.token_data import TokenItem, TokenSplit, draw_template_sample
 
 _SPAN_SOURCE = {"span_motion": "motion", "span_text": "text", "span_mixed": "mixed"}
 _NEEDS_CAPTION = {"span_text", "span_mixed", "t2m", "m2t"}
@@ -52,12 +51,12 @@ def check_mixture(mixture: Mapping[str, float]) -> dict[str, float]:
     return {k: w for k, w in weights.items() if w > 0}
 
 
-def _can_serve(item: TokenItem, objective: str) -> bool:
-    if len(item.codes) == 0:
-        return False
+def _serves(items: TokenSplit, objective: str) -> np.ndarray:
+    """Per motion: whether it can serve `objective` (codes, and a caption for the text ones)."""
+    has_codes = items.num_codes() > 0
     if objective in ("t2m", "m2t"):
-        return can_serve(item, objective)
-    return objective not in _NEEDS_CAPTION or any(c.text.strip() for c in item.captions)
+        return has_codes & items.serves(objective)
+    return has_codes & items.has_caption_text() if objective in _NEEDS_CAPTION else has_codes
 
 
 class PretrainMixture(Dataset):
@@ -66,12 +65,11 @@ class PretrainMixture(Dataset):
     def __init__(
         self, items: Sequence[TokenItem], vocab: MotionVocab, lm: LMConfig, mixture: Mapping[str, float], seed: int = 0
     ) -> None:
-        self.items, self.vocab, self.lm, self.seed = list(items), vocab, lm, seed
+        self.items, self.vocab, self.lm, self.seed = TokenSplit.of(items), vocab, lm, seed
         self.weights = check_mixture(mixture)
         self.objectives = list(self.weights)
         # Per motion, the objectives it can serve (a boolean row per motion).
-        with collector_paused():  # a sample view per caption and objective, none kept
-            self.serves = np.array([[_can_serve(item, o) for o in self.objectives] for item in self.items], dtype=bool)
+        self.serves = np.stack([_serves(self.items, o) for o in self.objectives], axis=1).reshape(len(self.items), -1)
         if not self.serves.any():
             raise MixtureError(
                 "no motion can serve any objective of the mixture (no codes, or no captions "

@@ -1,23 +1,25 @@
-"""Token shards, held in memory, and the template samples the LM stages draw from them.
+"""Token splits and the template samples the LM stages draw from them.
 
 A token split is small (HumanML3D: ~29K motions of <= 49 int16 codes plus captions, a few tens of
-MB), so it is read once, sequentially, and kept in memory; every example is then cut from it by
-index. A caption that covers a sub-clip [start, end) seconds is paired with the codes of that
-sub-clip and its true length in frames; a whole-motion caption with all the codes.
+MB): it is read as columns in one go (mgpt/data/token_columns.py) and kept in memory; a motion is
+decoded into a `TokenItem` when an example is cut from it, and which motions can serve which task
+is decided over the columns at once. A caption that covers a sub-clip [start, end) seconds is paired
+with the codes of that sub-clip and its true length in frames; a whole-motion caption with all the
+codes.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from functools import lru_cache
+from dataclasses import dataclass
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
 
-from mgpt.data.collector import collector_paused
 from mgpt.data.records import Caption
 from mgpt.data.schema import PairSample, decode_pair_sample
+from mgpt.data.token_columns import TokenColumns
 from mgpt.data.token_shards import PAIR_SHARDS_KIND, TOKEN_SHARDS_KIND, TokenShardSet
 from mgpt.lm.templates import PLACEHOLDERS, Template, TemplateError, TemplateSample, load_templates, split_for_task
 
@@ -84,22 +86,131 @@ def codebook_size_of(manifest: dict) -> int | None:
     return None
 
 
-def load_token_split(root: str | Path, split: str) -> list[TokenItem]:
-    """Every motion of one split of a token-shard folder, in shard order."""
-    samples = TokenShardSet(root, TOKEN_KIND, TokenDataError).read_split(split)
-    items = [
-        TokenItem(
-            s.meta.id,
-            s.codes.astype(np.int64),
-            list(s.captions),
-            int(s.meta.num_frames),
-            float(s.meta.fps),
-            int(s.meta.downsample),
+class TokenSplit(Sequence[TokenItem]):
+    """A token split's motions in shard order: `split[i]` decodes motion i from the columns (a
+    fresh TokenItem each time), and `serves` / `has_caption_text` answer for every motion at once
+    from lengths and captions, without decoding any."""
+
+    def __init__(self, columns: TokenColumns) -> None:
+        self.columns = columns
+
+    @classmethod
+    def of(cls, items: Sequence[TokenItem]) -> TokenSplit:
+        """`items` as a split (a split is returned as it is)."""
+        if isinstance(items, TokenSplit):
+            return items
+        items = list(items)
+        return cls(
+            TokenColumns.build(
+                [i.id for i in items],
+                [i.codes for i in items],
+                [i.captions for i in items],
+                [i.num_frames for i in items],
+                [i.fps for i in items],
+                [i.downsample for i in items],
+            )
         )
-        for s in samples
-    ]
-    if not items:
-        raise TokenDataError(f"split {split!r} of {root} holds no motions")
+
+    def __len__(self) -> int:
+        return len(self.columns)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        c = self.columns
+        i = range(len(c))[i]  # negative indices, and IndexError past the end
+        return TokenItem(
+            c.ids[i],
+            c.codes_of(i).astype(np.int64),
+            c.captions_of(i),
+            int(c.num_frames[i]),
+            float(c.fps[i]),
+            int(c.downsample[i]),
+        )
+
+    def caption_texts(self) -> list[str]:
+        return self.columns.all_caption_texts()
+
+    def num_codes(self) -> np.ndarray:
+        return self.columns.num_codes()
+
+    def has_caption_text(self) -> np.ndarray:
+        """Per motion: whether any of its captions has a text that is not blank."""
+        c = self.columns
+        owner = np.repeat(np.arange(len(c)), np.diff(c.caption_offsets))
+        return np.bincount(owner[c.caption_has_text], minlength=len(c)) > 0
+
+    @cached_property
+    def _views(self) -> _Views:
+        return _Views.of(self.columns)
+
+    def serves(self, task: str) -> np.ndarray:
+        """Per motion: whether a train template of `task` fits one of its views (`can_serve`)."""
+        views = self._views
+        fit = np.zeros(len(views.motion), dtype=bool)
+        for needed, _ in _placeholder_groups(task, "train"):
+            ok = np.ones(len(views.motion), dtype=bool)
+            if "caption" in needed:
+                ok &= views.has_text
+            if needed & LENGTH_PLACEHOLDERS:
+                ok &= views.num_frames > 0
+            if "motion" in needed:
+                counts, where = np.unique(views.num_codes, return_inverse=True)
+                ok &= np.array([_splits(task, int(n)) for n in counts], dtype=bool)[where]
+            fit |= ok
+        return np.bincount(views.motion[fit], minlength=len(self)) > 0
+
+
+@dataclass(frozen=True)
+class _Views:
+    """Every view `TokenItem.views` gives, over a whole split: the motion it is cut from, whether
+    its caption has text, and its length in frames and in codes."""
+
+    motion: np.ndarray
+    has_text: np.ndarray
+    num_frames: np.ndarray
+    num_codes: np.ndarray
+
+    @classmethod
+    def of(cls, c: TokenColumns) -> _Views:
+        per_motion = np.diff(c.caption_offsets)
+        owner = np.repeat(np.arange(len(c)), per_motion)
+        frames, fps, step, codes = c.num_frames[owner], c.fps[owner], c.downsample[owner], c.num_codes()[owner]
+        whole = ~(c.caption_end > c.caption_start)
+        # int() of the seconds times the frame rate, as TokenItem.views takes it (toward zero).
+        first = (c.caption_start * fps).astype(np.int64)
+        stop = np.minimum((c.caption_end * fps).astype(np.int64), frames)
+        sub_codes = _slice_length(first // step, stop // step, codes)
+        bare = np.flatnonzero(per_motion == 0)  # a motion without captions: one caption-less whole view
+        return cls(
+            motion=np.concatenate([owner, bare]),
+            has_text=np.concatenate([c.caption_has_text, np.zeros(len(bare), dtype=bool)]),
+            num_frames=np.concatenate([np.where(whole, frames, stop - first), c.num_frames[bare]]),
+            num_codes=np.concatenate([np.where(whole, codes, sub_codes), c.num_codes()[bare]]),
+        )
+
+
+def _slice_length(start: np.ndarray, stop: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """len(seq[start:stop]) for sequences of length n, Python's slice rules (negative ends count
+    from the back, both clipped to 0..n)."""
+
+    def clip(i: np.ndarray) -> np.ndarray:
+        return np.clip(np.where(i < 0, i + n, i), 0, n)
+
+    return np.maximum(clip(stop) - clip(start), 0)
+
+
+def open_token_set(root: str | Path) -> TokenShardSet:
+    """A token-shard folder or URL, checked on open (mgpt.data.integrity)."""
+    return TokenShardSet(root, TOKEN_KIND, TokenDataError)
+
+
+def load_token_split(root: str | Path | TokenShardSet, split: str) -> TokenSplit:
+    """Every motion of one split of a token-shard folder (or of a set already open), in shard order."""
+    shard_set = root if isinstance(root, TokenShardSet) else open_token_set(root)
+    items = TokenSplit(shard_set.columns(split))
+    if not len(items):
+        raise TokenDataError(f"split {split!r} of {shard_set.root} holds no motions")
     return items
 
 
@@ -168,25 +279,6 @@ def _placeholder_groups(task: str, split: str) -> tuple[tuple[frozenset[str], tu
 def fitting_templates(task: str, sample: TemplateSample, split: str = "train") -> list[int]:
     """Ids of the templates of `task` (in `split`) that this sample can fill."""
     return [i for needed, ids in _placeholder_groups(task, split) if fits(task, needed, sample) for i in ids]
-
-
-def can_serve(item: TokenItem, task: str) -> bool:
-    return any(fitting_templates(task, view) for view in item.views())
-
-
-@dataclass
-class Eligibility:
-    """For each task, the indices of the motions that can serve it."""
-
-    by_task: dict[str, list[int]] = field(default_factory=dict)
-
-    @classmethod
-    def of(cls, items: Sequence[TokenItem], tasks: Sequence[str]) -> Eligibility:
-        with collector_paused():  # a sample view per caption and task, none kept
-            return cls({task: [i for i, item in enumerate(items) if can_serve(item, task)] for task in tasks})
-
-    def usable_tasks(self) -> list[str]:
-        return [t for t, idx in self.by_task.items() if idx]
 
 
 def draw_template_sample(
