@@ -87,12 +87,14 @@ def codebook_size_of(manifest: dict) -> int | None:
 
 
 class TokenSplit(Sequence[TokenItem]):
-    """A token split's motions in shard order: `split[i]` decodes motion i from the columns (a
-    fresh TokenItem each time), and `serves` / `has_caption_text` answer for every motion at once
-    from lengths and captions, without decoding any."""
+    """A token split's motions in shard order: `split[i]` is motion i, decoded from the columns the
+    first time it is asked for and kept (the first batch waits for its own motions only, later
+    epochs for none), and `serves` / `has_caption_text` answer for every motion at once from
+    lengths and captions, without decoding any."""
 
     def __init__(self, columns: TokenColumns) -> None:
         self.columns = columns
+        self._decoded: list[TokenItem | None] = [None] * len(columns)
 
     @classmethod
     def of(cls, items: Sequence[TokenItem]) -> TokenSplit:
@@ -117,16 +119,20 @@ class TokenSplit(Sequence[TokenItem]):
     def __getitem__(self, i):  # type: ignore[override]
         if isinstance(i, slice):
             return [self[j] for j in range(*i.indices(len(self)))]
-        c = self.columns
-        i = range(len(c))[i]  # negative indices, and IndexError past the end
-        return TokenItem(
-            c.ids[i],
-            c.codes_of(i).astype(np.int64),
-            c.captions_of(i),
-            int(c.num_frames[i]),
-            float(c.fps[i]),
-            int(c.downsample[i]),
-        )
+        item = self._decoded[i]  # IndexError past the end
+        if item is None:
+            c = self.columns
+            i = range(len(c))[i]
+            item = TokenItem(
+                c.ids[i],
+                c.codes_of(i).astype(np.int64),
+                c.captions_of(i),
+                int(c.num_frames[i]),
+                float(c.fps[i]),
+                int(c.downsample[i]),
+            )
+            self._decoded[i] = item
+        return item
 
     def caption_texts(self) -> list[str]:
         return self.columns.all_caption_texts()
