@@ -13,7 +13,7 @@ from mgpt.data.sampler import choice_cdf, choice_from_cdf
 from mgpt.lm.config import LMConfig, SpanCorruptionConfig
 from mgpt.lm.examples import IGNORE_INDEX, Seq2SeqExample, collate, span_corruption_example
 from mgpt.lm.span_corruption import corrupt
-from mgpt.lm.templates import TemplateError, TemplateSample, split_for_task
+from mgpt.lm.templates import TemplateError, TemplateSample, fill, load_templates, split_for_task
 from mgpt.lm.vocab import MASKED_CODE, MOTION_END, MOTION_START, VocabError
 from mgpt.stages.token_data import _splits, known_tasks
 
@@ -77,6 +77,44 @@ def test_motion_strings_and_ids_are_the_tokenizers(vocab):
             vocab.motion_to_string(bad)
         with pytest.raises(VocabError, match="outside"):
             vocab.motion_ids(bad)
+
+
+def test_texts_with_motion_strings_get_the_tokenizers_ids(vocab):
+    """encode writes a motion string's ids itself and sends only the text around it through the
+    tokenizer: every template of every task, filled with captions, lengths and (masked) codes,
+    and texts made to sit motion strings against every kind of neighbour."""
+    backend = vocab.tokenizer.backend_tokenizer
+    rng = np.random.default_rng(4)
+    texts = []
+    for split in ("train", "heldout"):
+        for task, templates in load_templates(split).items():
+            for template in templates:
+                for caption in ("a person walks forward.", "  someone waves, then bows!  ", "déjà vu: a café walk"):
+                    codes = rng.integers(0, CODEBOOK, int(rng.integers(4, 40)))
+                    sample = TemplateSample(
+                        caption=caption, codes=codes, num_frames=len(codes) * 4, fps=20.0, frames_per_code=4
+                    )
+                    try:
+                        texts += fill(task, template.template_id, sample, vocab, split, rng=rng)
+                    except TemplateError:
+                        continue
+    motion = vocab.motion_to_string([1, MASKED_CODE, 2])
+    texts += [
+        motion,
+        f"x{motion}y",
+        f"{motion}.{motion}",
+        f"  {motion}  ",
+        f"a <motion_id_3> in text, then {motion}",
+        f"{MOTION_START} alone",
+        f"{MOTION_START}<motion_id_{CODEBOOK}>{MOTION_END} names a code past the codebook",
+        f"{MOTION_START}<motion_id_01>{MOTION_END}",
+        f"{MOTION_START}{MOTION_END}",
+        f"caption</s>{motion}",
+    ]
+    assert sum(MOTION_START in t for t in texts) > 100
+    for text in texts:
+        for eos in (True, False):
+            assert vocab.encode(text, add_eos=eos) == backend.encode(text, add_special_tokens=eos).ids, text
 
 
 def test_span_corruption_of_the_motion_corrupts_the_tokenized_motion_string(vocab):

@@ -10,6 +10,7 @@ anything out of range (the reference implementation clamped silently).
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +24,8 @@ from mgpt.lm.text_tokenizer import load_text_tokenizer, train_sentencepiece_toke
 MOTION_START = "<motion_start>"
 MOTION_END = "<motion_end>"
 MOTION_MASK = "<motion_mask>"
+# A motion string as motion_to_string writes it.
+_MOTION_SPAN = re.compile(r"<motion_start>(?:<motion_id_\d+>|<motion_mask>)*<motion_end>")
 # A masked position (in-between input) in a parsed code list.
 MASKED_CODE = -1
 VOCAB_FILE = "motion_vocab.json"
@@ -79,6 +82,11 @@ class MotionVocab:
         self.eos_id = int(tokenizer.eos_token_id)
         self._check_layout()
         self._motion_names = [motion_token(c) for c in range(self.codebook_size)]
+        # Each token of a motion string without its closing ">", to its id (encode's fast path).
+        self._motion_part_ids = {name[:-1]: self.motion_offset + c for c, name in enumerate(self._motion_names)}
+        for token, token_id in ((MOTION_START, self.motion_start_id), (MOTION_END, self.motion_end_id)):
+            self._motion_part_ids[token[:-1]] = token_id
+        self._motion_part_ids[MOTION_MASK[:-1]] = self.mask_id
 
     # ---- building -------------------------------------------------------------------------
 
@@ -231,7 +239,33 @@ class MotionVocab:
     def encode(self, text: str, add_eos: bool = True) -> list[int]:
         # The Rust tokenizer directly: the same ids as calling the transformers tokenizer (a test
         # checks), at half the time per call, which the LM stages pay for every example they build.
-        return self.tokenizer.backend_tokenizer.encode(text, add_special_tokens=add_eos).ids
+        backend = self.tokenizer.backend_tokenizer
+        if MOTION_START in text:
+            spliced = self._encode_around_motion(text)
+            if spliced is not None:
+                return spliced + [self.eos_id] if add_eos else spliced
+        return backend.encode(text, add_special_tokens=add_eos).ids
+
+    def _encode_around_motion(self, text: str) -> list[int] | None:
+        """The ids of a text holding motion strings: the text between them through the tokenizer,
+        the motion strings' ids written directly (None when a motion string names a code this
+        vocabulary lacks: the tokenizer spells that as text). The tokenizer cuts a text at added
+        tokens and treats each piece on its own, so the ids are the same (a test checks every
+        template); matching a motion string's added tokens cost it more than the rest of a prompt."""
+        backend = self.tokenizer.backend_tokenizer
+        part_ids, ids, start = self._motion_part_ids, [], 0
+        for span in _MOTION_SPAN.finditer(text):
+            if span.start() > start:
+                ids += backend.encode(text[start : span.start()], add_special_tokens=False).ids
+            # "<motion_start><motion_id_4><motion_mask>...<motion_end>" cut at each ">".
+            try:
+                ids += [part_ids[part] for part in span.group().split(">")[:-1]]
+            except KeyError:
+                return None
+            start = span.end()
+        if start < len(text):
+            ids += backend.encode(text[start:], add_special_tokens=False).ids
+        return ids
 
     def decode_text(self, ids: Sequence[int]) -> str:
         """Text of ids that hold no motion tokens (sentinels and pad/eos are dropped)."""

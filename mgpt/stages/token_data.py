@@ -151,20 +151,14 @@ class TokenSplit(Sequence[TokenItem]):
         return _Views.of(self.columns)
 
     def serves(self, task: str) -> np.ndarray:
-        """Per motion: whether a train template of `task` fits one of its views (`can_serve`)."""
+        """Per motion: whether a train template of `task` fits one of its views (what
+        `fitting_templates` says of each view, asked once per kind of view)."""
         views = self._views
-        fit = np.zeros(len(views.motion), dtype=bool)
-        for needed, _ in _placeholder_groups(task, "train"):
-            ok = np.ones(len(views.motion), dtype=bool)
-            if "caption" in needed:
-                ok &= views.has_text
-            if needed & LENGTH_PLACEHOLDERS:
-                ok &= views.num_frames > 0
-            if "motion" in needed:
-                counts, where = np.unique(views.num_codes, return_inverse=True)
-                ok &= np.array([_splits(task, int(n)) for n in counts], dtype=bool)[where]
-            fit |= ok
-        return np.bincount(views.motion[fit], minlength=len(self)) > 0
+        kinds = np.stack([views.has_text, views.num_frames > 0, views.num_codes], axis=1).astype(np.int64)
+        unique, which = np.unique(kinds, axis=0, return_inverse=True)
+        fit = [bool(_fitting_ids(task, "train", bool(h), bool(f), int(n))) for h, f, n in unique.tolist()]
+        fits_view = np.array(fit, dtype=bool)[which.reshape(-1)]
+        return np.bincount(views.motion[fits_view], minlength=len(self)) > 0
 
 
 @dataclass(frozen=True)
@@ -250,14 +244,14 @@ def check_tasks(tasks: Sequence[str] | None) -> list[str]:
     return list(dict.fromkeys(tasks))
 
 
-def fits(task: str, placeholders: frozenset[str], sample: TemplateSample) -> bool:
-    """Whether `fill` can render a template of `task` with these placeholders from this sample
-    (the same rules it enforces)."""
-    if "caption" in placeholders and not sample.caption.strip():
+def fits(task: str, placeholders: frozenset[str], has_caption: bool, has_frames: bool, num_codes: int) -> bool:
+    """Whether `fill` can render a template of `task` with these placeholders from a sample with
+    (or without) a caption and a length, and this many codes (the same rules it enforces)."""
+    if "caption" in placeholders and not has_caption:
         return False
-    if placeholders & LENGTH_PLACEHOLDERS and sample.num_frames <= 0:
+    if placeholders & LENGTH_PLACEHOLDERS and not has_frames:
         return False
-    return "motion" not in placeholders or _splits(task, len(sample.codes))
+    return "motion" not in placeholders or _splits(task, num_codes)
 
 
 @lru_cache(maxsize=4096)
@@ -284,7 +278,14 @@ def _placeholder_groups(task: str, split: str) -> tuple[tuple[frozenset[str], tu
 
 def fitting_templates(task: str, sample: TemplateSample, split: str = "train") -> list[int]:
     """Ids of the templates of `task` (in `split`) that this sample can fill."""
-    return [i for needed, ids in _placeholder_groups(task, split) if fits(task, needed, sample) for i in ids]
+    return list(_fitting_ids(task, split, bool(sample.caption.strip()), sample.num_frames > 0, len(sample.codes)))
+
+
+@lru_cache(maxsize=16384)
+def _fitting_ids(task: str, split: str, has_caption: bool, has_frames: bool, num_codes: int) -> tuple[int, ...]:
+    """A fit depends on these alone: worked out once per combination, not for every example."""
+    groups = _placeholder_groups(task, split)
+    return tuple(i for needed, ids in groups if fits(task, needed, has_caption, has_frames, num_codes) for i in ids)
 
 
 def draw_template_sample(

@@ -131,7 +131,9 @@ def length_kind(placeholders: frozenset[str]) -> str | None:
     return "exact" if placeholders & {"frames", "seconds"} else None
 
 
+@lru_cache(maxsize=1024)
 def _fields(text: str) -> frozenset[str]:
+    """The placeholders of a template text (a few hundred texts, each parsed once)."""
     return frozenset(name for _, name, _, _ in string.Formatter().parse(text) if name is not None)
 
 
@@ -350,26 +352,30 @@ def _as_sample(sample: TemplateSample | Mapping[str, Any]) -> TemplateSample:
 
 def _render(template: Template, text: str, sample: TemplateSample, codes: list[int], vocab: MotionVocab) -> str:
     needed = _fields(text)
-    where = f"{template.task}/{template.split}/{template.template_id}"
     if "caption" in needed and not sample.caption.strip():
-        raise TemplateError(f"{where} needs a caption; the sample has none")
+        raise TemplateError(f"{_where(template)} needs a caption; the sample has none")
     if needed & {"frames", "seconds"} and sample.num_frames <= 0:
-        raise TemplateError(f"{where} needs num_frames > 0, got {sample.num_frames}")
+        raise TemplateError(f"{_where(template)} needs num_frames > 0, got {sample.num_frames}")
     if needed & {"min_frames", "min_seconds"} and sample.min_frames <= 0:
-        raise TemplateError(f"{where} states a lower bound; the sample has no min_frames")
+        raise TemplateError(f"{_where(template)} states a lower bound; the sample has no min_frames")
     if needed & {"max_frames", "max_seconds"} and sample.max_frames <= 0:
-        raise TemplateError(f"{where} states an upper bound; the sample has no max_frames")
+        raise TemplateError(f"{_where(template)} states an upper bound; the sample has no max_frames")
     if "motion" in needed and not codes:
-        raise TemplateError(f"{where} needs motion codes; the sample has none")
+        raise TemplateError(f"{_where(template)} needs motion codes; the sample has none")
     fps = sample.fps
-    values = {
-        "caption": sample.caption.strip(),
-        "frames": str(int(sample.num_frames)),
-        "seconds": format_seconds(sample.num_frames, fps) if sample.num_frames > 0 else "",
-        "min_frames": str(int(sample.min_frames)),
-        "max_frames": str(int(sample.max_frames)),
-        "min_seconds": format_seconds(sample.min_frames, fps, "down"),
-        "max_seconds": format_seconds(sample.max_frames, fps, "up"),
-        "motion": vocab.motion_to_string(codes) if "motion" in needed else "",
+    # Only the fields the text uses: the LM stages render two texts per example they build.
+    value = {
+        "caption": lambda: sample.caption.strip(),
+        "frames": lambda: str(int(sample.num_frames)),
+        "seconds": lambda: format_seconds(sample.num_frames, fps),
+        "min_frames": lambda: str(int(sample.min_frames)),
+        "max_frames": lambda: str(int(sample.max_frames)),
+        "min_seconds": lambda: format_seconds(sample.min_frames, fps, "down"),
+        "max_seconds": lambda: format_seconds(sample.max_frames, fps, "up"),
+        "motion": lambda: vocab.motion_to_string(codes),
     }
-    return text.format(**values)
+    return text.format(**{name: value[name]() for name in needed})
+
+
+def _where(template: Template) -> str:
+    return f"{template.task}/{template.split}/{template.template_id}"
