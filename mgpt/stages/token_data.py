@@ -154,11 +154,9 @@ class TokenSplit(Sequence[TokenItem]):
         """Per motion: whether a train template of `task` fits one of its views (what
         `fitting_templates` says of each view, asked once per kind of view)."""
         views = self._views
-        kinds = np.stack([views.has_text, views.num_frames > 0, views.num_codes], axis=1).astype(np.int64)
-        unique, which = np.unique(kinds, axis=0, return_inverse=True)
-        fit = [bool(_fitting_ids(task, "train", bool(h), bool(f), int(n))) for h, f, n in unique.tolist()]
-        fits_view = np.array(fit, dtype=bool)[which.reshape(-1)]
-        return np.bincount(views.motion[fits_view], minlength=len(self)) > 0
+        kinds, which = views.kinds
+        fit = [bool(_fitting_ids(task, "train", bool(k & 1), bool(k & 2), k >> 2)) for k in kinds.tolist()]
+        return np.bincount(views.motion[np.array(fit, dtype=bool)[which]], minlength=len(self)) > 0
 
 
 @dataclass(frozen=True)
@@ -188,6 +186,14 @@ class _Views:
             num_frames=np.concatenate([np.where(whole, frames, stop - first), c.num_frames[bare]]),
             num_codes=np.concatenate([np.where(whole, codes, sub_codes), c.num_codes()[bare]]),
         )
+
+    @cached_property
+    def kinds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The distinct kinds of view (caption or not, length or not, number of codes; packed as
+        has_text + 2 * has_frames + 4 * num_codes) and each view's kind: a fit depends on nothing else."""
+        packed = self.has_text.astype(np.int64) + 2 * (self.num_frames > 0) + 4 * self.num_codes
+        kinds, which = np.unique(packed, return_inverse=True)
+        return kinds, which.reshape(-1)
 
 
 def _slice_length(start: np.ndarray, stop: np.ndarray, n: np.ndarray) -> np.ndarray:
