@@ -250,7 +250,7 @@ def check_tasks(tasks: Sequence[str] | None) -> list[str]:
     return list(dict.fromkeys(tasks))
 
 
-def fits(task: str, placeholders: frozenset[str], has_caption: bool, has_frames: bool, num_codes: int) -> bool:
+def _fits(task: str, placeholders: frozenset[str], has_caption: bool, has_frames: bool, num_codes: int) -> bool:
     """Whether `fill` can render a template of `task` with these placeholders from a sample with
     (or without) a caption and a length, and this many codes (the same rules it enforces)."""
     if "caption" in placeholders and not has_caption:
@@ -291,7 +291,7 @@ def fitting_templates(task: str, sample: TemplateSample, split: str = "train") -
 def _fitting_ids(task: str, split: str, has_caption: bool, has_frames: bool, num_codes: int) -> tuple[int, ...]:
     """A fit depends on these alone: worked out once per combination, not for every example."""
     groups = _placeholder_groups(task, split)
-    return tuple(i for needed, ids in groups if fits(task, needed, has_caption, has_frames, num_codes) for i in ids)
+    return tuple(i for needed, ids in groups if _fits(task, needed, has_caption, has_frames, num_codes) for i in ids)
 
 
 def draw_template_sample(
