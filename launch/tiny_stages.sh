@@ -1,12 +1,13 @@
 # Stages 2-7 of the pipeline at tiny size, shared by quickstart.sh and real_mocap.sh (sourced, not
 # run): tokenizer, token shards, LM pre-training, instruction tuning, evaluator and bundle, from the
 # motion shards in $OUT/shards. Reads OUT, VQ_STEPS, PRETRAIN_STEPS, INSTRUCT_STEPS,
-# EVALUATOR_STEPS, PROGRESS and VQ_ARGS (more overrides of the tokenizer stage, a list of
-# key=value words; empty by default) from the calling script.
+# EVALUATOR_STEPS, PROGRESS, VQ_ARGS (more overrides of the tokenizer stage, a list of key=value
+# words; empty by default) and LM_ARGS (the overrides of both LM stages, in place of the default
+# below) from the calling script.
 train_tiny_stages() {
   local train="mgpt-train experiment=quickstart trainer.enable_progress_bar=${PROGRESS:-true}"
-  # A tiny LM on a thousand motions underfits long before it overfits: no dropout.
-  local lm_tiny="model.lm.dropout_rate=0.0"
+  # A tiny LM on a thousand procedural motions underfits long before it overfits: no dropout.
+  local lm_args=${LM_ARGS:-model.lm.dropout_rate=0.0}
 
   echo "== 2/9 motion tokenizer (VQ-VAE)"
   # shellcheck disable=SC2086  # VQ_ARGS is a list of overrides
@@ -17,12 +18,14 @@ train_tiny_stages() {
   python -m data_pipelines.build_token_shards --motion-shards "$OUT/shards" --tokenizer "$OUT/vqvae" --out "$OUT/tokens" --overwrite
 
   echo "== 4/9 LM pre-training (span corruption + translation)"
-  $train stage=pretrain data.shards="$OUT/tokens" data.batch_size=32 optim.lr=3e-3 $lm_tiny \
+  # shellcheck disable=SC2086  # LM_ARGS is a list of overrides
+  $train stage=pretrain data.shards="$OUT/tokens" data.batch_size=32 optim.lr=3e-3 $lm_args \
     trainer.max_steps="$PRETRAIN_STEPS" trainer.val_every_steps="$PRETRAIN_STEPS" hydra.run.dir="$OUT/pretrain"
 
   echo "== 5/9 instruction tuning"
+  # shellcheck disable=SC2086
   $train stage=instruct init_from="$OUT/pretrain" tokenizer_ckpt="$OUT/vqvae" data.shards="$OUT/tokens" \
-    data.batch_size=32 optim.lr=3e-3 $lm_tiny trainer.max_steps="$INSTRUCT_STEPS" \
+    data.batch_size=32 optim.lr=3e-3 $lm_args trainer.max_steps="$INSTRUCT_STEPS" \
     trainer.val_every_steps="$INSTRUCT_STEPS" hydra.run.dir="$OUT/instruct"
 
   # Captions without word/POS tokens (BVH labels) are tagged by the package's default tagger.

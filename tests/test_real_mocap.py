@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 from PIL import Image
 from shard_fakes import read_samples
 
@@ -42,6 +43,7 @@ def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
         PRETRAIN_STEPS="10",
         INSTRUCT_STEPS="10",
         EVALUATOR_STEPS="10",
+        LM_ARGS="model.lm.dropout_rate=0.05 optim.weight_decay=0.02",
         PATH=f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}",
     )
     proc = subprocess.run(
@@ -49,6 +51,10 @@ def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     out = tmp_path / "rm"
+    # LM_ARGS reaches both LM stages (in place of the quickstart's no-dropout default).
+    for stage in ("pretrain", "instruct"):
+        cfg = yaml.safe_load((out / stage / "config.yaml").read_text())
+        assert (cfg["model"]["lm"]["dropout_rate"], cfg["optim"]["weight_decay"]) == (0.05, 0.02), stage
     manifest = json.loads((out / "shards" / "manifest.json").read_text())
     rule = manifest["source"]["split_rule"]
     assert rule["rule"] == "hash" and rule["group_pattern"] == "dataset-[0-9]+_(.+)_[0-9]+"
