@@ -7,7 +7,8 @@
 #   bash launch/real_mocap.sh [BVH folder ...]        # tiny models, CPU
 #   SIZE=smoke bash launch/real_mocap.sh              # a few steps per stage (the slow test)
 #
-# Every size can also be set on its own from the environment (VQ_STEPS=..., as in quickstart.sh).
+# Every size can also be set on its own from the environment (VQ_STEPS=..., as in quickstart.sh),
+# and the overrides of the tokenizer stage (VQ_ARGS) and of both LM stages (LM_ARGS).
 set -euo pipefail
 OUT=${OUT:-runs/real_mocap}
 if [ "$#" -eq 0 ]; then
@@ -39,6 +40,11 @@ REPLICATIONS=${REPLICATIONS:-3}
 # not learn four times the vocabulary from the same clips: with the long LM schedule above, t2m
 # R@3 on val stayed at 0.297 (44 % of Real) with 512 codes against 0.443 (65 %) with 128.
 VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=128 model.vq.w_heading=0.3}
+# Both LM stages with dropout 0.1 (the quickstart's procedural data trains without): on 310 real
+# clips the tiny LM memorises the train clips' codes. On val, dropout 0.1 raised t2m R@3 from
+# 0.443 to 0.516 (65 % to 76 % of the Real row; t2m validation loss 2.2 nats per code at the end
+# of instruction tuning) for one caption more missed (33 of 35 against 34); 0.2 gave 0.484 and 32.
+LM_ARGS=${LM_ARGS:-model.lm.dropout_rate=0.1}
 SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the performances
 # The held-out split holds 112 motions (56 takes and their mirrors): R-Precision in groups of
 # 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.
