@@ -40,11 +40,12 @@ REPLICATIONS=${REPLICATIONS:-3}
 # not learn four times the vocabulary from the same clips: with the long LM schedule above, t2m
 # R@3 on val stayed at 0.297 (44 % of Real) with 512 codes against 0.443 (65 %) with 128.
 VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=128 model.vq.w_heading=0.3}
-# Both LM stages with dropout 0.1 (the quickstart's procedural data trains without): on 310 real
-# clips the tiny LM memorises the train clips' codes. On val, dropout 0.1 raised t2m R@3 from
-# 0.443 to 0.516 (65 % to 76 % of the Real row; t2m validation loss 2.2 nats per code at the end
-# of instruction tuning) for one caption more missed (33 of 35 against 34); 0.2 gave 0.484 and 32.
-LM_ARGS=${LM_ARGS:-model.lm.dropout_rate=0.1}
+# The LM stages train without dropout, as in the quickstart. Dropout 0.1 in both (LM_ARGS=
+# model.lm.dropout_rate=0.1) raised t2m R@3 on val from 0.443 to 0.516 (65 % to 76 % of Real; 0.2
+# gave 0.484) and on test from 0.493 to 0.521, captions naming the action on test from 66 % to 73 %,
+# but m2t R@3 on test fell from 0.667 to 0.576, and the tiny LM then trains 1.6x slower (134 against
+# 218 samples/s), about 28 minutes for the script on idle cores: over its 25-minute budget.
+LM_ARGS=${LM_ARGS:-model.lm.dropout_rate=0.0}
 SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the performances
 # The held-out split holds 112 motions (56 takes and their mirrors): R-Precision in groups of
 # 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.
