@@ -46,7 +46,7 @@ from mgpt.data.schema import (
     decode_token_sample,
     encode_token_sample,
 )
-from mgpt.data.shards import file_entry
+from mgpt.data.shards import extra_entry, file_entry
 from mgpt.data.tario import iter_samples, read_shard_samples, write_tar
 from mgpt.data.token_columns import TokenColumns, columns_file
 from mgpt.data.token_shards import TOKEN_SHARDS_KIND
@@ -134,7 +134,7 @@ def _write_columns(staging: Path, splits: dict[str, Any]) -> dict[str, dict[str,
         ]
         name = columns_file(split)
         TokenColumns.from_samples(samples).write(staging / name)
-        extras[name] = {"bytes": (staging / name).stat().st_size, "sha256": sha256_file(staging / name)}
+        extras[name] = extra_entry(staging, name)
     return extras
 
 

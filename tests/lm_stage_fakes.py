@@ -11,10 +11,9 @@ import numpy as np
 
 from mgpt.data.records import Caption
 from mgpt.data.schema import SCHEMA_VERSION, TokenMeta, TokenSample, encode_token_sample
-from mgpt.data.shards import file_entry
+from mgpt.data.shards import extra_entry, file_entry
 from mgpt.data.tario import write_tar
 from mgpt.data.token_columns import TokenColumns, columns_file
-from mgpt.hashing import sha256_file
 from mgpt.stages.token_data import TOKEN_KIND
 
 CODEBOOK = 32
@@ -67,7 +66,7 @@ def write_token_shards(
         if columns:
             name = columns_file(split)
             TokenColumns.from_samples(items).write(out / name)
-            extras[name] = {"bytes": (out / name).stat().st_size, "sha256": sha256_file(out / name)}
+            extras[name] = extra_entry(out, name)
     manifest = {
         "kind": TOKEN_KIND,
         "schema_version": SCHEMA_VERSION,

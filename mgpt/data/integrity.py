@@ -274,14 +274,14 @@ def _columns_problems(root: Path, manifest: dict[str, Any]) -> list[str]:
         except ValueError as err:  # a sample that does not decode (SchemaError, ShardFormatError)
             problems.append(f"split {split!r}: {err}")
             continue
-        found = list(iter_samples(memoryview((root / name).read_bytes())))
-        differ = sorted(
-            member
-            for member in set(expected) | (set(found[0]) if found else set())
-            if member != "__key__" and (not found or bytes(found[0].get(member, b"")) != expected.get(member))
-        )
-        if len(found) != 1 or differ:
-            problems.append(f"{name}: does not hold what the split's shards hold (differs in {differ or 'layout'})")
+        try:
+            found = TokenColumns.decode((root / name).read_bytes(), name).encode()
+        except ValueError as err:
+            problems.append(str(err))
+            continue
+        differ = sorted(member for member in expected if found[member] != expected[member])
+        if differ:
+            problems.append(f"{name}: does not hold what the split's shards hold (differs in {differ})")
     return problems
 
 

@@ -222,10 +222,7 @@ def build_motion_shards(
         manifest = _build(items, output, opts)
         if extras is not None:
             names = extras(output.staging, manifest["splits"])
-            manifest["extras"] = {
-                name: {"bytes": (output.staging / name).stat().st_size, "sha256": sha256_file(output.staging / name)}
-                for name in names
-            }
+            manifest["extras"] = {name: extra_entry(output.staging, name) for name in names}
         manifest.update(source=source or {}, command=command or [])
         (output.staging / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
         output.commit()
@@ -386,6 +383,11 @@ def _write_split(out: Path, split: str, staging: _Staging, opts: ShardBuildOptio
         write_tar(out / rel, (staging.members(split, e) for e in chunk))
         shards.append({"path": rel, "samples": len(chunk), **file_entry(out, rel)})
     return {"samples": len(order), "shards": shards}
+
+
+def extra_entry(root: Path, name: str) -> dict[str, Any]:
+    """The manifest's entry for an extra file at the set's root: its size and SHA-256."""
+    return {"bytes": (root / name).stat().st_size, "sha256": sha256_file(root / name)}
 
 
 def file_entry(root: Path, rel: str) -> dict[str, Any]:

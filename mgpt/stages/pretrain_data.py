@@ -69,7 +69,7 @@ class PretrainMixture(Dataset):
         self.weights = check_mixture(mixture)
         self.objectives = list(self.weights)
         # Per motion, the objectives it can serve (a boolean row per motion).
-        self.serves = np.stack([_serves(self.items, o) for o in self.objectives], axis=1).reshape(len(self.items), -1)
+        self.serves = np.stack([_serves(self.items, o) for o in self.objectives], axis=1)
         if not self.serves.any():
             raise MixtureError(
                 "no motion can serve any objective of the mixture (no codes, or no captions "

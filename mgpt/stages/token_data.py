@@ -116,9 +116,7 @@ class TokenSplit(Sequence[TokenItem]):
     def __len__(self) -> int:
         return len(self.columns)
 
-    def __getitem__(self, i):  # type: ignore[override]
-        if isinstance(i, slice):
-            return [self[j] for j in range(*i.indices(len(self)))]
+    def __getitem__(self, i: int) -> TokenItem:  # type: ignore[override]
         item = self._decoded[i]  # IndexError past the end
         if item is None:
             c = self.columns
