@@ -124,3 +124,28 @@ def test_precision_and_preset_errors():
             check_precision(bad)
     with pytest.raises(LMBuildError, match="unknown LM preset"):
         preset_config("huge", 100)
+
+
+def _dropouts(model):
+    from transformers.models.t5.modeling_t5 import T5Attention
+
+    hidden = {m.p for m in model.modules() if isinstance(m, torch.nn.Dropout)}
+    attention = {m.dropout for m in model.modules() if isinstance(m, T5Attention)}
+    return hidden, attention
+
+
+def test_both_dropouts_follow_the_config_for_fresh_and_pretrained_starts(vocab, tmp_path):
+    fresh = build_model(LMConfig(preset="tiny", dropout_rate=0.1, attention_dropout_rate=0.0), vocab)
+    assert _dropouts(fresh) == ({0.1}, {0.0})
+    assert _dropouts(build_model(LMConfig(preset="tiny", dropout_rate=0.2), vocab)) == ({0.2}, {0.2})
+    # A checkpoint saved with dropout 0.1 everywhere, started with model.lm.dropout_rate=0: its
+    # attention layers keep a float of their own, which must be reset too.
+    folder, _ = _folder(tmp_path)
+    grown = MotionVocab.from_pretrained_t5(folder, codebook_size=8)
+    started = build_model(LMConfig(preset="tiny", pretrained=str(folder), dropout_rate=0.0), grown)
+    assert _dropouts(started) == ({0.0}, {0.0})
+    ids = torch.tensor([grown.encode("a man walks")])
+    assert started.training
+    assert torch.equal(started(input_ids=ids, labels=ids).loss, started(input_ids=ids, labels=ids).loss)
+    with pytest.raises(LMBuildError, match="attention_dropout_rate must be in"):
+        build_model(LMConfig(preset="tiny", attention_dropout_rate=1.0), vocab)

@@ -27,6 +27,7 @@ from typing import Any
 import torch
 from torch import nn
 from transformers import T5ForConditionalGeneration
+from transformers.models.t5.modeling_t5 import T5Attention
 
 from mgpt.lm.config import LMConfig, pretrained_folder
 from mgpt.lm.presets import ARCHITECTURE_FIELDS, PRESETS, LMBuildError, get_preset, preset_config
@@ -65,9 +66,28 @@ def check_start(cfg: LMConfig) -> dict[str, str]:
 def build_model(cfg: LMConfig, vocab: MotionVocab) -> T5ForConditionalGeneration:
     """A fresh model of `cfg.preset`, or the pretrained folder grown to the motion vocabulary."""
     folder = pretrained_folder(cfg)
-    if folder is not None:
-        return load_pretrained(folder, vocab, cfg.preset, cfg.dropout_rate)
-    return new_model(cfg.preset, len(vocab), cfg)
+    model = new_model(cfg.preset, len(vocab), cfg) if folder is None else load_pretrained(folder, vocab, cfg.preset)
+    set_dropout(model, cfg.dropout_rate, cfg.attention_dropout_rate)
+    return model
+
+
+def set_dropout(model: T5ForConditionalGeneration, rate: float, attention_rate: float | None = None) -> None:
+    """Set both of T5's dropouts: the nn.Dropout modules on hidden states (`rate`) and the float
+    each attention layer copies from its config when built (`attention_rate`, None = `rate`).
+
+    Changing the config after construction reaches neither, and the module loop alone would leave
+    a checkpoint's attention dropout in place (Flan-T5's 0.1 under model.lm.dropout_rate=0).
+    """
+    attention_rate = rate if attention_rate is None else attention_rate
+    for name, value in (("dropout_rate", rate), ("attention_dropout_rate", attention_rate)):
+        if not 0.0 <= value < 1.0:
+            raise LMBuildError(f"model.lm.{name} must be in [0, 1), got {value}")
+    model.config.dropout_rate = rate
+    for module in model.modules():
+        if isinstance(module, nn.Dropout):
+            module.p = rate
+        elif isinstance(module, T5Attention):
+            module.dropout = attention_rate
 
 
 def new_model(preset: str, vocab_size: int, cfg: LMConfig | None = None) -> T5ForConditionalGeneration:
@@ -136,11 +156,11 @@ def check_architecture(folder: Path, preset: str) -> None:
 
 
 def load_pretrained(
-    pretrained: str | Path, vocab: MotionVocab, preset: str, dropout_rate: float | None = None, seed: int = 0
+    pretrained: str | Path, vocab: MotionVocab, preset: str, seed: int = 0
 ) -> T5ForConditionalGeneration:
     """A pretrained T5 / Flan-T5 of `preset`'s architecture whose embedding and output rows are
-    grown to `vocab` (new rows as the module docstring says); `dropout_rate` replaces the
-    checkpoint's own (model.lm.dropout_rate applies to both starts)."""
+    grown to `vocab` (new rows as the module docstring says), with the checkpoint's own dropout
+    (build_model then sets model.lm's, for both starts alike)."""
     folder = Path(pretrained)
     if not (folder / "config.json").is_file():
         raise LMBuildError(
@@ -162,11 +182,6 @@ def load_pretrained(
         )
     model.resize_token_embeddings(len(vocab), mean_resizing=False)
     init_new_rows(model, text_ids, seed)
-    if dropout_rate is not None:
-        model.config.dropout_rate = dropout_rate
-        for module in model.modules():
-            if isinstance(module, nn.Dropout):
-                module.p = dropout_rate
     # from_pretrained returns eval mode, and Lightning keeps a submodule's mode: train like a fresh model.
     return model.train()
 

@@ -20,6 +20,7 @@ from mgpt.checkpoint.folders import find_checkpoint, is_complete
 from mgpt.data.datamodule import StageDataModule, resolve_path
 from mgpt.lm.config import LMConfig
 from mgpt.lm.examples import collate_with_tasks
+from mgpt.lm.model import set_dropout
 from mgpt.lm.stage_vocab import has_vocab
 from mgpt.lm.vocab import MotionVocab
 from mgpt.stages.token_data import (
@@ -134,5 +135,6 @@ def init_model(init_from: str, module: Any, lm: LMConfig, vocab: MotionVocab, ve
         raise InitFromError(f"init_from={init_from}: cannot load the model: {err}") from err
     if loaded.config.vocab_size != len(vocab):
         raise InitFromError(f"init_from={init_from}: model vocabulary {loaded.config.vocab_size} != {len(vocab)}")
+    set_dropout(loaded, lm.dropout_rate, lm.attention_dropout_rate)  # model.lm's, not the bundle's
     # from_pretrained returns eval mode, and Lightning keeps a submodule's mode (dropout would be off).
     module.model = loaded.train()
