@@ -12,7 +12,8 @@ from bundle_testing import tiny_vq
 from eval_fakes import procedural_shards, random_evaluator
 
 from mgpt.eval.generators import GroundTruthGenerator, NoiseGenerator
-from mgpt.eval.protocol import REAL_ROW, ProtocolConfig, interval, run_protocol, summarize
+from mgpt.eval.protocol import REAL_ROW, interval, run_protocol, summarize
+from mgpt.eval.protocol_config import ProtocolConfig
 from mgpt.eval.protocol_data import ProtocolInputError, completion_window, draw_samples, load_split
 from mgpt.eval.reconstruction import Reconstructor
 from mgpt.eval.tables import TABLE2_COLUMNS, render_report, table2, table8

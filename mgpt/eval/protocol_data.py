@@ -20,12 +20,9 @@ from mgpt.data.motion_batch import ExampleSpec
 from mgpt.data.random_access import ShardIndexDataset
 from mgpt.data.records import Caption
 from mgpt.data.schema import decode_motion_sample
+from mgpt.eval.errors import ProtocolInputError
 from mgpt.evaluator.config import EvaluatorConfig
 from mgpt.motion.skeleton import HUMANML3D
-
-
-class ProtocolInputError(ValueError):
-    """The shard set, split or settings cannot be evaluated (too few motions, bad option, ...)."""
 
 
 @dataclass

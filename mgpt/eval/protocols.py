@@ -22,7 +22,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from mgpt.eval.protocol_data import ProtocolInputError
+from mgpt.eval.errors import ProtocolInputError
 from mgpt.lm.config import paper_decoding
 
 PAPER, LENGTH = "paper", "length"
