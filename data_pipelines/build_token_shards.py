@@ -6,7 +6,12 @@ trained tokenizer, into token shards.
     torchrun --nproc-per-node 8 -m data_pipelines.build_token_shards ...   (one shard set, 8 ranks)
 
 Each motion shard gives one token shard with the same samples in the same order (so the shard-count
-rule of the motion shards carries over), and each split is also written as columns
+rule of the motion shards carries over), followed, in the train split, by the shifted copies of
+--shifted-copies N: each training motion encoded again from N later first frames, spread over
+one code's frames (with 4 frames per code and N = 3: from frames 1, 2 and 3). The encoder then
+sees every motion at each phase of its code grid, which gives the LM other code strings of the
+same motions to learn from instead of the one string per motion it memorises on small sets.
+Validation and test motions are not copied (each is counted once). Each split is also written as columns
 (token_columns-<split>.tar, what the LM stages read; mgpt/data/token_columns.py). Under torchrun rank r encodes shards r, r + W, ... of the
 flat list of all splits' shards, on its own GPU when there is one; rank 0 writes the manifest once
 every rank is done. In one process the motions go through the model in batches of --batch-size.
@@ -24,6 +29,7 @@ Exit code 2 with a one-line reason when an input is unusable.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -37,6 +43,7 @@ from mgpt.checkpoint.folders import CheckpointError
 from mgpt.data.build_output import StagedOutput
 from mgpt.data.integrity import check_count, read_verified
 from mgpt.data.loader import ShardEntry, ShardSet, ShardSetError
+from mgpt.data.records import Caption
 from mgpt.data.schema import (
     SCHEMA_VERSION,
     MotionSample,
@@ -104,13 +111,56 @@ def tokenise_samples(
     return out
 
 
+def shift_offsets(copies: int, frames_per_code: int) -> list[int]:
+    """First frames of `copies` shifted copies, spread evenly over one code's frames (a shift by a
+    whole code would mostly repeat the original's codes, one place later)."""
+    if not 0 <= copies < frames_per_code:
+        raise TokenShardBuildError(
+            f"--shifted-copies must be between 0 and {frames_per_code - 1} for a tokenizer of "
+            f"{frames_per_code} frames per code, got {copies}"
+        )
+    return [round(i * frames_per_code / (copies + 1)) for i in range(1, copies + 1)]
+
+
+def shifted_copy(sample: MotionSample, frames: int, frames_per_code: int) -> MotionSample | None:
+    """`sample` without its first `frames` frames, caption spans moved with them; None when too
+    little would be left: less than one code, or a caption span ending inside the dropped frames."""
+    meta, seconds = sample.meta, frames / sample.meta.fps
+    if sample.features.shape[0] - frames < frames_per_code:
+        return None
+    captions = []
+    for c in sample.captions:
+        if not c.whole:
+            if c.end - seconds <= max(c.start - seconds, 0.0):
+                return None
+            c = Caption(c.text, list(c.tokens), max(c.start - seconds, 0.0), c.end - seconds)
+        captions.append(c)
+    meta = dataclasses.replace(meta, id=f"{meta.id}~{frames}", num_frames=meta.num_frames - frames)
+    return MotionSample(meta=meta, features=sample.features[frames:], captions=captions)
+
+
 def _tokenise_shard(
-    entry: ShardEntry, out: Path, rel: str, tokenizer: LoadedTokenizer, batch_size: int, device: torch.device
+    entry: ShardEntry,
+    out: Path,
+    rel: str,
+    tokenizer: LoadedTokenizer,
+    batch_size: int,
+    device: torch.device,
+    offsets: list[int],
 ) -> dict[str, Any]:
     data = read_verified(entry.url, entry.sha256, TokenShardBuildError)
     samples = [decode_motion_sample(members) for members in iter_samples(memoryview(data))]
     check_count(entry.url, len(samples), entry.samples, TokenShardBuildError)
-    tokens = tokenise_samples(samples, tokenizer, batch_size, device)
+    copies, parents = [], []
+    for frames in offsets:
+        for s in samples:
+            copy = shifted_copy(s, frames, tokenizer.frames_per_code)
+            if copy is not None:
+                copies.append(copy)
+                parents.append((s.id, frames))
+    tokens = tokenise_samples(samples + copies, tokenizer, batch_size, device)
+    for i, (parent, frames) in enumerate(parents, start=len(samples)):
+        tokens[i].meta = dataclasses.replace(tokens[i].meta, shift_of=parent, shift_frames=frames)
     write_tar(out / rel, (encode_token_sample(t) for t in tokens))
     return {
         "path": rel,
@@ -118,6 +168,8 @@ def _tokenise_shard(
         **file_entry(out, rel),
         "source_sha256": entry.sha256 or sha256_file(entry.url),
         "mirrors": sum(t.meta.mirror_of is not None for t in tokens),
+        "shifted": len(copies),
+        "not_shifted": len(offsets) * len(samples) - len(copies),
         "codes": int(sum(len(t.codes) for t in tokens)),
     }
 
@@ -167,6 +219,7 @@ def build_token_shards(
     batch_size: int = 64,
     device: str | torch.device = "cpu",
     overwrite: bool = False,
+    shifted_copies: int = 0,
     command: list[str] | None = None,
 ) -> dict[str, Any] | None:
     """Collective under torch.distributed. Returns the manifest on rank 0 (None on other ranks)."""
@@ -180,6 +233,7 @@ def build_token_shards(
         raise TokenShardBuildError(str(exc)) from None
     loaded = load_tokenizer(tokenizer, device)
     _check_compatible(source, loaded)
+    offsets = shift_offsets(shifted_copies, loaded.frames_per_code)
     output, staging = _open_output(out, overwrite, rank, world)
     try:
         jobs = [(split, i, entry) for split in source.splits for i, entry in enumerate(source.shards(split))]
@@ -193,14 +247,15 @@ def build_token_shards(
         ):
             (staging / split).mkdir(exist_ok=True)
             rel = f"{split}/shard-{i:06d}.tar"
-            done[rel] = _tokenise_shard(entry, staging, rel, loaded, batch_size, device)
+            split_offsets = offsets if split == "train" else []
+            done[rel] = _tokenise_shard(entry, staging, rel, loaded, batch_size, device, split_offsets)
         if world > 1:
             gathered: list[dict[str, dict[str, Any]] | None] = [None] * world
             dist.all_gather_object(gathered, done)
             done = {k: v for part in gathered for k, v in (part or {}).items()}
         manifest = None
         if output is not None:
-            manifest = _manifest(source, loaded, jobs, done, command)
+            manifest = _manifest(source, loaded, jobs, done, command, offsets)
             manifest["extras"] = _write_columns(staging, manifest["splits"])
             (staging / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
             output.commit()
@@ -212,15 +267,25 @@ def build_token_shards(
 
 
 def _manifest(
-    source: ShardSet, loaded: LoadedTokenizer, jobs: list, done: dict[str, dict[str, Any]], command: list[str] | None
+    source: ShardSet,
+    loaded: LoadedTokenizer,
+    jobs: list,
+    done: dict[str, dict[str, Any]],
+    command: list[str] | None,
+    offsets: list[int],
 ) -> dict[str, Any]:
     splits: dict[str, Any] = {}
     for split, i, _ in jobs:
         entry = done[f"{split}/shard-{i:06d}.tar"]
         info = splits.setdefault(split, {"samples": 0, "mirrors": 0, "codes": 0, "shards": []})
         info["samples"] += entry["samples"]
-        info["mirrors"] += entry.pop("mirrors")
-        info["codes"] += entry.pop("codes")
+        for count in ("mirrors", "codes"):
+            info[count] += entry.pop(count)
+        shifted, not_shifted = entry.pop("shifted"), entry.pop("not_shifted")
+        if offsets and split == "train":
+            # samples = the source's samples + shifted; shifted + not_shifted = copies asked for.
+            info["shifted"] = info.get("shifted", 0) + shifted
+            info["not_shifted"] = info.get("not_shifted", 0) + not_shifted
         info["shards"].append(entry)
     cfg = loaded.model.cfg
     return {
@@ -243,6 +308,7 @@ def _manifest(
         },
         "skeleton": loaded.skeleton,
         "fps": source.manifest.get("fps"),
+        "shift_frames": offsets,
         "splits": splits,
     }
 
@@ -267,6 +333,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch-size", type=int, default=64, help="motions per encode batch")
     p.add_argument("--device", default="auto", help="auto (the rank's GPU when there is one), cpu, cuda:N")
     p.add_argument("--overwrite", action="store_true", help="replace existing token shards in --out")
+    p.add_argument(
+        "--shifted-copies",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also encode every train motion from N later first frames, spread over one code's frames "
+        "(0 to frames per code - 1; default 0)",
+    )
     args = p.parse_args(argv)
     try:
         device = _init_distributed() if args.device == "auto" else resolve_device(args.device)
@@ -277,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
             batch_size=args.batch_size,
             device=device,
             overwrite=args.overwrite,
+            shifted_copies=args.shifted_copies,
             command=["build_token_shards.py", *argv],
         )
     except (TokenShardBuildError, TokenizerLoadError, CheckpointError, DeviceError) as exc:
@@ -287,11 +362,17 @@ def main(argv: list[str] | None = None) -> int:
             dist.destroy_process_group()
     if manifest is not None:
         per_split = ", ".join(
-            f"{s}={v['samples']} ({v['mirrors']} mirrors) in {len(v['shards'])} shards"
+            f"{s}={v['samples']} ({v['mirrors']} mirrors{_shifted_note(v)}) in {len(v['shards'])} shards"
             for s, v in manifest["splits"].items()
         )
         print(f"build_token_shards: {per_split} -> {args.out}")
     return 0
+
+
+def _shifted_note(info: dict[str, Any]) -> str:
+    if "shifted" not in info:
+        return ""
+    return f", {info['shifted']} shifted copies, {info['not_shifted']} too short to shift"
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from mgpt.data.schema import (
     decode_token_sample,
     encode_npy,
     encode_token_sample,
+    shard_key,
 )
 from mgpt.data.shards import ShardBuildError, ShardRule, TooManyBadInputs
 from mgpt.data.tario import ShardFormatError, iter_samples, write_tar
@@ -104,6 +105,13 @@ def test_reader_handles_long_names_and_refuses_truncated_shards(tmp_path):
         assert tar.getnames() == [f"{long_key}.meta.json", "b.x.bin"]
     with pytest.raises(ShardFormatError, match="truncated"):
         list(iter_samples(io.BytesIO(data[:1500])))
+
+
+def test_two_samples_with_one_tar_key_are_refused(tmp_path):
+    # shard_key("a~1") == "a_1": read back, the two would be one sample with both members.
+    samples = [{"__key__": shard_key(i), "meta.json": b"{}"} for i in ("a_1", "b", "a~1")]
+    with pytest.raises(ShardFormatError, match="two samples have the tar key 'a_1'"):
+        write_tar(tmp_path / "a.tar", iter(samples))
 
 
 def test_same_input_and_seed_give_byte_identical_tars(tmp_path):

@@ -15,10 +15,11 @@ import torch.distributed as dist
 import torch.multiprocessing as mp
 from vq_testing import SMALL_VQ, compose_vqvae, procedural_shards
 
-from data_pipelines.build_token_shards import build_token_shards
+from data_pipelines.build_token_shards import build_token_shards, shift_offsets, shifted_copy
 from data_pipelines.build_token_shards import main as build_token_shards_main
 from mgpt.data.loader import ShardSet
-from mgpt.data.schema import decode_motion_sample
+from mgpt.data.records import Caption
+from mgpt.data.schema import MotionMeta, MotionSample, decode_motion_sample
 from mgpt.data.tario import iter_samples, open_shard
 from mgpt.data.token_columns import columns_file
 from mgpt.data.token_shards import TokenShardError, TokenShardSet
@@ -110,6 +111,55 @@ def test_every_motion_is_tokenised_and_reads_back(trained, tmp_path):
             assert [(c.text, c.start, c.end) for c in item.captions] == [
                 (c.text, c.start, c.end) for c in sample.captions
             ]
+
+
+def test_shifted_copies_encode_train_motions_from_later_first_frames(trained, tmp_path, capsys):
+    shards, run_dir = trained
+    assert _build(shards, run_dir, tmp_path / "tok", "--shifted-copies", "3") == 0
+    assert "shifted copies" in capsys.readouterr().out
+    tokens, motions, tokenizer = TokenShardSet(tmp_path / "tok"), _motions(shards), load_tokenizer(run_dir)
+    manifest = tokens.manifest
+    assert manifest["shift_frames"] == [1, 2, 3]
+    source = ShardSet(shards).manifest["splits"]
+    for split in tokens.splits:
+        samples, info = tokens.read_split(split), manifest["splits"][split]
+        copies = [s for s in samples if s.meta.shift_of is not None]
+        assert len(samples) == info["samples"] == source[split]["samples"] + len(copies)
+        if split != "train":  # held-out motions are counted once
+            assert copies == [] and "shifted" not in info
+            continue
+        assert info["shifted"] == len(copies) > 0
+        assert info["shifted"] + info["not_shifted"] == 3 * source[split]["samples"]
+        assert {s.meta.shift_frames for s in copies} == {1, 2, 3}
+        for copy in copies[:: max(1, len(copies) // 8)]:
+            parent, k = motions[copy.meta.shift_of], copy.meta.shift_frames
+            assert copy.id == f"{parent.id}~{k}" and copy.meta.num_frames == parent.meta.num_frames - k
+            feats = torch.from_numpy(np.asarray(tokenizer.normalizer.normalize(parent.features[k:]), np.float32))
+            codes, _ = tokenizer.model.encode(feats[None])
+            assert np.array_equal(codes[0].numpy(), copy.codes.astype(np.int64))
+            seconds = k / parent.meta.fps
+            for mine, theirs in zip(copy.captions, parent.captions, strict=True):
+                assert mine.text == theirs.text
+                if not theirs.whole:
+                    assert mine.end == pytest.approx(theirs.end - seconds)
+        # The columns the LM stages read hold the copies too.
+        assert len(load_token_split(tmp_path / "tok", split)) == len(samples)
+    assert _build(shards, run_dir, tmp_path / "tok4", "--shifted-copies", "4") == 2
+    assert "--shifted-copies must be between 0 and 3" in capsys.readouterr().err
+
+
+def test_shift_offsets_and_the_copies_left_out():
+    assert [shift_offsets(n, 4) for n in range(4)] == [[], [2], [1, 3], [1, 2, 3]]
+    assert shift_offsets(7, 8) == [1, 2, 3, 4, 5, 6, 7]
+    meta = MotionMeta(id="m", source="s", fps=20.0, skeleton="humanml3d", num_frames=10, split="train")
+    spans = [Caption("whole"), Caption("early", start=0.0, end=0.1), Caption("late", start=0.05, end=0.5)]
+    sample = MotionSample(meta=meta, features=np.zeros((10, 263), np.float32), captions=spans[::2])
+    copy = shifted_copy(sample, 2, 4)
+    assert copy is not None and copy.features.shape[0] == copy.meta.num_frames == 8
+    assert [(c.text, c.start, c.end) for c in copy.captions] == [("whole", 0.0, 0.0), ("late", 0.0, 0.4)]
+    assert shifted_copy(sample, 7, 4) is None  # 3 frames left: less than one code
+    sample.captions = spans
+    assert shifted_copy(sample, 2, 4) is None  # "early" would end inside the dropped frames
 
 
 def test_a_second_run_is_byte_identical(trained, tmp_path):

@@ -221,6 +221,10 @@ class TokenMeta:
     split: str
     mirror_of: str | None = None
     downsample: int = 4  # frames per code
+    # A copy of sample `shift_of` encoded from its frame `shift_frames` on (build_token_shards
+    # --shifted-copies: the same motion seen by the encoder at another phase of its code grid).
+    shift_of: str | None = None
+    shift_frames: int = 0
 
 
 @dataclass

@@ -36,11 +36,18 @@ def write_tar(path: Path, samples: Iterator[dict[str, Any]]) -> int:
     """Write samples ({'__key__': str, member: bytes, ...}) in the given order; returns the count.
 
     Members of a sample are written in sorted name order so the bytes depend only on the input.
+    Two samples with one key would be read back as one (ids differing only in characters a key
+    cannot carry, e.g. `a~1` and `a_1`): refused.
     """
-    count = 0
+    keys: set[str] = set()
     with open(path, "wb") as raw, tarfile.open(fileobj=raw, mode="w", format=tarfile.GNU_FORMAT) as tar:
         for sample in samples:
             key = sample["__key__"]
+            if key in keys:
+                raise ShardFormatError(
+                    f"{path}: two samples have the tar key {key!r}; their ids must differ in more than '_'"
+                )
+            keys.add(key)
             for name in sorted(k for k in sample if k != "__key__"):
                 data = sample[name]
                 info = tarfile.TarInfo(f"{key}.{name}")
@@ -50,8 +57,7 @@ def write_tar(path: Path, samples: Iterator[dict[str, Any]]) -> int:
                 info.uid = info.gid = 0
                 info.uname = info.gname = ""
                 tar.addfile(info, io.BytesIO(data))
-            count += 1
-    return count
+    return len(keys)
 
 
 def member_offsets(path: str | Path) -> list[tuple[str, int, int]]:
