@@ -8,7 +8,8 @@
 #   SIZE=smoke bash launch/real_mocap.sh              # a few steps per stage (the slow test)
 #
 # Every size can also be set on its own from the environment (VQ_STEPS=..., as in quickstart.sh),
-# and the overrides of the tokenizer stage (VQ_ARGS) and of both LM stages (LM_ARGS).
+# the overrides of the tokenizer stage (VQ_ARGS) and of both LM stages (LM_ARGS), and more options of
+# build_token_shards (TOKEN_ARGS).
 set -euo pipefail
 OUT=${OUT:-runs/real_mocap}
 if [ "$#" -eq 0 ]; then
@@ -40,12 +41,15 @@ REPLICATIONS=${REPLICATIONS:-3}
 # not learn four times the vocabulary from the same clips: with the long LM schedule above, t2m
 # R@3 on val stayed at 0.297 (44 % of Real) with 512 codes against 0.443 (65 %) with 128.
 VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=128 model.vq.w_heading=0.3}
-# The LM stages train without dropout, as in the quickstart. Dropout 0.1 in both (LM_ARGS=
-# model.lm.dropout_rate=0.1) raised t2m R@3 on val from 0.443 to 0.516 (65 % to 76 % of Real; 0.2
-# gave 0.484) and on test from 0.493 to 0.521, captions naming the action on test from 66 % to 73 %,
-# but m2t R@3 on test fell from 0.667 to 0.576, and the tiny LM then trains 1.6x slower (134 against
-# 218 samples/s), about 28 minutes for the script on idle cores: over its 25-minute budget.
-LM_ARGS=${LM_ARGS:-model.lm.dropout_rate=0.0}
+# The tiny LM memorises the train clips' code strings (its t2m loss falls far below the val clips').
+# Two remedies, chosen on val: each train motion also tokenised from frames 1, 2 and 3 (three
+# shifted copies: other code strings of the same motions), and dropout 0.1 on the LM's hidden states
+# but not on its attention probabilities, which on CPU cost most of dropout's time (the LM stages
+# 1.6x slower with both, 1.1-1.2x with the hidden-state dropout alone). Together they gave the
+# lowest val losses (t2m 2.05 nats per code; 2.22 to 2.32 with one of them) and t2m R@3 0.516 on
+# val (76 % of Real; 0.443 without either).
+TOKEN_ARGS=${TOKEN_ARGS:---shifted-copies 3}
+LM_ARGS=${LM_ARGS:-model.lm.dropout_rate=0.1 model.lm.attention_dropout_rate=0.0}
 SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the performances
 # The held-out split holds 112 motions (56 takes and their mirrors): R-Precision in groups of
 # 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.

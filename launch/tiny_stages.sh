@@ -2,8 +2,8 @@
 # run): tokenizer, token shards, LM pre-training, instruction tuning, evaluator and bundle, from the
 # motion shards in $OUT/shards. Reads OUT, VQ_STEPS, PRETRAIN_STEPS, INSTRUCT_STEPS,
 # EVALUATOR_STEPS, PROGRESS, VQ_ARGS (more overrides of the tokenizer stage, a list of key=value
-# words; empty by default) and LM_ARGS (the overrides of both LM stages, in place of the default
-# below) from the calling script.
+# words; empty by default), TOKEN_ARGS (more options of build_token_shards; empty by default) and
+# LM_ARGS (the overrides of both LM stages, in place of the default below) from the calling script.
 train_tiny_stages() {
   local train="mgpt-train experiment=quickstart trainer.enable_progress_bar=${PROGRESS:-true}"
   # A tiny LM on a thousand procedural motions underfits long before it overfits: no dropout.
@@ -15,7 +15,9 @@ train_tiny_stages() {
     trainer.max_steps="$VQ_STEPS" trainer.val_every_steps="$VQ_STEPS" hydra.run.dir="$OUT/vqvae" ${VQ_ARGS:-}
 
   echo "== 3/9 token shards"
-  python -m data_pipelines.build_token_shards --motion-shards "$OUT/shards" --tokenizer "$OUT/vqvae" --out "$OUT/tokens" --overwrite
+  # shellcheck disable=SC2086  # TOKEN_ARGS is a list of options
+  python -m data_pipelines.build_token_shards --motion-shards "$OUT/shards" --tokenizer "$OUT/vqvae" --out "$OUT/tokens" \
+    --overwrite ${TOKEN_ARGS:-}
 
   echo "== 4/9 LM pre-training (span corruption + translation)"
   # shellcheck disable=SC2086  # LM_ARGS is a list of overrides

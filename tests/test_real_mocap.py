@@ -44,6 +44,7 @@ def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
         INSTRUCT_STEPS="10",
         EVALUATOR_STEPS="10",
         LM_ARGS="model.lm.dropout_rate=0.05 optim.weight_decay=0.02",
+        TOKEN_ARGS="--shifted-copies 1",
         PATH=f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}",
     )
     proc = subprocess.run(
@@ -55,6 +56,9 @@ def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
     for stage in ("pretrain", "instruct"):
         cfg = yaml.safe_load((out / stage / "config.yaml").read_text())
         assert (cfg["model"]["lm"]["dropout_rate"], cfg["optim"]["weight_decay"]) == (0.05, 0.02), stage
+    # TOKEN_ARGS reaches the token shards: one copy of each train motion, from its frame 2.
+    tokens = json.loads((out / "tokens" / "manifest.json").read_text())
+    assert tokens["shift_frames"] == [2] and tokens["splits"]["train"]["shifted"] > 0
     manifest = json.loads((out / "shards" / "manifest.json").read_text())
     rule = manifest["source"]["split_rule"]
     assert rule["rule"] == "hash" and rule["group_pattern"] == "dataset-[0-9]+_(.+)_[0-9]+"
