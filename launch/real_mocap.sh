@@ -45,9 +45,9 @@ VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=128 model.vq.w_heading=0.3}
 # Two remedies, chosen on val: each train motion also tokenised from frames 1, 2 and 3 (three
 # shifted copies: other code strings of the same motions), and dropout 0.1 on the LM's hidden states
 # but not on its attention probabilities, which on CPU cost most of dropout's time (the LM stages
-# 1.6x slower with both, 1.1-1.2x with the hidden-state dropout alone). Together they gave the
-# lowest val losses (t2m 2.05 nats per code; 2.22 to 2.32 with one of them) and t2m R@3 0.516 on
-# val (76 % of Real; 0.443 without either).
+# 1.6x slower with both, 1.3x with the hidden-state dropout alone). Together they gave the lowest
+# val losses (t2m 2.05 nats per code; 2.32 with the dropout alone, 2.53 with the copies alone) and
+# t2m R@3 0.516 on val (76 % of Real; 0.443 without either).
 TOKEN_ARGS=${TOKEN_ARGS:---shifted-copies 3}
 LM_ARGS=${LM_ARGS:-model.lm.dropout_rate=0.1 model.lm.attention_dropout_rate=0.0}
 SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the performances
@@ -55,7 +55,10 @@ SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the perfo
 # 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.
 EVAL_SIZES=${EVAL_SIZES:---diversity-pairs 50 --mm-captions 10 --mm-generations 10 --mm-pairs 5}
 REPORT_SIZES=${REPORT_SIZES:---gifs 4 --prompts 4}
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+# Two threads per process (one on a one-core machine): on 2 cores the instruction stage ran 300
+# steps in 65 s against 90 s with one thread (start-up included), the tokenizer's step 1.3x faster.
+cores=$(nproc 2>/dev/null || echo 1)
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-$((cores < 2 ? cores : 2))}
 # shellcheck source=launch/tiny_stages.sh
 source "$(dirname "$0")/tiny_stages.sh"
 
