@@ -168,9 +168,10 @@ def _tokenise_shard(
         **file_entry(out, rel),
         "source_sha256": entry.sha256 or sha256_file(entry.url),
         "mirrors": sum(t.meta.mirror_of is not None for t in tokens),
-        "shifted": len(copies),
-        "not_shifted": len(offsets) * len(samples) - len(copies),
         "codes": int(sum(len(t.codes) for t in tokens)),
+        # Only for a shard asked for copies: samples = the source's + shifted, and shifted +
+        # not_shifted = the copies asked for.
+        **({"shifted": len(copies), "not_shifted": len(offsets) * len(samples) - len(copies)} if offsets else {}),
     }
 
 
@@ -281,11 +282,9 @@ def _manifest(
         info["samples"] += entry["samples"]
         for count in ("mirrors", "codes"):
             info[count] += entry.pop(count)
-        shifted, not_shifted = entry.pop("shifted"), entry.pop("not_shifted")
-        if offsets and split == "train":
-            # samples = the source's samples + shifted; shifted + not_shifted = copies asked for.
-            info["shifted"] = info.get("shifted", 0) + shifted
-            info["not_shifted"] = info.get("not_shifted", 0) + not_shifted
+        for count in ("shifted", "not_shifted"):
+            if count in entry:
+                info[count] = info.get(count, 0) + entry.pop(count)
         info["shards"].append(entry)
     cfg = loaded.model.cfg
     return {
@@ -372,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
 def _shifted_note(info: dict[str, Any]) -> str:
     if "shifted" not in info:
         return ""
-    return f", {info['shifted']} shifted copies, {info['not_shifted']} too short to shift"
+    return f", {info['shifted']} shifted copies, {info['not_shifted']} not made: too short or a caption span cut"
 
 
 if __name__ == "__main__":

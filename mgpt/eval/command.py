@@ -19,11 +19,12 @@ from mgpt.checkpoint.folders import CheckpointError
 from mgpt.data.loader import ShardSet, ShardSetError
 from mgpt.data.schema import SchemaError
 from mgpt.devices import DeviceError, resolve_device
+from mgpt.eval.errors import ProtocolInputError
 from mgpt.eval.generators import BundleGenerator, GeneratorError
 from mgpt.eval.metrics import BERTScore
 from mgpt.eval.protocol import run_protocol
 from mgpt.eval.protocol_config import GENERATION_TASKS, TASKS, ProtocolConfig
-from mgpt.eval.protocol_data import ProtocolInputError, load_split
+from mgpt.eval.protocol_data import load_split
 from mgpt.eval.reconstruction import Reconstructor
 from mgpt.eval.tables import generation_summary, render_report
 from mgpt.evaluator.checkpoint import EvaluatorLoadError, load_evaluator, load_official_bundle

@@ -32,7 +32,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 import torch
 
-from mgpt.eval.protocol_data import EvalSample, ProtocolInputError, completion_window
+from mgpt.eval.errors import ProtocolInputError
+from mgpt.eval.protocol_data import EvalSample, completion_window
 from mgpt.eval.protocols import (
     LENGTH_DECODING,
     MULTIMODALITY_SAMPLING,

@@ -127,8 +127,8 @@ class LMConfig:
     max_target_len: int = 256
     dropout_rate: float = 0.1
     # Dropout on the attention probabilities; None = dropout_rate (T5's own single setting). On
-    # CPU it is most of dropout's cost (the tiny preset's step: 1.6x slower with both at 0.1,
-    # 1.17x with the hidden-state dropout alone), so small runs may keep it at 0.
+    # CPU it is most of dropout's cost (the tiny preset's instruction stage: 1.6x slower with both
+    # at 0.1, 1.3x with the hidden-state dropout alone), so small runs may keep it at 0.
     attention_dropout_rate: float | None = None
     # Motion frames per code (the VQ-VAE's temporal downsampling) and the motion frame rate.
     frames_per_code: int = FRAMES_PER_CODE
