@@ -8,6 +8,7 @@
 #   SIZE=smoke bash launch/real_mocap.sh              # a few steps per stage (the slow test)
 #
 # Every size can also be set on its own from the environment (VQ_STEPS=..., as in quickstart.sh),
+# the seed of the training stages (SEED, 0 by default; the held-out split does not change with it),
 # the overrides of the tokenizer stage (VQ_ARGS) and of both LM stages (LM_ARGS), and more options of
 # build_token_shards (TOKEN_ARGS).
 set -euo pipefail

@@ -23,6 +23,7 @@ SMOKE = {
     "EVALUATOR_STEPS": "20",
     "REPLICATIONS": "2",
     "PROGRESS": "false",
+    "OMP_NUM_THREADS": "1",  # the script's two threads would compete with the other test worker
     "EVAL_SIZES": "--group-size 8 --diversity-pairs 10 --mm-captions 4 --mm-generations 3 --mm-pairs 2",
 }
 

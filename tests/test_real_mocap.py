@@ -45,6 +45,8 @@ def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
         EVALUATOR_STEPS="10",
         LM_ARGS="model.lm.dropout_rate=0.05 optim.weight_decay=0.02",
         TOKEN_ARGS="--shifted-copies 1",
+        SEED="5",
+        OMP_NUM_THREADS="1",  # the script's two threads would compete with the other test worker
         PATH=f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}",
     )
     proc = subprocess.run(
@@ -56,6 +58,9 @@ def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
     for stage in ("pretrain", "instruct"):
         cfg = yaml.safe_load((out / stage / "config.yaml").read_text())
         assert (cfg["model"]["lm"]["dropout_rate"], cfg["optim"]["weight_decay"]) == (0.05, 0.02), stage
+    # SEED reaches every training stage; the split's seed stays the script's own (below: same groups).
+    for stage in ("vqvae", "pretrain", "instruct", "evaluator"):
+        assert yaml.safe_load((out / stage / "config.yaml").read_text())["seed"] == 5, stage
     # TOKEN_ARGS reaches the token shards: one copy of each train motion, from its frame 2.
     tokens = json.loads((out / "tokens" / "manifest.json").read_text())
     assert tokens["shift_frames"] == [2] and tokens["splits"]["train"]["shifted"] > 0
