@@ -5,8 +5,9 @@ they name the action (the Bandai content label's verb: "walk", "wave", "bow", ..
     python launch/real_mocap_report.py --bundle runs/real_mocap/bundle --shards runs/real_mocap/shards \
         --tables runs/real_mocap/eval/tables.md --out runs/real_mocap/report
 
-Also writes <out>/quality.json: the action-word accuracy of the captions and the counts behind it
-(over every held-out clip unless --captions limits them).
+Also writes <out>/quality.json: the action-word accuracy of the captions, the counts behind it
+(over every held-out clip unless --captions limits them) and its 95 % interval from resampling
+whole performances (content x style pairs), whose takes are captioned alike.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from mgpt import MotionGPT
     from mgpt.data.sources.bandai_captions import ACTION_WORDS, labels_from_id, names_action
+    from mgpt.eval.grouped_interval import share_interval_by_group
     from mgpt.eval.protocol_data import EvalSample
     from mgpt.eval.reconstruction import Reconstructor
     from mgpt.motion import features_to_joints
@@ -110,21 +112,30 @@ def main(argv: list[str] | None = None) -> int:
         "| clip | action | reference caption | generated caption | names the action |",
         "|---|---|---|---|---|",
     ]
-    scored = named = 0
+    hits: list[bool] = []
+    performances: list[tuple[str, str]] = []
     for entry in entries[: args.captions or None]:
         labels = labels_from_id(entry.id)
         generated = model.caption(entry.features[: model.spec.max_frames]).text
         action = ACTION_WORDS.get(labels[0]) if labels else None
         hit = "-" if action is None else ("yes" if names_action(generated, action) else "no")
         if action is not None:
-            scored += 1
-            named += hit == "yes"
+            hits.append(hit == "yes")
+            performances.append(labels)
         lines.append(f"| {entry.id} | {action or '-'} | {entry.captions[0].text} | {generated} | {hit} |")
+    scored, named = len(hits), sum(hits)
     accuracy = named / scored if scored else None
+    interval = share_interval_by_group(hits, performances, seed=args.seed) if scored else None
+    groups = len(set(performances))
     summary = (
         "no clip has a Bandai content label"
         if accuracy is None
         else f"{named} of {scored} captions name the action: {accuracy:.1%}"
+        + (
+            ""
+            if interval is None
+            else f" (95% interval {interval[0]:.1%} to {interval[1]:.1%} over {groups} performances)"
+        )
     )
     lines += ["", f"Action-word accuracy on the held-out clips: {summary}.", ""]
     quality = {
@@ -133,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         "action_scored": scored,
         "action_named": named,
         "action_accuracy": accuracy,
+        "action_performances": groups,
+        "action_interval": None if interval is None else list(interval),
     }
     (args.out / "quality.json").write_text(json.dumps(quality, indent=1) + "\n")
     report = args.out / "README.md"

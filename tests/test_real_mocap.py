@@ -84,4 +84,7 @@ def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
     quality = json.loads((out / "report" / "quality.json").read_text())
     assert quality["action_scored"] == 6 and 0 <= quality["action_accuracy"] <= 1
     assert f"{quality['action_named']} of 6 captions name the action" in report
+    # The interval resamples performances: at most as many as the 6 clips, more than one held out.
+    low, high = quality["action_interval"]
+    assert 2 <= quality["action_performances"] <= 6 and low <= quality["action_accuracy"] <= high
     assert report.count("| data/dataset-2_") == 6  # the scored held-out clips, by id
