@@ -1,9 +1,10 @@
 # Stages 2-7 of the pipeline at tiny size, shared by quickstart.sh and real_mocap.sh (sourced, not
 # run): tokenizer, token shards, LM pre-training, instruction tuning, evaluator and bundle, from the
 # motion shards in $OUT/shards. Reads OUT, VQ_STEPS, PRETRAIN_STEPS, INSTRUCT_STEPS,
-# EVALUATOR_STEPS, PROGRESS, SEED (the training stages' seed; 0 by default), VQ_ARGS (more overrides of the tokenizer stage, a list of key=value
-# words; empty by default), TOKEN_ARGS (more options of build_token_shards; empty by default) and
-# LM_ARGS (the overrides of both LM stages, in place of the default below) from the calling script.
+# EVALUATOR_STEPS, PROGRESS, SEED (the training stages' seed; 0 by default), VQ_ARGS (more
+# overrides of the tokenizer stage, a list of key=value words; empty by default), TOKEN_ARGS (more
+# options of build_token_shards; empty by default) and LM_ARGS (the overrides of both LM stages, in
+# place of the default below) from the calling script.
 train_tiny_stages() {
   local train="mgpt-train experiment=quickstart seed=${SEED:-0} trainer.enable_progress_bar=${PROGRESS:-true}"
   # A tiny LM on a thousand procedural motions underfits long before it overfits: no dropout.
