@@ -14,10 +14,6 @@ REPLICATIONS=${REPLICATIONS:-3}
 # paper's protocol); length: the true length in the prompt (not comparable with the paper).
 PROTOCOL=${PROTOCOL:-paper}
 EVAL_SIZES=${EVAL_SIZES:---diversity-pairs 100 --mm-captions 10 --mm-generations 10 --mm-pairs 5}
-# Two threads per process (one on a one-core machine): on 2 cores a stage runs 1.3-1.4x faster than
-# with one (launch/real_mocap.sh measures it), and the stages run one after another.
-cores=$(nproc 2>/dev/null || echo 1)
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-$((cores < 2 ? cores : 2))}
 # shellcheck source=launch/tiny_stages.sh
 source "$(dirname "$0")/tiny_stages.sh"
 

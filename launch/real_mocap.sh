@@ -56,10 +56,6 @@ SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the perfo
 # 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.
 EVAL_SIZES=${EVAL_SIZES:---diversity-pairs 50 --mm-captions 10 --mm-generations 10 --mm-pairs 5}
 REPORT_SIZES=${REPORT_SIZES:---gifs 4 --prompts 4}
-# Two threads per process (one on a one-core machine): on 2 cores the instruction stage ran 300
-# steps in 65 s against 90 s with one thread (start-up included), the tokenizer's step 1.3x faster.
-cores=$(nproc 2>/dev/null || echo 1)
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-$((cores < 2 ? cores : 2))}
 # shellcheck source=launch/tiny_stages.sh
 source "$(dirname "$0")/tiny_stages.sh"
 

@@ -4,7 +4,14 @@
 # EVALUATOR_STEPS, PROGRESS, SEED (the training stages' seed; 0 by default), VQ_ARGS (more
 # overrides of the tokenizer stage, a list of key=value words; empty by default), TOKEN_ARGS (more
 # options of build_token_shards; empty by default) and LM_ARGS (the overrides of both LM stages, in
-# place of the default below) from the calling script.
+# place of the default below) from the calling script. Sourcing it also sets the scripts' threads.
+
+# Two threads per process unless OMP_NUM_THREADS says otherwise (one on a one-core machine): the
+# stages run one after another, and on 2 cores the real-mocap instruction stage ran 300 steps in
+# 65 s against 90 s with one thread (start-up included), the tokenizer's step 1.3x faster.
+cores=$(nproc 2>/dev/null || echo 1)
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-$((cores < 2 ? cores : 2))}
+
 train_tiny_stages() {
   local train="mgpt-train experiment=quickstart seed=${SEED:-0} trainer.enable_progress_bar=${PROGRESS:-true}"
   # A tiny LM on a thousand procedural motions underfits long before it overfits: no dropout.

@@ -25,10 +25,9 @@ def share_interval_by_group(
     if len(keys) < 2:
         return None
     position = {key: i for i, key in enumerate(keys)}
-    named, items = np.zeros(len(keys)), np.zeros(len(keys))
-    for hit, group in zip(hits, groups):
-        named[position[group]] += bool(hit)
-        items[position[group]] += 1
+    group_index = [position[group] for group in groups]
+    named = np.bincount(group_index, weights=np.asarray(hits, dtype=float), minlength=len(keys))
+    items = np.bincount(group_index, minlength=len(keys)).astype(float)
     if named.sum() in (0, items.sum()):
         share = float(named.sum() / items.sum())
         return share, share  # every draw gives the same share; bootstrap would warn on a degenerate sample
