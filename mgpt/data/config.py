@@ -42,6 +42,10 @@ class DataConfig:
     pin_memory: bool = False
     # Restrict instruction data to these tasks (None = all of the protocol).
     tasks: list[str] | None = None
+    # LM stages: read the train examples in pools of this many micro-batches, sort each pool by
+    # length and cut it into batches again, so a batch pads its rows to similar lengths (1 = off;
+    # mgpt.data.length_pool).
+    length_pool_batches: int = 1
 
 
 def usable_cpus() -> int:

@@ -8,6 +8,10 @@ whose position is (epoch, batches). Either position goes into the checkpoint: Li
 `state_dict()` and calls `load_state_dict` on resume before it builds the train loader, and the
 DataPosition callback (mgpt.train.callbacks) advances it after every batch.
 
+With `data.length_pool_batches` > 1 (the LM stages), the map-style train data is read in pools of
+that many micro-batches, each pool sorted by the examples' lengths (`length_key`) before it is cut into batches
+(`LengthPooledLoader`, mgpt.data.length_pool); the position stays the sampler's.
+
 Validation data is a map-style dataset read in order, rank r taking items r, r + W, ...
 (`StridedSampler`), or none.
 Run the Trainer with ``use_distributed_sampler=False``: the samplers split the data themselves.
@@ -24,6 +28,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from mgpt.data.config import DataConfig, loader_workers
+from mgpt.data.length_pool import LengthPooledLoader
 from mgpt.data.remote import is_remote
 from mgpt.data.sampler import EpochTaggedSampler, ResumableDistributedSampler, StridedSampler
 from mgpt.devices import rank_world
@@ -60,9 +65,22 @@ class StageDataModule(L.LightningDataModule):
         train: Dataset | StreamFactory,
         val: Dataset | None,
         collate_fn: Callable[[list[Any]], Any],
+        length_key: Callable[[Any], Any] | None = None,
     ) -> None:
+        """`length_key(example)`: what `data.length_pool_batches` sorts the train examples by
+        (None: this stage's examples cannot be pooled by length)."""
         super().__init__()
         self.cfg, self.train_set, self.val_set, self.collate_fn = cfg, train, val, collate_fn
+        self.length_key = length_key
+        pool = int(cfg.length_pool_batches)
+        if pool < 1:
+            raise ValueError(f"data.length_pool_batches must be >= 1 (1 = no pools), got {pool}")
+        if pool > 1 and (length_key is None or callable(train)):
+            kind = "a streamed shard set" if callable(train) else "this stage's examples"
+            raise ValueError(
+                f"data.length_pool_batches={pool}: {kind} cannot be pooled by length (the LM stages "
+                "can, from token shards); set it to 1"
+            )
         self._restored_position: dict[str, int] | None = None
         self._position: Any = None  # the train loader's sampler, or the streaming loader itself
 
@@ -102,7 +120,22 @@ class StageDataModule(L.LightningDataModule):
         else:
             seed = int(self.cfg.seed)
             position = EpochTaggedSampler(ResumableDistributedSampler(len(self.train_set), rank, world, seed))
-            loader = self._loader(self.train_set, sampler=position, generator=torch.Generator().manual_seed(seed))
+            generator = torch.Generator().manual_seed(seed)
+            if int(self.cfg.length_pool_batches) > 1:
+                loader = LengthPooledLoader(
+                    self.train_set,
+                    position,
+                    self.micro_batch,
+                    int(self.cfg.length_pool_batches),
+                    self.length_key,
+                    self.collate_fn,
+                    seed,
+                    num_workers=self.num_workers,
+                    pin_memory=bool(self.cfg.pin_memory),
+                    generator=generator,
+                )
+            else:
+                loader = self._loader(self.train_set, sampler=position, generator=generator)
         if self._restored_position is not None:
             if set(self._restored_position) != set(position.state_dict()):
                 raise ValueError(

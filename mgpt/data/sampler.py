@@ -44,10 +44,12 @@ class ResumableDistributedSampler(Sampler[int]):
     def __iter__(self) -> Iterator[int]:
         return (index for index, _ in self.keys())
 
-    def keys(self) -> Iterator[tuple[int, int]]:
+    def keys(self, start: int | None = None) -> Iterator[tuple[int, int]]:
         """(index, epoch) of this rank's items: positions rank, rank + W, rank + 2W, ... of the
-        global stream, starting after `consumed`."""
-        first = self.consumed + ((self.rank - self.consumed) % self.world_size)
+        global stream, starting after `consumed` (or after `start` samples, leaving the recorded
+        position alone)."""
+        start = self.consumed if start is None else start
+        first = start + ((self.rank - start) % self.world_size)
         epoch, offset = divmod(first, self.num_samples)
         order = self._epoch_order(epoch)
         while True:
@@ -107,6 +109,18 @@ class EpochTaggedSampler(Sampler):
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
         return self.inner.keys()
+
+    def keys_from(self, start: int) -> Iterator[tuple[int, int]]:
+        """This rank's keys from global position `start` on, without moving the recorded position."""
+        return self.inner.keys(start)
+
+    @property
+    def consumed(self) -> int:
+        return self.inner.consumed
+
+    @property
+    def world_size(self) -> int:
+        return self.inner.world_size
 
     def advance(self, samples: int) -> None:
         self.inner.advance(samples)

@@ -118,6 +118,16 @@ def collate(examples: Sequence[Seq2SeqExample], pad_id: int) -> dict[str, torch.
     return {"input_ids": input_ids, "attention_mask": attention_mask, "labels": labels}
 
 
+def length_key(example: Seq2SeqExample) -> tuple[int, int]:
+    """What a length pool sorts by (mgpt.data.length_pool): the target length in steps of 8 tokens,
+    then the source length. Targets first because a decoder position costs more than an encoder
+    one (self- and cross-attention, the output layer over the whole vocabulary); the steps let
+    rows of about the same target length be grouped by source length too. On the real-mocap
+    instruction data this left 65 padded positions per row (source + target) where the sum of the
+    two lengths left 78 and no pools 109."""
+    return len(example.labels) // 8, len(example.input_ids)
+
+
 def collate_with_tasks(examples: Sequence[Seq2SeqExample], pad_id: int) -> dict[str, Any]:
     """`collate`, plus the task of every row (the LM stages log their loss per task)."""
     batch: dict[str, Any] = collate(examples, pad_id)

@@ -19,7 +19,7 @@ from mgpt.checkpoint.digests import verify_checkpoint
 from mgpt.checkpoint.folders import find_checkpoint, is_complete
 from mgpt.data.datamodule import StageDataModule, resolve_path
 from mgpt.lm.config import LMConfig
-from mgpt.lm.examples import collate_with_tasks
+from mgpt.lm.examples import collate_with_tasks, length_key
 from mgpt.lm.model import set_dropout
 from mgpt.lm.stage_vocab import has_vocab
 from mgpt.lm.vocab import MotionVocab
@@ -85,7 +85,8 @@ def report_unused(what: str, unusable: int, total: int, missing_tasks: list[str]
 
 
 def datamodule(cfg: Any, train_set: Dataset, val_set: Dataset | None, pad_id: int) -> StageDataModule:
-    return StageDataModule(cfg.data, train_set, val_set, functools.partial(collate_with_tasks, pad_id=pad_id))
+    collate = functools.partial(collate_with_tasks, pad_id=pad_id)
+    return StageDataModule(cfg.data, train_set, val_set, collate, length_key=length_key)
 
 
 class InitFromError(ValueError):

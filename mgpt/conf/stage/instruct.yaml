@@ -6,6 +6,9 @@ data:
   window: null
   batch_size: ${recipe.batch_size}
   batch_per_device: true
+  # Batches of similar lengths from pools of 16 (mgpt.data.length_pool): about half the padding,
+  # 1.6-1.9x the steps per second of the tiny LM on CPU (benchmarks/bench_length_pool.py).
+  length_pool_batches: 16
 optim:
   lr: ${recipe.instruct.lr}
   weight_decay: 0.01
