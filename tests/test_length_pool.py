@@ -10,9 +10,9 @@ import torch
 
 from mgpt.data.config import DataConfig
 from mgpt.data.datamodule import StageDataModule
-from mgpt.data.length_pool import LengthPooledLoader
+from mgpt.data.length_pool import LOSS_TOKENS, LengthPooledLoader, LengthPooling
 from mgpt.data.sampler import EpochTaggedSampler, ResumableDistributedSampler
-from mgpt.lm.examples import Seq2SeqExample, collate_with_tasks, length_key
+from mgpt.lm.examples import Seq2SeqExample, collate_with_tasks, length_key, target_tokens
 
 N, MICRO, POOL = 23, 4, 3
 
@@ -31,7 +31,9 @@ class Lengths(torch.utils.data.Dataset):
 def loader(rank: int = 0, world: int = 1, consumed: int = 0, seed: int = 3) -> LengthPooledLoader:
     sampler = EpochTaggedSampler(ResumableDistributedSampler(N, rank, world, seed=seed))
     sampler.advance(consumed)
-    return LengthPooledLoader(Lengths(), sampler, MICRO, POOL, lambda item: item[2], list, seed, num_workers=0)
+    return LengthPooledLoader(
+        Lengths(), sampler, MICRO, POOL, LengthPooling(lambda item: item[2]), list, seed, num_workers=0
+    )
 
 
 def take(batches, n):
@@ -97,20 +99,31 @@ def test_the_data_module_pools_lm_examples_and_refuses_what_cannot_be_pooled():
 
     collate = lambda rows: collate_with_tasks(rows, pad_id=0)  # noqa: E731
     config = DataConfig(batch_size=8, num_workers=0, length_pool_batches=4)
-    module = StageDataModule(config, Examples(), None, collate, length_key=length_key)
+    module = StageDataModule(
+        config, Examples(), None, collate, pooling=LengthPooling(length_key, loss_tokens=target_tokens)
+    )
     train = module.train_dataloader()
     assert isinstance(train, LengthPooledLoader)
     batches = take(train, 8)
     assert all(b["input_ids"].shape[0] == 8 and len(b["task"]) == 8 for b in batches)
+    # Loss weights: a pool's batches share its mean target tokens per batch, so a batch's tokens
+    # weigh 1 / LOSS_TOKENS each whatever the batch, and a pool's weights add up to its batches.
+    for pool in (batches[:4], batches[4:]):
+        assert len({float(b[LOSS_TOKENS]) for b in pool}) == 1
+        assert sum(int((b["labels"] != -100).sum()) / float(b[LOSS_TOKENS]) for b in pool) == pytest.approx(4)
     # Position: the sampler the DataPosition callback advances, saved and restored by the module.
     train.sampler.advance(3 * 8)
-    resumed = StageDataModule(config, Examples(), None, collate, length_key=length_key)
+    resumed = StageDataModule(
+        config, Examples(), None, collate, pooling=LengthPooling(length_key, loss_tokens=target_tokens)
+    )
     resumed.load_state_dict(module.state_dict())
     after = next(iter(resumed.train_dataloader()))
     assert torch.equal(after["labels"], batches[3]["labels"])
     with pytest.raises(ValueError, match="cannot be pooled by length"):
         StageDataModule(config, Examples(), None, collate)
     with pytest.raises(ValueError, match="a streamed shard set cannot be pooled"):
-        StageDataModule(config, lambda **kw: None, None, collate, length_key=length_key)
+        StageDataModule(
+            config, lambda **kw: None, None, collate, pooling=LengthPooling(length_key, loss_tokens=target_tokens)
+        )
     with pytest.raises(ValueError, match="length_pool_batches must be >= 1"):
         StageDataModule(DataConfig(length_pool_batches=0), Examples(), None, collate)

@@ -257,3 +257,18 @@ def test_prediction_shows_its_share_and_inbetween_masks_a_random_half(items, voc
             assert tuple(given[:start] + rest + given[stop:]) in views
         seen.add(ex.task)
     assert seen == {"prediction", "inbetween"}
+
+
+def test_the_loss_is_transformers_token_mean_or_the_sum_over_a_pools_loss_tokens(items, vocab):
+    from mgpt.data.length_pool import LOSS_TOKENS
+
+    mixture = PretrainMixture(items, vocab, LM, ALL)
+    batch = collate_with_tasks([mixture[(i, 0)] for i in range(6)], vocab.pad_id)
+    torch.manual_seed(0)
+    model = build_model(LM, vocab).eval()
+    ours = seq2seq_loss(model, batch)
+    reference = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"], labels=batch["labels"]).loss
+    assert torch.isclose(ours.loss, reference, rtol=1e-5) and torch.isclose(ours.token_mean, reference, rtol=1e-5)
+    pooled = seq2seq_loss(model, {**batch, LOSS_TOKENS: torch.tensor(50.0)})
+    assert torch.isclose(pooled.loss, ours.row_sum.sum() / 50.0, rtol=1e-5)
+    assert torch.isclose(pooled.token_mean, reference, rtol=1e-5)  # what train/loss logs stays the batch's mean

@@ -9,7 +9,7 @@ whose position is (epoch, batches). Either position goes into the checkpoint: Li
 DataPosition callback (mgpt.train.callbacks) advances it after every batch.
 
 With `data.length_pool_batches` > 1 (the LM stages), the map-style train data is read in pools of
-that many micro-batches, each pool sorted by the examples' lengths (`length_key`) before it is cut into batches
+that many micro-batches, each pool sorted by the examples' lengths before it is cut into batches
 (`LengthPooledLoader`, mgpt.data.length_pool); the position stays the sampler's.
 
 Validation data is a map-style dataset read in order, rank r taking items r, r + W, ...
@@ -28,7 +28,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from mgpt.data.config import DataConfig, loader_workers
-from mgpt.data.length_pool import LengthPooledLoader
+from mgpt.data.length_pool import LengthPooledLoader, LengthPooling
 from mgpt.data.remote import is_remote
 from mgpt.data.sampler import EpochTaggedSampler, ResumableDistributedSampler, StridedSampler
 from mgpt.devices import rank_world
@@ -65,17 +65,17 @@ class StageDataModule(L.LightningDataModule):
         train: Dataset | StreamFactory,
         val: Dataset | None,
         collate_fn: Callable[[list[Any]], Any],
-        length_key: Callable[[Any], Any] | None = None,
+        pooling: LengthPooling | None = None,
     ) -> None:
-        """`length_key(example)`: what `data.length_pool_batches` sorts the train examples by
-        (None: this stage's examples cannot be pooled by length)."""
+        """`pooling`: how `data.length_pool_batches` pools the train examples by length (None: this
+        stage's examples cannot be pooled)."""
         super().__init__()
         self.cfg, self.train_set, self.val_set, self.collate_fn = cfg, train, val, collate_fn
-        self.length_key = length_key
+        self.pooling = pooling
         pool = int(cfg.length_pool_batches)
         if pool < 1:
             raise ValueError(f"data.length_pool_batches must be >= 1 (1 = no pools), got {pool}")
-        if pool > 1 and (length_key is None or callable(train)):
+        if pool > 1 and (pooling is None or callable(train)):
             kind = "a streamed shard set" if callable(train) else "this stage's examples"
             raise ValueError(
                 f"data.length_pool_batches={pool}: {kind} cannot be pooled by length (the LM stages "
@@ -127,7 +127,7 @@ class StageDataModule(L.LightningDataModule):
                     position,
                     self.micro_batch,
                     int(self.cfg.length_pool_batches),
-                    self.length_key,
+                    self.pooling,
                     self.collate_fn,
                     seed,
                     num_workers=self.num_workers,

@@ -13,6 +13,14 @@ instruction example come from (seed, epoch, index)), from an endless stream whos
 global number. So here the loader's workers build a whole pool of examples, and the main process
 sorts and collates it.
 
+Loss weights: a stage whose loss is a mean over a batch's target tokens would, with pools, give
+the tokens of a batch of short targets more weight than those of a batch of long ones (with mixed
+batches every token weighs about the same). So with `LengthPooling.loss_tokens`, every batch of a
+pool carries `loss_tokens`, the pool's target tokens divided by its batches, for the stage to
+divide its summed loss by: every token of a pool then weighs the same, as in a mixed batch. (The
+first run without it, real-mocap pre-training at 1,600 steps: val loss 1.955 against 1.814
+without pools; t2m 2.61 against 2.36 nats per code.)
+
 Resume: pools are aligned to the global stream. Pool j holds the positions [j S, (j + 1) S) with
 S = pool batches x micro-batch x world size, each rank its every W-th position as before; its
 micro-batches come out in a permutation drawn from (seed, j). A run resumed at position c rebuilds
@@ -24,14 +32,26 @@ either, the first pool after the resume can repeat or miss up to one pool of sam
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from mgpt.data.sampler import EpochTaggedSampler
 
 _ORDER_SALT = 0x5EED_B47C  # keeps the batch order's random stream apart from the examples' draws
+LOSS_TOKENS = "loss_tokens"
+
+
+@dataclass(frozen=True)
+class LengthPooling:
+    """How a stage's examples are pooled: `key(example)` is sorted by; `loss_tokens(example)`, when
+    given, counts the example's tokens in the loss (batches then carry LOSS_TOKENS)."""
+
+    key: Callable[[Any], Any]
+    loss_tokens: Callable[[Any], int] | None = None
 
 
 class _KeysFrom(Sampler):
@@ -48,8 +68,9 @@ class LengthPooledLoader:
     """An endless train loader of micro-batches whose rows have similar lengths.
 
     `sampler` is the stage's position in the stream (advanced by the DataPosition callback as for a
-    plain loader); `length_key(example)` is what is sorted by; `loader_options` go to the DataLoader
-    that builds the pools (workers, pin_memory, generator)."""
+    plain loader); `pooling` says what is sorted by; `loader_options` go to the DataLoader that
+    builds the pools (workers, pin_memory, generator). With `pooling.loss_tokens` the collated
+    batches must be dicts (they get LOSS_TOKENS)."""
 
     def __init__(
         self,
@@ -57,7 +78,7 @@ class LengthPooledLoader:
         sampler: EpochTaggedSampler,
         micro_batch: int,
         pool_batches: int,
-        length_key: Callable[[Any], Any],
+        pooling: LengthPooling,
         collate_fn: Callable[[list[Any]], Any],
         seed: int,
         **loader_options: Any,
@@ -66,7 +87,7 @@ class LengthPooledLoader:
             raise ValueError(f"a length pool needs at least 2 batches, got {pool_batches}")
         self.dataset, self.sampler = dataset, sampler
         self.micro_batch, self.pool_batches = micro_batch, pool_batches
-        self.length_key, self.collate_fn, self.seed = length_key, collate_fn, seed
+        self.pooling, self.collate_fn, self.seed = pooling, collate_fn, seed
         self.loader_options = loader_options
 
     def batch_order(self, pool: int) -> np.ndarray:
@@ -87,8 +108,13 @@ class LengthPooledLoader:
         )
         for examples in pools:
             # Stable: rows of one length keep their stream order, so the batches are reproducible.
-            by_length = sorted(range(len(examples)), key=lambda i: self.length_key(examples[i]))
+            by_length = sorted(range(len(examples)), key=lambda i: self.pooling.key(examples[i]))
+            count = self.pooling.loss_tokens
+            per_batch = sum(map(count, examples)) / self.pool_batches if count is not None else None
             for b in self.batch_order(pool)[skip:]:
                 rows = by_length[b * self.micro_batch : (b + 1) * self.micro_batch]
-                yield self.collate_fn([examples[i] for i in rows])
+                batch = self.collate_fn([examples[i] for i in rows])
+                if per_batch is not None:
+                    batch[LOSS_TOKENS] = torch.tensor(float(per_batch))
+                yield batch
             pool, skip = pool + 1, 0

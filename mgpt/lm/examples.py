@@ -128,6 +128,11 @@ def length_key(example: Seq2SeqExample) -> tuple[int, int]:
     return len(example.labels) // 8, len(example.input_ids)
 
 
+def target_tokens(example: Seq2SeqExample) -> int:
+    """The tokens of `example` that the LM loss averages over (every label; padding is added later)."""
+    return len(example.labels)
+
+
 def collate_with_tasks(examples: Sequence[Seq2SeqExample], pad_id: int) -> dict[str, Any]:
     """`collate`, plus the task of every row (the LM stages log their loss per task)."""
     batch: dict[str, Any] = collate(examples, pad_id)

@@ -12,27 +12,41 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from mgpt.data.length_pool import LOSS_TOKENS
 from mgpt.lm.examples import IGNORE_INDEX
 
 
 @dataclass
 class Seq2SeqLoss:
-    loss: torch.Tensor  # () mean over every target token of the batch (what is optimised)
+    # () what is optimised: the summed token losses over the batch's target tokens, or over the
+    # batch's LOSS_TOKENS when it has them (a length pool's batches: mgpt.data.length_pool)
+    loss: torch.Tensor
     row_sum: torch.Tensor  # (B,) summed token losses of each row (detached)
     row_tokens: torch.Tensor  # (B,) target tokens of each row
+
+    @property
+    def token_mean(self) -> torch.Tensor:
+        """() the mean loss per target token of the batch (what the stages log as train/loss)."""
+        return self.row_sum.sum() / self.row_tokens.sum().clamp(min=1)
 
 
 def seq2seq_loss(model: torch.nn.Module, batch: dict) -> Seq2SeqLoss:
     """Teacher-forced loss of a T5 model on a collated batch (input_ids, attention_mask, labels)."""
     labels = batch["labels"]
-    logits = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"], labels=labels).logits
+    # The decoder's inputs from the labels, not `labels=`: with labels the model computes a loss of
+    # its own, which this function does not use.
+    decoder_input_ids = model.prepare_decoder_input_ids_from_labels(labels=labels)
+    logits = model(
+        input_ids=batch["input_ids"], attention_mask=batch["attention_mask"], decoder_input_ids=decoder_input_ids
+    ).logits
     token_loss = F.cross_entropy(
         logits.float().flatten(0, 1), labels.flatten(), ignore_index=IGNORE_INDEX, reduction="none"
     ).view(labels.shape)
     valid = labels != IGNORE_INDEX
     row_tokens = valid.sum(dim=1)
     row_sum = token_loss.sum(dim=1)
-    loss = row_sum.sum() / row_tokens.sum().clamp(min=1)
+    tokens = batch.get(LOSS_TOKENS)
+    loss = row_sum.sum() / (row_tokens.sum().clamp(min=1) if tokens is None else tokens)
     return Seq2SeqLoss(loss=loss, row_sum=row_sum.detach(), row_tokens=row_tokens)
 
 

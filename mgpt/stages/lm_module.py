@@ -50,7 +50,7 @@ class LMTask(L.LightningModule):
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         result = seq2seq_loss(self.model, batch)
         size = len(batch["task"])
-        self.log("train/loss", result.loss, prog_bar=True, batch_size=size)
+        self.log("train/loss", result.token_mean, prog_bar=True, batch_size=size)
         if not writes_step_logs(self.trainer):
             return result.loss
         sums, counts = per_task_sums(result, batch["task"], self.task_names)

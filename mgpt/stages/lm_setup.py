@@ -18,8 +18,9 @@ from mgpt.checkpoint.dcp import load_model_weights
 from mgpt.checkpoint.digests import verify_checkpoint
 from mgpt.checkpoint.folders import find_checkpoint, is_complete
 from mgpt.data.datamodule import StageDataModule, resolve_path
+from mgpt.data.length_pool import LengthPooling
 from mgpt.lm.config import LMConfig
-from mgpt.lm.examples import collate_with_tasks, length_key
+from mgpt.lm.examples import collate_with_tasks, length_key, target_tokens
 from mgpt.lm.model import set_dropout
 from mgpt.lm.stage_vocab import has_vocab
 from mgpt.lm.vocab import MotionVocab
@@ -86,7 +87,8 @@ def report_unused(what: str, unusable: int, total: int, missing_tasks: list[str]
 
 def datamodule(cfg: Any, train_set: Dataset, val_set: Dataset | None, pad_id: int) -> StageDataModule:
     collate = functools.partial(collate_with_tasks, pad_id=pad_id)
-    return StageDataModule(cfg.data, train_set, val_set, collate, length_key=length_key)
+    pooling = LengthPooling(length_key, loss_tokens=target_tokens)
+    return StageDataModule(cfg.data, train_set, val_set, collate, pooling=pooling)
 
 
 class InitFromError(ValueError):
