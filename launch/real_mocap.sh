@@ -26,13 +26,14 @@ if [ "${SIZE:-full}" = smoke ]; then
   : "${REPORT_SIZES:=--gifs 1 --prompts 1 --captions 6}"
 fi
 VQ_STEPS=${VQ_STEPS:-2000}
-# Sizes for real motion, each setting measured on the val split (README, "Real mocap end to
-# end"). The tiny LM needs longer schedules than the quickstart's to learn the motion vocabulary
-# from 310 clips: 128 codes with 1,600 + 3,600 LM steps gave t2m R@3 0.443 (65 % of the Real row)
-# and captions naming the action 97 % of the time on val, where the previous settings (512 codes,
-# 800 + 1,200 steps) gave 0.302 (44 %) and 83 %, and 512 codes with the long schedule 0.297 and 91 %.
-PRETRAIN_STEPS=${PRETRAIN_STEPS:-1600}
-INSTRUCT_STEPS=${INSTRUCT_STEPS:-3600}
+# Sizes for real motion, each setting measured on the val split (docs/real-mocap.md). The tiny LM
+# needs longer schedules than the quickstart's to learn the motion vocabulary from 310 clips, and
+# its text-to-motion is bound by its step budget (on val, 1,600 + 3,600 steps: t2m R@3 76 % of
+# the Real row; twice that: 83 %). The LM stages batch their examples by length (the stages'
+# data.length_pool_batches), which makes their steps about 1.35x cheaper here, so this budget
+# now buys 2,400 + 5,600 steps: 82 % of Real on val, in the LM time 1,600 + 3,600 took before.
+PRETRAIN_STEPS=${PRETRAIN_STEPS:-2400}
+INSTRUCT_STEPS=${INSTRUCT_STEPS:-5600}
 EVALUATOR_STEPS=${EVALUATOR_STEPS:-800}
 REPLICATIONS=${REPLICATIONS:-3}
 # Tokenizer settings for real motion: the tiny preset's 128 codes and a heading term. The heading
