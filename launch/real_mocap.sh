@@ -30,7 +30,7 @@ VQ_STEPS=${VQ_STEPS:-2000}
 # needs longer schedules than the quickstart's to learn the motion vocabulary from 310 clips, and
 # its text-to-motion is bound by its step budget (on val, 1,600 + 3,600 steps: t2m R@3 76 % of
 # the Real row; twice that: 83 %). The LM stages batch their examples by length (the stages'
-# data.length_pool_batches), which makes their steps about 1.35x cheaper here, so this budget
+# data.length_pool_batches), which makes their steps about 1.4x cheaper here, so this budget
 # now buys 2,400 + 5,600 steps: 82 % of Real on val, in the LM time 1,600 + 3,600 took before.
 PRETRAIN_STEPS=${PRETRAIN_STEPS:-2400}
 INSTRUCT_STEPS=${INSTRUCT_STEPS:-5600}

@@ -28,12 +28,14 @@ class Lengths(torch.utils.data.Dataset):
         return index, epoch, (index * 7) % 11 + 1
 
 
-def loader(rank: int = 0, world: int = 1, consumed: int = 0, seed: int = 3) -> LengthPooledLoader:
+def third(item):
+    return item[2]
+
+
+def loader(rank: int = 0, world: int = 1, consumed: int = 0, seed: int = 3, workers: int = 0) -> LengthPooledLoader:
     sampler = EpochTaggedSampler(ResumableDistributedSampler(N, rank, world, seed=seed))
     sampler.advance(consumed)
-    return LengthPooledLoader(
-        Lengths(), sampler, MICRO, POOL, LengthPooling(lambda item: item[2]), list, seed, num_workers=0
-    )
+    return LengthPooledLoader(Lengths(), sampler, MICRO, POOL, LengthPooling(third), list, seed, num_workers=workers)
 
 
 def take(batches, n):
@@ -75,6 +77,10 @@ def test_a_resume_inside_a_pool_continues_with_the_uninterrupted_batches(into):
     uninterrupted = take(loader(), 3 * POOL)
     resumed = take(loader(consumed=into * MICRO), 3 * POOL - into)
     assert resumed == uninterrupted[into:]
+
+
+def test_loader_workers_build_the_same_pools():
+    assert take(loader(workers=2), 2 * POOL) == take(loader(), 2 * POOL)
 
 
 def test_ranks_split_each_pool_of_the_global_stream():
