@@ -162,3 +162,24 @@ def test_instruct_from_pair_shards_restricted_to_one_task(tokens, pretrained, tm
     per_task = {k for r in rows for k in r if k.startswith("train/loss_")}
     assert per_task == {"train/loss_t2m"}
     assert all(math.isfinite(x) for x in _column(rows, "train/loss_t2m"))
+
+
+def test_a_resume_inside_a_length_pool_trains_on_the_uninterrupted_batches(tokens, tmp_path):
+    # 4 batches per pool: the checkpoint at step 6 falls inside the second pool. A constant learning
+    # rate, so that a run of 6 steps has the schedule of the first 6 of 9.
+    common = (
+        "data.length_pool_batches=4",
+        "optim.min_lr_ratio=1.0",
+        "trainer.val_every_steps=100",
+        "trainer.checkpoint_every_steps=6",
+    )
+    whole = tmp_path / "whole"
+    run(_cfg("pretrain", tokens, *common, "trainer.max_steps=9"), run_dir=whole)
+    part = tmp_path / "part"
+    run(_cfg("pretrain", tokens, *common, "trainer.max_steps=6"), run_dir=part)
+    resumed = tmp_path / "resumed"
+    resume = f"resume={part / 'checkpoints' / 'step-00000006'}"
+    run(_cfg("pretrain", tokens, *common, "trainer.max_steps=9", resume), run_dir=resumed)
+    after_resume = [r["train/loss"] for r in _metrics(resumed) if "train/loss" in r and r["step"] >= 6]
+    uninterrupted = [r["train/loss"] for r in _metrics(whole) if "train/loss" in r and r["step"] >= 6]
+    assert len(after_resume) == 3 and after_resume == pytest.approx(uninterrupted, rel=1e-5)

@@ -17,9 +17,10 @@ Loss weights: a stage whose loss is a mean over a batch's target tokens would, w
 the tokens of a batch of short targets more weight than those of a batch of long ones (with mixed
 batches every token weighs about the same). So with `LengthPooling.loss_tokens`, every batch of a
 pool carries `loss_tokens`, the pool's target tokens divided by its batches, for the stage to
-divide its summed loss by: every token of a pool then weighs the same, as in a mixed batch. (The
-first run without it, real-mocap pre-training at 1,600 steps: val loss 1.955 against 1.814
-without pools; t2m 2.61 against 2.36 nats per code.)
+divide its summed loss by: every token of a pool then weighs the same, as in a mixed batch. (On
+the real-mocap data this measured no different from dividing by each batch's own tokens: the
+pre-training's validation loss was 1.9550 against 1.9554 at 1,600 steps, both above the 1.81 to
+1.87 of runs without pools; instruction tuning did not carry that gap, docs/real-mocap.md.)
 
 Resume: pools are aligned to the global stream. Pool j holds the positions [j S, (j + 1) S) with
 S = pool batches x micro-batch x world size, each rank its every W-th position as before; its
