@@ -6,8 +6,9 @@ data:
   window: null
   batch_size: ${recipe.batch_size}
   batch_per_device: true
-  # Batches of similar lengths from pools of 16 (mgpt.data.length_pool): about half the padding,
-  # 1.6-1.9x the steps per second of the tiny LM on CPU (benchmarks/bench_length_pool.py).
+  # Batches of similar lengths from pools of 16 (mgpt.data.length_pool): about half the padding;
+  # the tiny LM's steps 1.7 to 2.1x faster on CPU in benchmarks/bench_length_pool.py, the LM stages
+  # of launch/real_mocap.sh 1.4x (1 = batches in stream order).
   length_pool_batches: 16
 optim:
   lr: ${recipe.instruct.lr}
