@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, Sampler
+from torch.utils.data import DataLoader, Dataset
 
 from mgpt.data.sampler import EpochTaggedSampler
 
@@ -53,16 +53,6 @@ class LengthPooling:
 
     key: Callable[[Any], Any]
     loss_tokens: Callable[[Any], int] | None = None
-
-
-class _KeysFrom(Sampler):
-    """The keys of `sampler` from a global position on (the start of a pool)."""
-
-    def __init__(self, sampler: EpochTaggedSampler, start: int) -> None:
-        self.sampler, self.start = sampler, start
-
-    def __iter__(self) -> Iterator[tuple[int, int]]:
-        return self.sampler.keys_from(self.start)
 
 
 class LengthPooledLoader:
@@ -103,7 +93,7 @@ class LengthPooledLoader:
         pools = DataLoader(
             self.dataset,
             batch_size=self.pool_batches * self.micro_batch,
-            sampler=_KeysFrom(self.sampler, pool * pool_size),
+            sampler=self.sampler.keys_from(pool * pool_size),  # read once: one DataLoader per __iter__
             collate_fn=list,
             **self.loader_options,
         )

@@ -18,8 +18,8 @@ from mgpt.lm.examples import IGNORE_INDEX
 
 @dataclass
 class Seq2SeqLoss:
-    # () what is optimised: the summed token losses over the batch's target tokens, or over the
-    # batch's LOSS_TOKENS when it has them (a length pool's batches: mgpt.data.length_pool)
+    # () what is optimised: the batch's summed token losses divided by its target tokens, or by its
+    # LOSS_TOKENS when it has them (a length pool's batches: mgpt.data.length_pool)
     loss: torch.Tensor
     row_sum: torch.Tensor  # (B,) summed token losses of each row (detached)
     row_tokens: torch.Tensor  # (B,) target tokens of each row

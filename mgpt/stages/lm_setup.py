@@ -85,10 +85,13 @@ def report_unused(what: str, unusable: int, total: int, missing_tasks: list[str]
         rank_zero_warn(f"{what}: no motion can serve the task(s) {missing_tasks}; they are left out")
 
 
+# How the LM stages pool their examples for `data.length_pool_batches` (mgpt.data.length_pool).
+LM_POOLING = LengthPooling(length_key, loss_tokens=target_tokens)
+
+
 def datamodule(cfg: Any, train_set: Dataset, val_set: Dataset | None, pad_id: int) -> StageDataModule:
     collate = functools.partial(collate_with_tasks, pad_id=pad_id)
-    pooling = LengthPooling(length_key, loss_tokens=target_tokens)
-    return StageDataModule(cfg.data, train_set, val_set, collate, pooling=pooling)
+    return StageDataModule(cfg.data, train_set, val_set, collate, pooling=LM_POOLING)
 
 
 class InitFromError(ValueError):
