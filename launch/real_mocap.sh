@@ -32,6 +32,9 @@ VQ_STEPS=${VQ_STEPS:-2000}
 # the Real row; twice that: 83 %). The LM stages batch their examples by length (the stages'
 # data.length_pool_batches), which makes their steps about 1.4x cheaper here, so this budget
 # now buys 2,400 + 5,600 steps: 82 % of Real on val, in the LM time 1,600 + 3,600 took before.
+# In that time a 3.4x wider LM, other learning rates, task weights or another split of the steps
+# between the stages did no better on val (53 to 83 % of Real against 82 %; docs/real-mocap.md,
+# round 7).
 PRETRAIN_STEPS=${PRETRAIN_STEPS:-2400}
 INSTRUCT_STEPS=${INSTRUCT_STEPS:-5600}
 EVALUATOR_STEPS=${EVALUATOR_STEPS:-800}
@@ -42,6 +45,8 @@ REPLICATIONS=${REPLICATIONS:-3}
 # codes reconstruct better (val MPJPE 43.5 against 48.8 mm at 2,000 steps) but the tiny LM does
 # not learn four times the vocabulary from the same clips: with the long LM schedule above, t2m
 # R@3 on val stayed at 0.297 (44 % of Real) with 512 codes against 0.443 (65 %) with 128.
+# Codes of 16 or 8 dimensions (model.vq.code_dim, 64 here) reconstruct 1 mm better on val, and t2m
+# R@3 falls from 82 to 76 and 67 % of Real: the LM writes their strings worse.
 VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=128 model.vq.w_heading=0.3}
 # The tiny LM memorises the train clips' code strings (its t2m loss falls far below the val clips').
 # Two remedies, chosen on val: each train motion also tokenised from frames 1, 2 and 3 (three
