@@ -32,9 +32,9 @@ VQ_STEPS=${VQ_STEPS:-2000}
 # the Real row; twice that: 83 %). The LM stages batch their examples by length (the stages'
 # data.length_pool_batches), which makes their steps about 1.4x cheaper here, so this budget
 # now buys 2,400 + 5,600 steps: 82 % of Real on val, in the LM time 1,600 + 3,600 took before.
-# In that time a 3.4x wider LM, other learning rates, task weights or another split of the steps
-# between the stages did no better on val (53 to 83 % of Real against 82 %; docs/real-mocap.md,
-# round 7).
+# In that time a 3.4x wider LM, other learning rates or weight decays, task weights or another split
+# of the steps between the stages did no better on val (53 to 83 % of Real against 82 %;
+# docs/real-mocap.md, round 7).
 PRETRAIN_STEPS=${PRETRAIN_STEPS:-2400}
 INSTRUCT_STEPS=${INSTRUCT_STEPS:-5600}
 EVALUATOR_STEPS=${EVALUATOR_STEPS:-800}
