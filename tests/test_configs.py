@@ -113,3 +113,18 @@ def test_the_frame_arithmetic_of_the_defaults_agrees():
     # An answer of no requested length is at most the longest training motion, and not a code shorter.
     assert lm.decoding.max_motion_codes * frames_per_code <= run.data.max_frames
     assert (lm.decoding.max_motion_codes + 1) * frames_per_code > run.data.max_frames
+
+
+def test_task_weights_are_added_with_a_plus():
+    # instruct.task_weights starts empty, so its keys are new to Hydra: one key or a whole dict.
+    for override in ("+instruct.task_weights.t2m=3", "+instruct.task_weights={t2m:3,m2t:2}"):
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+            cfg = compose(config_name="config", overrides=[override])
+        weights = OmegaConf.to_object(cfg.instruct).task_weights
+        assert weights["t2m"] == 3.0 and isinstance(weights["t2m"], float)
+    with (
+        initialize_config_dir(config_dir=str(CONF), version_base="1.3"),
+        pytest.raises(ConfigCompositionException, match=r"\+instruct\.task_weights"),
+    ):
+        compose(config_name="config", overrides=["instruct.task_weights.t2m=3"])

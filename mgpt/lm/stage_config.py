@@ -45,6 +45,8 @@ class InstructConfig:
     pairs: str | None = None
     sampling: TaskSampling = TaskSampling.balanced
     # Relative task weights under balanced sampling; tasks not named keep weight 1, 0 drops a task.
+    # Empty by default, so Hydra adds keys with a leading +: `+instruct.task_weights.t2m=3` or
+    # `'+instruct.task_weights={t2m:3,m2t:2}'`.
     task_weights: dict[str, float] = field(default_factory=dict)
     # Validation examples per task and val motion (token mode): templates drawn with a fixed seed.
     val_draws_per_motion: int = 1
