@@ -95,7 +95,10 @@ class PeriodicCheckpoint(L.Callback):
 
     def save(self, trainer: L.Trainer) -> Path:
         path = self.folder / step_dir_name(trainer.global_step)
-        trainer.save_checkpoint(str(path))
+        # The whole training state (optimizers, loops, callbacks), said explicitly: unset, Lightning
+        # logs "`weights_only` was not set, defaulting to `False`" at every save, which reads like
+        # an unsafe load. Loads never unpickle code (mgpt.checkpoint.dcp).
+        trainer.save_checkpoint(str(path), weights_only=False)
         self._last_saved = trainer.global_step
         if trainer.is_global_zero:
             prune(self.folder, self.keep_last)
