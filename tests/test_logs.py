@@ -58,8 +58,10 @@ def test_a_run_logged_to_a_file_has_each_line_once_and_no_escape_codes(tmp_path)
     assert _repeated_lines(text) == []
     assert text.count("Seed set to 0") == 1
     assert "Epoch 0/-2" not in text
-    # The end-of-run checkpoint says what it saves; Lightning's default-weights_only notice is gone.
+    # The end-of-run checkpoint: neither Lightning's default-weights_only notice nor DCP's
+    # single-process warning, both true of every save and read as alarms.
     assert "`weights_only` was not set" not in text
+    assert "torch.distributed is disabled" not in text
     steps = [int(m) for m in re.findall(r"^train: (\d+)/4 \(", text, flags=re.M)]
     assert steps and steps == sorted(steps) and steps[-1] == 4
     assert re.search(r"^validation at step 2: 1/1 \(100%\)", text, flags=re.M)

@@ -25,10 +25,12 @@ reader. DCP stores global tensor layouts, so a checkpoint written on N ranks loa
 
 from __future__ import annotations
 
+import contextlib
 import io
 import pickle
 import shutil
 import warnings
+from collections.abc import Iterator
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -176,13 +178,21 @@ def _as_checkpoint_error(err: CheckpointException, folder: Path) -> CheckpointEr
     return CheckpointError(f"cannot load {folder}: {line}")
 
 
+@contextlib.contextmanager
+def _single_process_quiet() -> Iterator[None]:
+    """DCP warns at every save and load without torch.distributed that it assumes a single
+    process, which is what such a run is: that warning is silenced, every other one kept."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="torch.distributed is disabled")
+        yield
+
+
 def load_state(state: dict[str, Any], folder: Path, reader: SafeFileSystemReader | None = None) -> None:
     """Collective under torch.distributed: fill `state` (nested dicts of tensors) in place from `folder`."""
     reader = reader or SafeFileSystemReader(folder)
     reader.read_metadata()  # a crafted index is refused here, before DCP plans anything
     try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="torch.distributed is disabled")
+        with _single_process_quiet():
             tdcp.load(state, storage_reader=reader, planner=WeightsOnlyLoadPlanner())
     except CheckpointException as err:
         raise _as_checkpoint_error(err, Path(folder)) from None
@@ -238,7 +248,8 @@ def save_sharded(
     for i, opt in enumerate(optimizers):
         tensors[f"optimizer_{i}"] = get_optimizer_state_dict(model, opt)
     writer = RecordingWriter(partial)
-    tdcp.save(tensors, checkpoint_id=str(partial), storage_writer=writer)
+    with _single_process_quiet():
+        tdcp.save(tensors, checkpoint_id=str(partial), storage_writer=writer)
     written = list(writer.written)
     if rank == 0:  # DCP's coordinator (rank 0) writes the metadata; the rest is ours
         torch.save(trainer_state, partial / TRAINER_STATE)
