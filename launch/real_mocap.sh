@@ -46,7 +46,9 @@ REPLICATIONS=${REPLICATIONS:-3}
 # not learn four times the vocabulary from the same clips: with the long LM schedule above, t2m
 # R@3 on val stayed at 0.297 (44 % of Real) with 512 codes against 0.443 (65 %) with 128.
 # Codes of 16 or 8 dimensions (model.vq.code_dim, 64 here) reconstruct 1 mm better on val, and t2m
-# R@3 falls from 82 to 76 and 67 % of Real: the LM writes their strings worse.
+# R@3 falls from 82 to 76 and 67 % of Real: the LM writes their strings worse. FSQ or residual VQ
+# of 128 codes and 2 frames per code reconstruct no better; even 32,768 FSQ codes stay above 40 mm
+# held out (docs/real-mocap.md, round 8).
 VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=128 model.vq.w_heading=0.3}
 # The tiny LM memorises the train clips' code strings (its t2m loss falls far below the val clips').
 # Two remedies, chosen on val: each train motion also tokenised from frames 1, 2 and 3 (three
