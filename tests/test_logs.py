@@ -62,6 +62,9 @@ def test_a_run_logged_to_a_file_has_each_line_once_and_no_escape_codes(tmp_path)
     # single-process warning, both true of every save and read as alarms.
     assert "`weights_only` was not set" not in text
     assert "torch.distributed is disabled" not in text
+    # Library notices unrelated to the run: Lightning's cloud-logger tip, its LeafSpec deprecation.
+    assert "LeafSpec" not in text
+    assert "litlogger" not in text
     steps = [int(m) for m in re.findall(r"^train: (\d+)/4 \(", text, flags=re.M)]
     assert steps and steps == sorted(steps) and steps[-1] == 4
     assert re.search(r"^validation at step 2: 1/1 \(100%\)", text, flags=re.M)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import warnings
 
 import hydra
 from hydra.core.config_store import ConfigStore
@@ -27,6 +28,7 @@ def _hydra_main(cfg: DictConfig) -> None:
     from mgpt.train.run import fit, prepare_run
 
     log_each_line_once()
+    quiet_library_notices()
 
     try:
         prepared = prepare_run(cfg)
@@ -48,6 +50,16 @@ def log_each_line_once() -> None:
     for handler in list(package_logger.handlers):
         if type(handler) is logging.StreamHandler:
             package_logger.removeHandler(handler)
+
+
+def quiet_library_notices() -> None:
+    """Two lines of every run's log that say nothing about the run: Lightning's advertisement for
+    its cloud logger, and a deprecation warning about its own use of torch's LeafSpec (Lightning
+    2.6 under torch 2.13). Only these exact messages are dropped."""
+    warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated")
+    logging.getLogger("lightning.pytorch.utilities.rank_zero").addFilter(
+        lambda record: "try installing [litlogger]" not in record.getMessage()
+    )
 
 
 def main() -> None:
