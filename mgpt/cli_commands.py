@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +37,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _quiet() -> None:
-    """No progress bars or single-process notices from the libraries in a command's output."""
-    warnings.filterwarnings("ignore", message="torch.distributed is disabled")
+    """No progress bars or notices from transformers in a command's output (DCP's single-process
+    warning is silenced where checkpoints are read, mgpt.checkpoint.dcp)."""
     from transformers.utils import logging
 
     logging.set_verbosity_error()

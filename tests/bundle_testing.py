@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -87,9 +86,7 @@ def _save(run: Path, module: torch.nn.Module, step: int, files: dict[str, str]) 
     from mgpt.checkpoint.dcp import save_sharded
 
     optimizer = torch.optim.AdamW(module.parameters())
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="torch.distributed is disabled")
-        save_sharded(run / "checkpoints" / f"step-{step:08d}", module, [optimizer], {"global_step": step}, files)
+    save_sharded(run / "checkpoints" / f"step-{step:08d}", module, [optimizer], {"global_step": step}, files)
 
 
 def write_vq_run(

@@ -53,9 +53,7 @@ def _craft(checkpoint: Path, marker: Path) -> None:
 
 
 def _save(path: Path, module: torch.nn.Module, files: dict[str, str] | None = None) -> Path:
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="torch.distributed is disabled")
-        save_sharded(path, module, [torch.optim.AdamW(module.parameters())], {"global_step": 1}, files)
+    save_sharded(path, module, [torch.optim.AdamW(module.parameters())], {"global_step": 1}, files)
     return path
 
 
