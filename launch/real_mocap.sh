@@ -25,6 +25,8 @@ if [ "${SIZE:-full}" = smoke ]; then
   : "${EVAL_SIZES:=--group-size 8 --diversity-pairs 8 --mm-captions 2 --mm-generations 3 --mm-pairs 2}"
   : "${REPORT_SIZES:=--gifs 1 --prompts 1 --captions 6}"
 fi
+# 4,000 tokenizer steps leave the LM more (reconstructions at 95 % of the Real row's t2m R@3 on
+# test against 90 %) but gave the same t2m share in three runs, for 3 to 4 more minutes (round 9).
 VQ_STEPS=${VQ_STEPS:-2000}
 # Sizes for real motion, each setting measured on the val split (docs/real-mocap.md). The tiny LM
 # needs longer schedules than the quickstart's to learn the motion vocabulary from 310 clips, and

@@ -11,11 +11,11 @@ import torch
 from bundle_testing import tiny_vq
 from eval_fakes import procedural_shards, random_evaluator
 
-from mgpt.eval.generators import GroundTruthGenerator, NoiseGenerator
+from mgpt.eval.generators import GeneratorError, GroundTruthGenerator, NoiseGenerator
 from mgpt.eval.protocol import REAL_ROW, interval, run_protocol, summarize
 from mgpt.eval.protocol_config import ProtocolConfig
 from mgpt.eval.protocol_data import ProtocolInputError, completion_window, draw_samples, load_split
-from mgpt.eval.reconstruction import Reconstructor
+from mgpt.eval.reconstruction import ReconstructionOracle, Reconstructor
 from mgpt.eval.tables import TABLE2_COLUMNS, render_report, table2, table8
 from mgpt.evaluator.embedding import Embedder
 
@@ -193,6 +193,44 @@ def test_table8_with_a_tiny_tokenizer(setup):
     lines = table8(report).splitlines()
     assert lines[0].startswith("| Methods | MPJPE↓ | PA-MPJPE↓ | ACCL↓ | FID↓ | Div→ |")
     assert [line.split("|")[1].strip() for line in lines[2:]] == [REAL_ROW, "tiny-vq"]
+
+
+class LosslessTokenizer(Reconstructor):
+    """A tokenizer whose reconstruction is the motion itself."""
+
+    def __call__(self, samples):
+        return [(np.asarray(s.features, dtype=np.float32), np.zeros(1, dtype=np.int64)) for s in samples]
+
+
+def test_reconstruction_oracle_answers_with_each_captions_own_reconstruction(setup):
+    _, evaluator, entries = setup
+    cfg = ProtocolConfig(replications=2, tasks=["t2m"], **{**SMALL, "mm_captions": 0})
+    generators = {
+        "lossless": ReconstructionOracle(LosslessTokenizer(tiny_vq(), evaluator.normalizer)),
+        "tiny-vq": ReconstructionOracle(Reconstructor(tiny_vq(), evaluator.normalizer)),
+    }
+    rows = run_protocol(cfg, Embedder(evaluator), entries, generators=generators)["results"]["t2m"]
+    for metric in ("r_precision_top1", "r_precision_top3", "fid", "mm_dist", "diversity"):
+        assert rows["lossless"][metric] == rows[REAL_ROW][metric], metric
+    # an untrained tokenizer's reconstructions are other motions (the random evaluator ranks by chance)
+    assert rows["tiny-vq"]["fid"]["mean"] > rows[REAL_ROW]["fid"]["mean"]
+
+
+def test_reconstruction_oracle_reconstructs_the_observed_motions_only(setup):
+    _, evaluator, entries = setup
+    tokenizer = Reconstructor(tiny_vq(), evaluator.normalizer)
+    oracle = ReconstructionOracle(tokenizer)
+    samples = draw_samples(entries[:4], 0, 0, 196, 4)
+    oracle.observe(samples)
+    answers = oracle.t2m([s.caption for s in samples], None)
+    for answer, (recon, _), sample in zip(answers, tokenizer(samples), samples):
+        np.testing.assert_array_equal(answer, recon)
+        assert len(answer) == sample.num_frames and not np.allclose(answer, sample.features)
+    with pytest.raises(GeneratorError, match="captions other than those it observed"):
+        oracle.t2m(["a person waves."] + [s.caption for s in samples[1:]], None)
+    cfg = ProtocolConfig(replications=1, tasks=["t2m", "m2t"], **{**SMALL, "mm_captions": 0})
+    with pytest.raises(GeneratorError, match="text-to-motion only"):
+        run_protocol(cfg, Embedder(evaluator), entries, generators={"oracle": oracle})
 
 
 def test_embedding_does_not_depend_on_batching(setup):

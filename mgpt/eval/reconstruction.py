@@ -5,6 +5,9 @@ Diversity of the reconstructions in the evaluator's space, codebook perplexity a
 over the split (FID and Diversity need an evaluator and are left empty without one).
 Reconstruction is deterministic; replications differ only in the clips the
 caption draw selects and in the Diversity pairs.
+
+`ReconstructionOracle` scores the same reconstructions as text-to-motion answers: the most a
+language model that writes this tokenizer's codes can reach (benchmarks/bench_t2m_ceiling.py).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from mgpt.eval.generators import GeneratorError, GroundTruthGenerator
 from mgpt.eval.metrics import MPJPE, PAMPJPE, AccelerationError, CodeUsage, joints_scale_to_mm
 from mgpt.eval.protocol_data import EvalSample
 from mgpt.eval.protocol_tasks import TaskContext, Values, distribution_metrics
@@ -60,6 +64,30 @@ class Reconstructor:
                 recon = np.asarray(self.normalizer.denormalize(decoded[i, : n * fpc]), dtype=np.float32)
                 out.append((recon, codes[i, :n].cpu().numpy()))
         return out
+
+
+class ReconstructionOracle(GroundTruthGenerator):
+    """Answers text-to-motion with the tokenizer's reconstruction of each observed ground truth.
+
+    An LM can at best write the codes the encoder gives the ground truth, and the tokenizer decodes
+    those to this reconstruction, so its R-Precision bounds what any LM reaches with the tokenizer
+    (one that wrote better codes than the encoder's own could pass it; a trained LM imitates them).
+    It answers text-to-motion only: run it under a protocol whose tasks are ["t2m"].
+    """
+
+    def __init__(self, reconstruct: Reconstructor) -> None:
+        super().__init__()
+        self.reconstruct = reconstruct
+
+    def t2m(self, captions: list[str], lengths: list[int] | None) -> list[np.ndarray]:
+        samples = self._samples
+        super().t2m(captions, lengths)  # the request must be about the observed samples
+        return [recon for recon, _ in self.reconstruct(samples)]
+
+    def _t2m_only(self, *_: object) -> list:
+        raise GeneratorError("ReconstructionOracle answers text-to-motion only (tasks=['t2m'])")
+
+    m2t = predict = inbetween = _t2m_only
 
 
 def reconstruction(ctx: TaskContext, tokenizer: Reconstructor | None, samples: list[EvalSample]) -> Values:
