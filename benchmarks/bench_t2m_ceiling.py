@@ -4,7 +4,7 @@ and, with --bundle, the bundle's generated motions, in one protocol run.
 
 An LM can at best write the codes of the ground truth, and what the tokenizer decodes from them
 is the reconstruction: its R-Precision share of the Real row is the ceiling of any LM's share
-with this tokenizer (up to an LM that writes better codes than the encoder, which none learns to).
+with this tokenizer (an LM trained on the encoder's codes imitates them; see ReconstructionOracle).
 
     python benchmarks/bench_t2m_ceiling.py --evaluator runs/real_mocap/evaluator \
         --tokenizer runs/real_mocap/vqvae --shards runs/real_mocap/shards --bundle runs/real_mocap/bundle
