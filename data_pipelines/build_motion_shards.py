@@ -38,6 +38,7 @@ from mgpt.data.splits import (
     DEFAULT_SPLIT_NAMES,
     SplitRule,
     SplitRuleError,
+    SplitTally,
     assign_splits,
     parse_ratios,
 )
@@ -270,13 +271,14 @@ def main(argv: list[str] | None = None) -> int:
             }
             for name, src in merged.sources
         ]
-        source_info = (
-            {**infos[0], "split_rule": rule.describe()}
-            if len(infos) == 1
-            else {"sources": infos, "split_rule": rule.describe()}
-        )
+        tally = SplitTally()  # filled while the build reads its inputs
+
+        def source_info() -> dict:
+            described = {"split_rule": rule.describe(tally if rule.active else None)}
+            return {**infos[0], **described} if len(infos) == 1 else {"sources": infos, **described}
+
         manifest = build_motion_shards(
-            assign_splits(merged, rule),
+            assign_splits(merged, rule, tally),
             args.out,
             options,
             source=source_info,
@@ -295,6 +297,14 @@ def main(argv: list[str] | None = None) -> int:
         f"build_motion_shards: read {total['read']}, wrote {total['written']} (+{total['mirrors_added']} mirrors), "
         f"quarantined {bad}{cut}; {per_split} -> {args.out}"
     )
+    if rule.active:
+        groups = ", ".join(f"{s}={len(keys)}" for s, keys in sorted(tally.groups.items()))
+        print(
+            f"build_motion_shards: split by --split-group {rule.group_pattern!r}: {tally.takes} takes read, "
+            f"in groups {groups}"
+        )
+    if tally.unmatched:
+        print(unmatched_warning(rule, tally), file=sys.stderr)
     for split in empty_ratio_splits(rule, manifest):
         print(
             f"build_motion_shards: warning: split {split!r} got no sample: too few groups (--split-group) for "
@@ -302,6 +312,19 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
     return 0
+
+
+def unmatched_warning(rule: SplitRule, tally: SplitTally) -> str:
+    """A pattern written for other file names (e.g. the Bandai one on a user's own takes) would
+    otherwise hold out single takes where the user asked for groups, without a word."""
+    n = len(tally.unmatched)
+    how = f"none of the {n} takes" if n == tally.takes else f"{tally.takes - n} of {tally.takes} takes"
+    examples = ", ".join(repr(t) for t in sorted(tally.unmatched)[:3])
+    return (
+        f"build_motion_shards: warning: --split-group {rule.group_pattern!r} matched {how}; "
+        f"{'these' if n == tally.takes else f'the other {n}'} (e.g. {examples}) are each their own group, "
+        "so those takes, not the groups the pattern names, are held out"
+    )
 
 
 def empty_ratio_splits(rule: SplitRule, manifest: dict[str, Any]) -> list[str]:

@@ -9,8 +9,8 @@
 #
 # Every size can also be set on its own from the environment (VQ_STEPS=..., as in quickstart.sh),
 # the seed of the training stages (SEED, 0 by default; the held-out split does not change with it),
-# the overrides of the tokenizer stage (VQ_ARGS) and of both LM stages (LM_ARGS), and more options of
-# build_token_shards (TOKEN_ARGS).
+# the overrides of the tokenizer stage (VQ_ARGS) and of both LM stages (LM_ARGS), more options of
+# build_token_shards (TOKEN_ARGS), and the group key of the held-out split (SPLIT_GROUP, below).
 set -euo pipefail
 OUT=${OUT:-runs/real_mocap}
 if [ "$#" -eq 0 ]; then
@@ -62,6 +62,11 @@ VQ_ARGS=${VQ_ARGS:-model.vq.codebook_size=128 model.vq.w_heading=0.3}
 TOKEN_ARGS=${TOKEN_ARGS:---shifted-copies 3}
 LM_ARGS=${LM_ARGS:-model.lm.dropout_rate=0.1 model.lm.attention_dropout_rate=0.0}
 SPLIT_RATIOS=${SPLIT_RATIOS:-0.8,0.1,0.1}   # train,val,test shares of the performances
+# The performance in a Bandai file name: the name without its set prefix and take number
+# (dataset-1_walk_active_001 and dataset-2_walk_active_002 -> walk_active), so a content x style
+# pair recorded in both sets is on one side. Takes named otherwise are each their own group, and
+# the shard build says so in a warning: give your own folders' pattern here.
+SPLIT_GROUP=${SPLIT_GROUP:-'dataset-[0-9]+_(.+)_[0-9]+'}
 # The held-out split holds 112 motions (56 takes and their mirrors): R-Precision in groups of
 # 32 as the paper, fewer Diversity / MultiModality draws than its 300 / 100.
 EVAL_SIZES=${EVAL_SIZES:---diversity-pairs 50 --mm-captions 10 --mm-generations 10 --mm-pairs 5}
@@ -74,11 +79,9 @@ for folder in "$@"; do SOURCES+=(--source "bvh:$folder"); done
 
 echo "== 1/9 motion shards from $# BVH folder(s), held out by performance"
 # Takes shorter than 24 frames (1.2 s, KIT-ML's minimum) are quarantined; 40 would reject 7 % of
-# Bandai's; long takes are cut into 9.6 s windows. Group key: the performance, the file name
-# without its set prefix and take number (dataset-1_walk_active_001 and dataset-2_walk_active_002
-# -> walk_active), so a content x style pair recorded in both sets is on one side.
+# Bandai's; long takes are cut into 9.6 s windows; SPLIT_GROUP (above) groups the takes.
 python -m data_pipelines.build_motion_shards "${SOURCES[@]}" --out "$OUT/shards" --overwrite --mirror \
-  --min-frames 24 --split-ratios "$SPLIT_RATIOS" --split-group 'dataset-[0-9]+_(.+)_[0-9]+' --seed 0
+  --min-frames 24 --split-ratios "$SPLIT_RATIOS" --split-group "$SPLIT_GROUP" --seed 0
 
 train_tiny_stages
 

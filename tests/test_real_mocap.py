@@ -46,6 +46,7 @@ def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
         LM_ARGS="model.lm.dropout_rate=0.05 optim.weight_decay=0.02",
         TOKEN_ARGS="--shifted-copies 1",
         SEED="5",
+        SPLIT_GROUP="dataset-[0-9]+_([^_]+_[^_]+)_[0-9]+",  # the same performances as the default's
         OMP_NUM_THREADS="1",  # the script's two threads would compete with the other test worker
         PATH=f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}",
     )
@@ -66,7 +67,8 @@ def test_real_mocap_pipeline_at_smoke_size(shared_data, tmp_path):
     assert tokens["shift_frames"] == [2] and tokens["splits"]["train"]["shifted"] > 0
     manifest = json.loads((out / "shards" / "manifest.json").read_text())
     rule = manifest["source"]["split_rule"]
-    assert rule["rule"] == "hash" and rule["group_pattern"] == "dataset-[0-9]+_(.+)_[0-9]+"
+    assert rule["rule"] == "hash" and rule["group_pattern"] == env["SPLIT_GROUP"] and rule["takes_unmatched"] == 0
+    assert "--split-group" not in proc.stderr  # no warning of unmatched takes
     # Held out by performance: no content x style pair has takes (or windows, or mirrors) on both sides.
     groups: dict[str, set[str]] = {}
     for sample_id, sample in read_samples(out / "shards").items():

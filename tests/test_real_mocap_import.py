@@ -319,6 +319,57 @@ def test_a_ratio_split_left_empty_is_named(tmp_path, capsys):
     assert f"split {written.pop()!r}" not in err
 
 
+def test_a_mirror_copy_is_grouped_with_its_motion():
+    ids = [f"{n:06d}" for n in range(300)]
+    by_ratio = SplitRule(ratios=(0.8, 0.1, 0.1))
+    assert {by_ratio.split_of(i) for i in ids} == {"train", "val", "test"}
+    assert all(by_ratio.split_of(f"M{i}") == by_ratio.split_of(i) for i in ids)
+    assert by_ratio.group_of("walks/M000007@192") == "walks/000007"
+    assert by_ratio.group_of("Mdir/000007") == "Mdir/000007"  # only the file name's M marks a mirror
+
+
+def test_a_listed_motion_takes_its_mirror_along(tmp_path):
+    (tmp_path / "test.txt").write_text("000001\n")
+    rule = SplitRule(lists={"test": str(tmp_path / "test.txt")})
+    assert [rule.split_of(i) for i in ("000001", "M000001", "000002", "M000002")] == ["test", "test", "train", "train"]
+
+
+def test_shipped_mirrors_share_their_motions_split_and_the_manifest_counts_groups(tmp_path, capsys):
+    stems = [f"take{i}" for i in range(10)]
+    folder, rig = _bvh_folder(tmp_path, {s: 100 for s in stems + [f"M{s}" for s in stems]})
+    out = tmp_path / "shards"
+    base = ["--source", f"bvh:{folder}", "--option", f"rig={rig}", "--out", str(out), "--split-ratios", "0.5,0.25,0.25"]
+    assert build_main(base) == 0
+    splits = {i: s["meta"]["split"] for i, s in read_samples(out).items()}
+    assert len(splits) == 20 and len(set(splits.values())) > 1
+    assert all(splits[f"M{s}"] == splits[s] for s in stems)
+    rule = json.loads((out / "manifest.json").read_text())["source"]["split_rule"]
+    assert rule["takes_read"] == 20 and rule["takes_unmatched"] == 0
+    assert sum(rule["groups_read"].values()) == 10  # a take and its mirror are one group
+    held = {split: len({s for s in stems if splits[s] == split}) for split in set(splits.values())}
+    assert rule["groups_read"] == dict(sorted(held.items()))
+    captured = capsys.readouterr()
+    groups = ", ".join(f"{split}={n}" for split, n in sorted(held.items()))
+    assert f"split by --split-group '^[^@#]+': 20 takes read, in groups {groups}" in captured.out
+    assert "warning" not in captured.err
+
+
+def test_a_group_pattern_that_matches_no_take_is_reported(tmp_path, capsys):
+    # The Bandai pattern on takes named otherwise: each take falls back to being its own group.
+    folder, rig = _bvh_folder(tmp_path, {f"take{i}": 100 for i in range(6)})
+    out = tmp_path / "shards"
+    argv = ["--source", f"bvh:{folder}", "--option", f"rig={rig}", "--out", str(out), "--split-ratios", "0.5,0.5,0"]
+    assert build_main([*argv, "--split-group", "dataset-[0-9]+_(.+)_[0-9]+"]) == 0
+    err = capsys.readouterr().err
+    assert "--split-group 'dataset-[0-9]+_(.+)_[0-9]+' matched none of the 6 takes" in err
+    assert "'take0', 'take1', 'take2') are each their own group" in err
+    rule = json.loads((out / "manifest.json").read_text())["source"]["split_rule"]
+    assert (rule["takes_read"], rule["takes_unmatched"], sum(rule["groups_read"].values())) == (6, 6, 6)
+    # A pattern matching some takes names how many it missed.
+    assert build_main([*argv, "--overwrite", "--split-group", "take[0-3]"]) == 0
+    assert "matched 4 of 6 takes; the other 2 (e.g. 'take4', 'take5')" in capsys.readouterr().err
+
+
 def test_caption_subclips_are_not_counted_as_windows(tmp_path):
     folder, rig = _bvh_folder(tmp_path, {"take": 150})
     (folder / "take.txt").write_text("a person walks.\na person waves.##1.0#3.5\n")

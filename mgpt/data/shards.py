@@ -207,11 +207,14 @@ def build_motion_shards(
     items: Iterable[MotionRecord | Rejected],
     out: str | Path,
     options: ShardBuildOptions | None = None,
-    source: dict[str, Any] | None = None,
+    source: dict[str, Any] | Callable[[], dict[str, Any]] | None = None,
     command: list[str] | None = None,
     extras: Callable[[Path, dict[str, Any]], list[str]] | None = None,
 ) -> dict[str, Any]:
     """Validate, stage and write every item; returns the manifest (also written to <out>).
+
+    `source` describes the inputs; a callable is asked once every item is read (what a split
+    rule did, for one, is only known then).
 
     `extras(folder, splits)` may write more files into the folder once the shards are written
     (what a later stage would otherwise work out from every sample at each start; `splits` is
@@ -223,7 +226,7 @@ def build_motion_shards(
         if extras is not None:
             names = extras(output.staging, manifest["splits"])
             manifest["extras"] = {name: extra_entry(output.staging, name) for name in names}
-        manifest.update(source=source or {}, command=command or [])
+        manifest.update(source=(source() if callable(source) else source) or {}, command=command or [])
         (output.staging / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
         output.commit()
     return manifest

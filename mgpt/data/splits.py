@@ -6,7 +6,16 @@ group when the pattern has one); the SHA-256 of the key, read as a number in [0,
 split whose cumulative ratio first exceeds it. The split of a group depends on its key only, so
 it never changes when files are added or removed, and every id of a group (the windows of one
 take, every take of one performance) lands on the same side. The default pattern, everything
-before the first '@' or '#', is the take's id without its window or caption-span suffix.
+before the first '@' or '#', is the take's id without its window or caption-span suffix. An id
+the pattern does not match is its own group (reported: `SplitTally.unmatched`).
+
+Mirrors: HumanML3D names the mirrored copy of `<id>` `M<id>`, and sources that ship such copies
+would otherwise hash them on their own, putting about a third of the held-out motions' mirrors on
+another side (most of them in train). So the key is taken from the id with one leading `M` of its
+last path component removed: a motion and its mirror always share a split. A take whose own name
+starts with M is then grouped with the take named like it without the M, if there is one; that
+couples two groups but never leaks, and it keeps a group's split independent of other files (which
+"strip the M only when `<id>` exists" would not).
 
 Lists: `{split: file}`, each file one id (or group key) per line; an id is looked up itself,
 then by its group key. Ids in no list go to the default split; an id in two lists is an error.
@@ -27,6 +36,7 @@ from mgpt.data.records import MotionRecord, Rejected
 
 DEFAULT_GROUP_PATTERN = r"^[^@#]+"
 DEFAULT_SPLIT_NAMES = ("train", "val", "test")
+_MIRROR_PREFIX = re.compile(r"(^|/)M(?=[^/]+$)")
 
 
 class SplitRuleError(ValueError):
@@ -51,6 +61,30 @@ def check_ratios(ratios: tuple[float, ...]) -> None:
 def hash_fraction(key: str) -> float:
     """A number in [0, 1) from the SHA-256 of `key` (the same on every machine and Python)."""
     return int.from_bytes(hashlib.sha256(key.encode("utf-8")).digest()[:8], "big") / 2.0**64
+
+
+def unmirrored(sample_id: str) -> str:
+    """The id without the `M` a mirrored copy's name starts with ('sub/M000001' -> 'sub/000001')."""
+    return _MIRROR_PREFIX.sub(r"\1", sample_id, count=1)
+
+
+@dataclass
+class SplitTally:
+    """What a rule did to the takes one build read: the group keys of each split, and the takes
+    whose id the group pattern did not match (each its own group: a wrong --split-group shows up
+    here). Counted as read, before the writer's checks: a group whose only take is quarantined
+    still counts."""
+
+    groups: dict[str, set[str]] = field(default_factory=dict)
+    takes: int = 0
+    unmatched: set[str] = field(default_factory=set)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "groups_read": {split: len(keys) for split, keys in sorted(self.groups.items())},
+            "takes_read": self.takes,
+            "takes_unmatched": len(self.unmatched),
+        }
 
 
 @dataclass
@@ -81,11 +115,15 @@ class SplitRule:
         return bool(self.ratios or self.lists)
 
     def group_of(self, sample_id: str) -> str:
-        """The group key of an id (the id itself when the pattern does not match)."""
-        match = self._pattern.search(sample_id)
+        """The group key of an id (the id itself, less a mirror's M, when the pattern does not match)."""
+        return self._group(sample_id)[0]
+
+    def _group(self, sample_id: str) -> tuple[str, bool]:
+        take = unmirrored(sample_id)
+        match = self._pattern.search(take)
         if match is None:
-            return sample_id
-        return match.group(1) if self._pattern.groups else match.group(0)
+            return take, False
+        return (match.group(1) if self._pattern.groups else match.group(0)), True
 
     def split_of(self, sample_id: str) -> str:
         if self.lists:
@@ -99,23 +137,36 @@ class SplitRule:
                 return name
         return self.names[-1]  # rounding of the ratios' sum
 
-    def describe(self) -> dict[str, Any]:
-        """What the manifest records about the rule."""
+    def describe(self, tally: SplitTally | None = None) -> dict[str, Any]:
+        """What the manifest records about the rule (and, given, what it did in one build)."""
+        done = tally.describe() if tally is not None else {}
         if self.lists:
             return {
                 "rule": "lists",
                 "lists": dict(self.lists),
                 "group_pattern": self.group_pattern,
+                "mirrors": "M<id> is grouped with <id>",
                 "unlisted": self.default_split,
+                **done,
             }
         if self.ratios:
             return {
                 "rule": "hash",
                 "ratios": dict(zip(self.names, self.ratios)),
                 "group_pattern": self.group_pattern,
+                "mirrors": "M<id> is grouped with <id>",
                 "hash": "sha256(group key), first 8 bytes / 2**64",
+                **done,
             }
         return {"rule": "source", "unsplit": self.default_split}
+
+    def count(self, tally: SplitTally, take: str, split: str) -> None:
+        """Record in `tally` that `take` (an id without window suffix) went to `split`."""
+        key, matched = self._group(take)
+        tally.groups.setdefault(split, set()).add(key)
+        tally.takes += 1
+        if not matched:
+            tally.unmatched.add(take)
 
     def _read_lists(self) -> dict[str, str]:
         listed: dict[str, str] = {}
@@ -131,12 +182,18 @@ class SplitRule:
         return listed
 
 
-def assign_splits(items: Iterable[MotionRecord | Rejected], rule: SplitRule) -> Iterator[MotionRecord | Rejected]:
-    """Items with the rule's split where their reader gave none."""
+def assign_splits(
+    items: Iterable[MotionRecord | Rejected], rule: SplitRule, tally: SplitTally | None = None
+) -> Iterator[MotionRecord | Rejected]:
+    """Items with the rule's split where their reader gave none; each take counted once in `tally`."""
+    seen: set[str] = set()
     for item in items:
         if item.split is not None or not rule.active:
             yield item
-        elif isinstance(item, MotionRecord):
-            yield replace(item, split=rule.split_of(item.meta.get("parent") or item.id))
-        else:
-            yield replace(item, split=rule.split_of(item.id))
+            continue
+        take = (item.meta.get("parent") if isinstance(item, MotionRecord) else None) or item.id
+        split = rule.split_of(take)
+        if tally is not None and isinstance(item, MotionRecord) and take not in seen:
+            seen.add(take)
+            rule.count(tally, take, split)
+        yield replace(item, split=split)
