@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The quickstart's stages on real mocap: BVH folders (default: both Bandai Namco sets in
-# ../shared/data/bvh) -> shards with a held-out split by performance (every take of a content x
+# ../shared/data/bvh; Bandai or Mixamo rigs, with Bandai labels or <take>.txt captions) -> shards with a held-out split by performance (every take of a content x
 # style pair on one side) -> tokenizer -> tokens -> pre-training -> instruction tuning ->
 # evaluator -> bundle -> mgpt-eval (paper protocol) on the held-out split -> report with GIFs.
 #

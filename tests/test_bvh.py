@@ -220,9 +220,10 @@ def test_bandai_captions_from_labels(bandai1, shared_data):
 
 
 def test_bvh_reader_rejections(shared_data, tmp_path):
-    misc = list(open_source("bvh", path=str(shared_data / "bvh" / "misc"), require_captions=False))
+    misc_folder = str(shared_data / "bvh" / "misc")
+    misc = list(open_source("bvh", path=misc_folder, rig="bandai_namco", require_captions=False))
     assert len(misc) == 2 and all(isinstance(r, Rejected) and r.reason == "bad_shape" for r in misc)
-    unlabelled = list(open_source("bvh", path=str(shared_data / "bvh" / "misc")))
+    unlabelled = list(open_source("bvh", path=misc_folder))
     assert {r.reason for r in unlabelled} == {"missing_text"}
     (tmp_path / "broken.bvh").write_text("HIERARCHY\nROOT a\n{\n OFFSET 0 0 0\n")
     (tmp_path / "broken.txt").write_text("a person stands.\n")
@@ -247,6 +248,44 @@ def test_bandai_item_rejections(bandai1, tmp_path):
     assert {r.id: r.reason for r in items} == {"badlabel": "empty_caption", "long": "too_long", "nan": "non_finite"}
 
 
+MIXAMO_NAMES = {  # the 22 SMPL joints under Mixamo's names
+    "pelvis": "Hips", "left_hip": "LeftUpLeg", "right_hip": "RightUpLeg", "spine1": "Spine",
+    "left_knee": "LeftLeg", "right_knee": "RightLeg", "spine2": "Spine1", "left_ankle": "LeftFoot",
+    "right_ankle": "RightFoot", "spine3": "Spine2", "left_foot": "LeftToeBase", "right_foot": "RightToeBase",
+    "neck": "Neck", "left_collar": "LeftShoulder", "right_collar": "RightShoulder", "head": "Head",
+    "left_shoulder": "LeftArm", "right_shoulder": "RightArm", "left_elbow": "LeftForeArm",
+    "right_elbow": "RightForeArm", "left_wrist": "LeftHand", "right_wrist": "RightHand",
+}  # fmt: skip
+
+
+def _still_take(path, names: list[str], frames: int = 40) -> None:
+    """A take of the SMPL skeleton under `names`: rest pose, the pelvis moving forward, 30 fps."""
+    skel = get_skeleton("humanml3d")
+    sk = skeleton_from_offsets(names, list(skel.parents), skel.target_offsets)
+    quats = np.zeros((frames, len(names), 4))
+    quats[..., 0] = 1.0
+    root = np.stack([np.zeros(frames), np.full(frames, 0.95), np.linspace(0.0, 1.0, frames)], axis=1)
+    write_bvh(path, sk, quats, root, 1.0 / 30)
+
+
+def test_the_default_rig_is_the_shipped_map_that_fits_each_file(tmp_path):
+    smpl = list(get_skeleton("humanml3d").joint_names)
+    _still_take(tmp_path / "mixamo_take.bvh", [f"mixamorig:{MIXAMO_NAMES[n]}" for n in smpl])
+    _still_take(tmp_path / "smpl_take.bvh", smpl)
+    items = {r.id: r for r in open_source("bvh", path=str(tmp_path), require_captions=False)}
+    assert isinstance(items["mixamo_take"], MotionRecord) and items["mixamo_take"].meta["rig"] == "mixamo"
+    rejected = items["smpl_take"]
+    assert isinstance(rejected, Rejected) and rejected.reason == "bad_shape"
+    assert "no shipped joint map fits this rig (bandai_namco lacks ['Chest', 'Foot_L'" in rejected.detail
+    assert "mixamo lacks ['Head', 'Hips', 'LeftArm', 'LeftFoot'] and 18 more" in rejected.detail
+    assert "--option rig=PATH" in rejected.detail
+    # A map named explicitly is used as it is: Bandai's names what this rig lacks.
+    (named,) = list(
+        open_source("bvh", path=str(tmp_path / "mixamo_take.bvh"), rig="bandai_namco", require_captions=False)
+    )
+    assert isinstance(named, Rejected) and named.detail.startswith("rig lacks joints of map 'bandai_namco'")
+
+
 def test_mixamo_map_on_namespaced_rig(shared_data):
     misc = shared_data / "bvh" / "misc"
     (rec,) = list(
@@ -256,3 +295,8 @@ def test_mixamo_map_on_namespaced_rig(shared_data):
     assert (rec.joints[:, 15, 1] > rec.joints[:, 0, 1] + 0.4).all()
     (other,) = list(open_source("bvh", path=str(misc / "test_mocapbank.bvh"), rig="mixamo", require_captions=False))
     assert isinstance(other, Rejected) and other.reason == "bad_shape" and "LeftToeBase" in other.detail
+    # The default picks the Mixamo map for the first file; the second fits no shipped map.
+    (auto,) = list(open_source("bvh", path=str(misc / "test_freebvh.bvh"), require_captions=False))
+    assert auto.meta["rig"] == "mixamo" and np.allclose(auto.features, rec.features)
+    (none,) = list(open_source("bvh", path=str(misc / "test_mocapbank.bvh"), require_captions=False))
+    assert isinstance(none, Rejected) and "no shipped joint map fits" in none.detail

@@ -17,7 +17,7 @@ from mgpt.data.sources.bandai_captions import clip_captions, read_labels
 from mgpt.data.sources.captions import read_caption_file
 from mgpt.data.sources.common import UNIT_SCALE, ItemRejected, SourceConfigError, limit_lengths, split_subclips
 from mgpt.data.sources.from_joints import record_from_joints
-from mgpt.data.sources.retarget import JointMap, to_metres_y_up
+from mgpt.data.sources.retarget import AUTO_RIG, JointMap, fitting_map, missing_report, to_metres_y_up
 from mgpt.data.sources.windows import DEFAULT_MIN_FRAMES, DEFAULT_WINDOW_SECONDS, window_rule, windowed
 from mgpt.motion.bvh import BvhClip, BvhError, read_bvh
 
@@ -25,7 +25,7 @@ from mgpt.motion.bvh import BvhClip, BvhError, read_bvh
 @dataclass
 class BvhOptions:
     path: str = ""  # a folder (searched recursively) or one .bvh file
-    rig: str = "bandai_namco"  # shipped joint map name, or a path to a JSON joint map
+    rig: str = AUTO_RIG  # the shipped map that fits each file, a shipped map's name, or a JSON map's path
     units: str | None = None  # None = the map's; "m", "cm", "mm" or "auto" (hip height)
     up_axis: str | None = None  # None = the map's; "y", "z" or "auto"
     cfg_dir: str | None = None  # Bandai label folder; None = <data>/cfg or <data>/../cfg
@@ -80,13 +80,13 @@ def iter_records(opts: BvhOptions) -> Iterator[MotionRecord | Rejected]:
             f"bad units {opts.units!r} or up_axis {opts.up_axis!r} (units m/cm/mm/auto, up_axis y/z/auto)"
         )
     windows = window_rule(opts)
-    joint_map = JointMap.load(opts.rig)
+    joint_maps = JointMap.shipped() if opts.rig == AUTO_RIG else [JointMap.load(opts.rig)]
     cfg = _find_cfg(base, opts.cfg_dir)
     labels = read_labels(cfg) if cfg is not None else None
     for path in files:
         motion_id = path.relative_to(base).with_suffix("").as_posix()
         try:
-            record = _read_one(path, motion_id, joint_map, labels, opts)
+            record = _read_one(path, motion_id, joint_maps, labels, opts)
         except ItemRejected as rej:
             yield Rejected(motion_id, rej.reason, "bvh", rej.detail)
             continue
@@ -94,10 +94,11 @@ def iter_records(opts: BvhOptions) -> Iterator[MotionRecord | Rejected]:
         yield from limit_lengths(records, opts.min_frames, opts.max_frames)
 
 
-def _read_one(path: Path, motion_id: str, joint_map: JointMap, labels, opts: BvhOptions) -> MotionRecord:
+def _read_one(path: Path, motion_id: str, joint_maps: list[JointMap], labels, opts: BvhOptions) -> MotionRecord:
     captions, meta = _captions(path, labels, opts)
     try:
         clip = read_bvh(path)
+        joint_map = _joint_map(joint_maps, clip.skeleton.names)
         joints, units, up_axis = retarget_clip(clip, joint_map, opts.units, opts.up_axis)
     except (BvhError, OSError) as err:  # parse or FK failure (retarget_clip raises ItemRejected itself)
         raise ItemRejected("unreadable", str(err)) from None
@@ -105,6 +106,20 @@ def _read_one(path: Path, motion_id: str, joint_map: JointMap, labels, opts: Bvh
     return record_from_joints(
         motion_id, "bvh", joints, clip_fps(clip), "humanml3d", captions, keep_joints=opts.keep_joints, meta=meta
     )
+
+
+def _joint_map(joint_maps: list[JointMap], names: list[str]) -> JointMap:
+    """The one map asked for (retarget_clip names what the rig lacks), or the shipped one that fits."""
+    if len(joint_maps) == 1:
+        return joint_maps[0]
+    found = fitting_map(joint_maps, names)
+    if found is None:
+        raise ItemRejected(
+            "bad_shape",
+            f"no shipped joint map fits this rig ({missing_report(joint_maps, names)}); "
+            "give it a JSON joint map: --option rig=PATH (the format: mgpt/data/sources/retarget.py)",
+        )
+    return found
 
 
 def _captions(path: Path, labels, opts: BvhOptions) -> tuple[list[Caption], dict]:

@@ -22,6 +22,7 @@ from mgpt.data.sources.common import UNIT_SCALE, SourceConfigError, guess_units,
 from mgpt.motion.skeleton import get_skeleton
 
 RIGS_DIR = Path(__file__).with_name("rigs")
+AUTO_RIG = "auto"  # pick, per file, the shipped map whose joints the rig has
 
 
 @dataclass
@@ -73,6 +74,11 @@ class JointMap:
             )
         except (KeyError, TypeError, json.JSONDecodeError) as err:
             raise SourceConfigError(f"joint map {path} is malformed: {err}") from None
+
+    @classmethod
+    def shipped(cls) -> list[JointMap]:
+        """Every map in rigs/, by name."""
+        return [cls.load(path) for path in sorted(RIGS_DIR.glob("*.json"))]
 
     def missing_in(self, names: list[str]) -> list[str]:
         """Source joints the map needs that a rig with these joint names lacks."""
@@ -128,3 +134,22 @@ def to_metres_y_up(joints: np.ndarray, units: str, up_axis: str) -> tuple[np.nda
     if units == "auto":
         units = guess_units(float(joints[0, pelvis, 1] - joints[0, :, 1].min()))
     return joints * UNIT_SCALE[units], units, up_axis
+
+
+def fitting_map(maps: list[JointMap], names: list[str]) -> JointMap | None:
+    """The first of `maps` that needs no joint a rig with these joint names lacks, or None.
+
+    The shipped rigs name their joints differently (Bandai's "UpperLeg_L", Mixamo's "LeftUpLeg"),
+    so at most one of them fits a file; a file that fits none gets each map's missing joints in
+    its rejection (`missing_report`)."""
+    return next((m for m in maps if not m.missing_in(names)), None)
+
+
+def missing_report(maps: list[JointMap], names: list[str], shown: int = 4) -> str:
+    """'bandai_namco lacks [...], mixamo lacks [...]' (the first `shown` joints of each)."""
+    parts = []
+    for m in maps:
+        missing = m.missing_in(names)
+        more = f" and {len(missing) - shown} more" if len(missing) > shown else ""
+        parts.append(f"{m.name} lacks {missing[:shown]}{more}")
+    return "; ".join(parts)
