@@ -140,13 +140,13 @@ def fitting_map(maps: list[JointMap], names: list[str]) -> JointMap | None:
     """The first of `maps` that needs no joint a rig with these joint names lacks, or None.
 
     The shipped rigs name their joints differently (Bandai's "UpperLeg_L", Mixamo's "LeftUpLeg"),
-    so at most one of them fits a file; a file that fits none gets each map's missing joints in
-    its rejection (`missing_report`)."""
+    so a real file fits one of them at most (one carrying both sets of names gets the first by
+    name); a file that fits none gets each map's missing joints in its rejection (`missing_report`)."""
     return next((m for m in maps if not m.missing_in(names)), None)
 
 
 def missing_report(maps: list[JointMap], names: list[str], shown: int = 4) -> str:
-    """'bandai_namco lacks [...], mixamo lacks [...]' (the first `shown` joints of each)."""
+    """'bandai_namco lacks [...]; mixamo lacks [...]' (the first `shown` joints of each)."""
     parts = []
     for m in maps:
         missing = m.missing_in(names)
