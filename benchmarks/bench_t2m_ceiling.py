@@ -45,7 +45,8 @@ def main() -> None:
     args = parser.parse_args()
 
     embedder = Embedder(load_evaluator(args.evaluator))
-    entries, _ = load_split(args.shards, args.split)
+    shard_set = ShardSet(args.shards)
+    entries, _ = load_split(shard_set, args.split)
     generators = {
         RECONSTRUCTION_ROW: ReconstructionOracle(Reconstructor.from_tokenizer(load_tokenizer(args.tokenizer)))
     }
@@ -59,7 +60,7 @@ def main() -> None:
         mm_captions=0,
         show_progress=False,
     )
-    report = run_protocol(cfg, embedder, entries, generators=generators, skeleton=ShardSet(args.shards).skeleton)
+    report = run_protocol(cfg, embedder, entries, generators=generators, skeleton=shard_set.skeleton)
     rows = report["results"]["t2m"]
     r3 = {name: rows[name]["r_precision_top3"]["mean"] for name in rows}
     for name in rows:

@@ -274,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
         tally = SplitTally()  # filled while the build reads its inputs
 
         def source_info() -> dict:
-            described = {"split_rule": rule.describe(tally if rule.active else None)}
+            described = {"split_rule": rule.describe(tally)}
             return {**infos[0], **described} if len(infos) == 1 else {"sources": infos, **described}
 
         manifest = build_motion_shards(
@@ -300,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     if rule.active:
         groups = ", ".join(f"{s}={len(keys)}" for s, keys in sorted(tally.groups.items()))
         print(
-            f"build_motion_shards: split by --split-group {rule.group_pattern!r}: {tally.takes} takes read, "
+            f"build_motion_shards: split by --split-group {rule.group_pattern!r}: {len(tally.takes)} takes read, "
             f"in groups {groups}"
         )
     if tally.unmatched:
@@ -317,12 +317,12 @@ def main(argv: list[str] | None = None) -> int:
 def unmatched_warning(rule: SplitRule, tally: SplitTally) -> str:
     """A pattern written for other file names (e.g. the Bandai one on a user's own takes) would
     otherwise hold out single takes where the user asked for groups, without a word."""
-    n = len(tally.unmatched)
-    how = f"none of the {n} takes" if n == tally.takes else f"{tally.takes - n} of {tally.takes} takes"
+    n, takes = len(tally.unmatched), len(tally.takes)
+    how = f"none of the {n} takes" if n == takes else f"{takes - n} of {takes} takes"
     examples = ", ".join(repr(t) for t in sorted(tally.unmatched)[:3])
     return (
         f"build_motion_shards: warning: --split-group {rule.group_pattern!r} matched {how}; "
-        f"{'these' if n == tally.takes else f'the other {n}'} (e.g. {examples}) are each their own group, "
+        f"{'these' if n == takes else f'the other {n}'} (e.g. {examples}) are each their own group, "
         "so those takes, not the groups the pattern names, are held out"
     )
 

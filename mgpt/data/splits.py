@@ -76,13 +76,13 @@ class SplitTally:
     still counts."""
 
     groups: dict[str, set[str]] = field(default_factory=dict)
-    takes: int = 0
+    takes: set[str] = field(default_factory=set)
     unmatched: set[str] = field(default_factory=set)
 
     def describe(self) -> dict[str, Any]:
         return {
             "groups_read": {split: len(keys) for split, keys in sorted(self.groups.items())},
-            "takes_read": self.takes,
+            "takes_read": len(self.takes),
             "takes_unmatched": len(self.unmatched),
         }
 
@@ -161,10 +161,12 @@ class SplitRule:
         return {"rule": "source", "unsplit": self.default_split}
 
     def count(self, tally: SplitTally, take: str, split: str) -> None:
-        """Record in `tally` that `take` (an id without window suffix) went to `split`."""
+        """Record in `tally` that `take` (an id without window suffix) went to `split`, once."""
+        if take in tally.takes:
+            return
         key, matched = self._group(take)
         tally.groups.setdefault(split, set()).add(key)
-        tally.takes += 1
+        tally.takes.add(take)
         if not matched:
             tally.unmatched.add(take)
 
@@ -185,15 +187,13 @@ class SplitRule:
 def assign_splits(
     items: Iterable[MotionRecord | Rejected], rule: SplitRule, tally: SplitTally | None = None
 ) -> Iterator[MotionRecord | Rejected]:
-    """Items with the rule's split where their reader gave none; each take counted once in `tally`."""
-    seen: set[str] = set()
+    """Items with the rule's split where their reader gave none; each take counted in `tally`."""
     for item in items:
         if item.split is not None or not rule.active:
             yield item
             continue
         take = (item.meta.get("parent") if isinstance(item, MotionRecord) else None) or item.id
         split = rule.split_of(take)
-        if tally is not None and isinstance(item, MotionRecord) and take not in seen:
-            seen.add(take)
+        if tally is not None and isinstance(item, MotionRecord):
             rule.count(tally, take, split)
         yield replace(item, split=split)
